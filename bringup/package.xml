@@ -1,0 +1,24 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>piano_bringup</name>
+  <version>0.1.0</version>
+  <description>Bringup, in-process trainer and the piano command line of the piano mover.</description>
+  <maintainer email="piano-mover@example.com">Piano mover developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>piano_interfaces</exec_depend>
+  <exec_depend>piano_sim</exec_depend>
+  <exec_depend>learning_agents</exec_depend>
+  <exec_depend>training_agent</exec_depend>
+  <exec_depend>intermediate_agent</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

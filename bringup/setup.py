@@ -1,0 +1,28 @@
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'piano_bringup'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        (os.path.join('share', package_name, 'config'), glob('config/*')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='Piano mover developers',
+    maintainer_email='piano-mover@example.com',
+    description='Bringup, in-process trainer and the piano command line of the piano mover.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'piano = piano_bringup.cli:main',
+        ],
+    },
+)

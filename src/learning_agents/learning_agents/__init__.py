@@ -1,0 +1,1 @@
+"""Corner learning agents of the piano mover: Q-learning of obstacle avoidance."""

@@ -1,0 +1,1 @@
+"""The piano mover's interface contract: topic names, QoS profiles, message encodings."""
