@@ -1,0 +1,28 @@
+"""Encodings every node agrees on, independent of ROS: sensor levels and the peer bit.
+
+Ranges travel as float32 (sensor_msgs/LaserScan); levels are always computed from the float32
+value, in the node graph and in the in-process trainer alike, so both quantise identically.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SENSOR_RANGE = 30.0  # paper section 4: sensor range = 30
+SENSOR_LEVELS = 6  # "sensibility = 6 levels": 0 = touching ... 5 = nothing within range
+RAYS_PER_CORNER = 5
+RAY_OFFSETS = np.deg2rad([-90.0, -45.0, 0.0, 45.0, 90.0])  # around the corner's outward diagonal
+
+
+def quantise(ranges: np.ndarray, max_range: float = SENSOR_RANGE, levels: int = SENSOR_LEVELS) -> np.ndarray:
+    """Ranges -> levels 0..levels-1: equal bins over [0, max_range); beyond (or inf) -> top level."""
+    r = np.asarray(ranges, dtype=np.float32).astype(np.float64)
+    bins = levels - 1
+    level = np.floor(r * (bins / max_range))
+    level = np.where(np.isfinite(level) & (r < max_range), level, bins)
+    return np.clip(level, 0, bins).astype(np.int64)
+
+
+def obstacle_bit(levels: np.ndarray, levels_count: int = SENSOR_LEVELS) -> int:
+    """The one bit a corner tells its peers: 1 when it senses an obstacle closer than the top level."""
+    return int(np.any(np.asarray(levels) < levels_count - 1))

@@ -1,0 +1,163 @@
+"""Collision of the rectangle against the map, checked along the motion, and the range rays.
+
+The hot path of the simulator, compiled with numba (cached on disk, bit-identical to the
+plain-Python reading of the same loops). Sampling rules that make "no tunnelling" hold:
+- the rectangle's boundary is sampled every half cell; a wall one cell thick that crosses an
+  edge always holds a sample;
+- a motion is cut into sub-steps so that no boundary point moves more than half a cell
+  between two checks, so no point can jump over a one-cell wall at any heading.
+A boundary check suffices along a motion that starts free: an obstacle can only enter the
+rectangle through its boundary. A pose checked on its own (the start) checks the area too.
+Everything outside the map counts as an obstacle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .world import ObjectSpec, OccupancyMap
+
+SAMPLE_SPACING = 0.5  # in cells: boundary sample spacing and largest sub-step displacement
+
+
+def boundary_samples(spec: ObjectSpec, resolution: float, spacing: float = SAMPLE_SPACING) -> np.ndarray:
+    """Body-frame points on the rectangle's boundary, corners included, every spacing cells."""
+    a, b = spec.a, spec.b
+    corners = np.array([[a, b], [-a, b], [-a, -b], [a, -b]])
+    points = []
+    for k in range(4):
+        p, q = corners[k], corners[(k + 1) % 4]
+        n = max(1, math.ceil(np.linalg.norm(q - p) / (spacing * resolution)))
+        t = np.arange(n)[:, None] / n
+        points.append(p + t * (q - p))
+    return np.ascontiguousarray(np.concatenate(points))
+
+
+def area_samples(spec: ObjectSpec, resolution: float, spacing: float = SAMPLE_SPACING) -> np.ndarray:
+    """Body-frame points filling the rectangle, every spacing cells, boundary included."""
+    step = spacing * resolution
+    xs = np.linspace(-spec.a, spec.a, max(2, math.ceil(spec.length / step) + 1))
+    ys = np.linspace(-spec.b, spec.b, max(2, math.ceil(spec.width / step) + 1))
+    gx, gy = np.meshgrid(xs, ys)
+    return np.ascontiguousarray(np.stack([gx.ravel(), gy.ravel()], axis=1))
+
+
+@numba.njit(cache=True, nogil=True)
+def points_blocked(occupied, resolution, origin_x, origin_y, body_points, x, y, theta):
+    """True if any body point, placed at pose (x, y, theta), lies in an occupied or outside cell."""
+    rows, cols = occupied.shape
+    c = math.cos(theta)
+    s = math.sin(theta)
+    inv = 1.0 / resolution
+    for k in range(body_points.shape[0]):
+        bx = body_points[k, 0]
+        by = body_points[k, 1]
+        ix = int(math.floor((x + c * bx - s * by - origin_x) * inv))
+        iy = int(math.floor((y + s * bx + c * by - origin_y) * inv))
+        if ix < 0 or iy < 0 or ix >= cols or iy >= rows or occupied[iy, ix]:
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def sweep_blocked(occupied, resolution, origin_x, origin_y, body_points, reach,
+                  x, y, theta, dx, dy, dtheta, spacing):
+    """True if the rectangle hits anything while moving linearly by (dx, dy, dtheta).
+
+    reach is the largest distance of a body point from the centre: a point moves at most
+    |d| + |dtheta| * reach, which fixes the number of sub-steps.
+    """
+    travel = math.sqrt(dx * dx + dy * dy) + abs(dtheta) * reach
+    n = max(1, int(math.ceil(travel / (spacing * resolution))))
+    for k in range(1, n + 1):
+        f = k / n
+        if points_blocked(occupied, resolution, origin_x, origin_y, body_points,
+                          x + f * dx, y + f * dy, theta + f * dtheta):
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def ray_distance(occupied, resolution, origin_x, origin_y, px, py, ux, uy, max_range):
+    """Distance from (px, py) along unit (ux, uy) to the first occupied or outside cell.
+
+    Exact grid traversal (Amanatides-Woo). Returns inf when nothing lies within max_range.
+    """
+    rows, cols = occupied.shape
+    gx = (px - origin_x) / resolution
+    gy = (py - origin_y) / resolution
+    ix = int(math.floor(gx))
+    iy = int(math.floor(gy))
+    limit = max_range / resolution
+    if ux > 0:
+        step_x = 1
+        t_max_x = (ix + 1 - gx) / ux
+        t_delta_x = 1.0 / ux
+    elif ux < 0:
+        step_x = -1
+        t_max_x = (gx - ix) / -ux
+        t_delta_x = -1.0 / ux
+    else:
+        step_x = 0
+        t_max_x = math.inf
+        t_delta_x = math.inf
+    if uy > 0:
+        step_y = 1
+        t_max_y = (iy + 1 - gy) / uy
+        t_delta_y = 1.0 / uy
+    elif uy < 0:
+        step_y = -1
+        t_max_y = (gy - iy) / -uy
+        t_delta_y = -1.0 / uy
+    else:
+        step_y = 0
+        t_max_y = math.inf
+        t_delta_y = math.inf
+    t = 0.0
+    while t <= limit:
+        if ix < 0 or iy < 0 or ix >= cols or iy >= rows or occupied[iy, ix]:
+            return t * resolution
+        if t_max_x < t_max_y:
+            t = t_max_x
+            t_max_x += t_delta_x
+            ix += step_x
+        else:
+            t = t_max_y
+            t_max_y += t_delta_y
+            iy += step_y
+    return math.inf
+
+
+@numba.njit(cache=True, nogil=True)
+def cast_rays(occupied, resolution, origin_x, origin_y, corners, ray_angles, x, y, theta, max_range, out):
+    """Fill out[i, j] with the range of ray j of corner i at pose (x, y, theta).
+
+    corners: (4, 2) body-frame corner positions; ray_angles: (4, 5) body-frame ray directions.
+    """
+    c = math.cos(theta)
+    s = math.sin(theta)
+    for i in range(corners.shape[0]):
+        px = x + c * corners[i, 0] - s * corners[i, 1]
+        py = y + s * corners[i, 0] + c * corners[i, 1]
+        for j in range(ray_angles.shape[1]):
+            angle = theta + ray_angles[i, j]
+            out[i, j] = ray_distance(occupied, resolution, origin_x, origin_y, px, py,
+                                     math.cos(angle), math.sin(angle), max_range)
+
+
+def pose_is_free(world: OccupancyMap, spec: ObjectSpec, x: float, y: float, theta: float) -> bool:
+    """The whole rectangle at (x, y, theta) lies in free cells inside the map."""
+    return not points_blocked(world.occupied, world.resolution, world.origin_x, world.origin_y,
+                              area_samples(spec, world.resolution), x, y, theta)
+
+
+def motion_is_free(world: OccupancyMap, spec: ObjectSpec, x: float, y: float, theta: float,
+                   dx: float, dy: float, dtheta: float) -> bool:
+    """Moving linearly from (x, y, theta) by (dx, dy, dtheta) touches no obstacle (start assumed free)."""
+    samples = boundary_samples(spec, world.resolution)
+    reach = float(np.hypot(samples[:, 0], samples[:, 1]).max())
+    return not sweep_blocked(world.occupied, world.resolution, world.origin_x, world.origin_y, samples,
+                             reach, x, y, theta, dx, dy, dtheta, SAMPLE_SPACING)

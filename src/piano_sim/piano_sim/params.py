@@ -1,0 +1,25 @@
+"""The simulator's parameters, with the paper's defaults (section 4), in one place."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from piano_interfaces.encoding import SENSOR_LEVELS, SENSOR_RANGE
+
+
+@dataclass(frozen=True)
+class SimParams:
+    step_length: float = 4.0  # "movement length is 4 per step": a unanimous push moves the centre 4
+    sensor_range: float = SENSOR_RANGE  # sensor range = 30
+    sensor_levels: int = SENSOR_LEVELS  # sensibility = 6 levels
+    max_steps: int = 5000  # "the max step number is 5000"
+
+    def validate(self) -> None:
+        if not self.step_length > 0:
+            raise ValueError(f"step_length must be positive, got {self.step_length}")
+        if not self.sensor_range > 0:
+            raise ValueError(f"sensor_range must be positive, got {self.sensor_range}")
+        if self.sensor_levels < 2:
+            raise ValueError(f"sensor_levels must be at least 2, got {self.sensor_levels}")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")

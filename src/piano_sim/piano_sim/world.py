@@ -1,0 +1,359 @@
+"""Worlds: ROS map_server maps, and scenario files that name a map and a task.
+
+A map is a map_server map YAML (image, resolution, origin, negate, occupied_thresh,
+free_thresh, mode) with a PGM or PNG image, so any map made for nav2 loads here. A scenario
+YAML names the map (relative to the scenario file), the start pose, the goal square and
+optionally the object's size. Every problem is reported as a WorldError whose message is one
+line naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from PIL import Image, UnidentifiedImageError
+
+MAP_MODES = ("trinary", "scale", "raw")
+
+
+class WorldError(ValueError):
+    """A world or scenario file that cannot be used; str() is one line naming file and field."""
+
+    def __init__(self, path: str | Path, field_name: str | None, reason: str):
+        self.path = str(path)
+        self.field = field_name
+        self.reason = reason
+        where = f"{self.path}: {field_name}" if field_name else self.path
+        super().__init__(f"{where}: {reason}")
+
+
+@dataclass(frozen=True)
+class OccupancyMap:
+    """Obstacles on a grid. occupied[iy, ix] is the cell at x = origin_x + (ix + 0.5) * resolution.
+
+    Row 0 is the lowest y (map_server's image row 0 is the top edge; it is flipped on load).
+    Unknown cells count as obstacles: the object may only move where the map says free.
+    """
+
+    occupied: np.ndarray
+    resolution: float
+    origin_x: float = 0.0
+    origin_y: float = 0.0
+    source: str = "<memory>"
+    occupancy: np.ndarray | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def rows(self) -> int:
+        return int(self.occupied.shape[0])
+
+    @property
+    def cols(self) -> int:
+        return int(self.occupied.shape[1])
+
+    @property
+    def width(self) -> float:
+        return self.cols * self.resolution
+
+    @property
+    def height(self) -> float:
+        return self.rows * self.resolution
+
+    def contains(self, x: float, y: float) -> bool:
+        return (self.origin_x <= x < self.origin_x + self.width
+                and self.origin_y <= y < self.origin_y + self.height)
+
+    def occupancy_values(self) -> np.ndarray:
+        """Cells as OccupancyGrid values (0 free, 100 occupied, -1 unknown), row 0 lowest y."""
+        if self.occupancy is not None:
+            return self.occupancy
+        return np.where(self.occupied, 100, 0).astype(np.int8)
+
+
+@dataclass(frozen=True)
+class Pose2D:
+    x: float
+    y: float
+    theta: float = 0.0
+
+
+@dataclass(frozen=True)
+class Goal:
+    x: float
+    y: float
+    half_size: float
+
+    def contains(self, x: float, y: float) -> bool:
+        return abs(x - self.x) <= self.half_size and abs(y - self.y) <= self.half_size
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """The rigid rectangle: long side 2a = length, short side 2b = width."""
+
+    length: float = 40.0
+    width: float = 20.0
+    mass: float = 1.0
+
+    @property
+    def a(self) -> float:
+        return self.length / 2.0
+
+    @property
+    def b(self) -> float:
+        return self.width / 2.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: str
+    map_path: str
+    map: OccupancyMap
+    start: Pose2D
+    goal: Goal
+    object: ObjectSpec = ObjectSpec()
+
+
+# ---------------------------------------------------------------------------------------
+# Reading helpers: every failure names the file and the field.
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise WorldError(path, None, "file not found") from None
+    except IsADirectoryError:
+        raise WorldError(path, None, "is a directory, not a YAML file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise WorldError(path, None, f"cannot read: {exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise WorldError(path, None, f"broken YAML{where}: {problem}") from None
+    if not isinstance(data, dict):
+        raise WorldError(path, None, "expected a YAML mapping of fields")
+    return data
+
+
+def _number(path: Path, data: dict[str, Any], key: str, *, default: float | None = None,
+            prefix: str = "") -> float:
+    name = prefix + key
+    if key not in data:
+        if default is None:
+            raise WorldError(path, name, "missing")
+        return float(default)
+    value = data[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise WorldError(path, name, f"expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise WorldError(path, name, f"must be finite, got {value!r}")
+    return float(value)
+
+
+def _mapping(path: Path, data: dict[str, Any], key: str, *, required: bool = True) -> dict[str, Any]:
+    if key not in data:
+        if required:
+            raise WorldError(path, key, "missing")
+        return {}
+    value = data[key]
+    if not isinstance(value, dict):
+        raise WorldError(path, key, f"expected a mapping like {{x: ..., y: ...}}, got {value!r}")
+    return value
+
+
+# ---------------------------------------------------------------------------------------
+# Maps
+
+
+def load_map(path: str | Path) -> OccupancyMap:
+    """Load a map_server map YAML and its image, with map_server's thresholds and origin."""
+    path = Path(path)
+    data = _read_yaml(path)
+    image_name = data.get("image")
+    if image_name is None:
+        raise WorldError(path, "image", "missing")
+    if not isinstance(image_name, str) or not image_name:
+        raise WorldError(path, "image", f"expected a file name, got {image_name!r}")
+    resolution = _number(path, data, "resolution")
+    if resolution <= 0:
+        raise WorldError(path, "resolution", f"must be positive, got {resolution}")
+    origin = data.get("origin")
+    if origin is None:
+        raise WorldError(path, "origin", "missing")
+    if (not isinstance(origin, list) or len(origin) != 3
+            or any(isinstance(v, bool) or not isinstance(v, int | float) for v in origin)):
+        raise WorldError(path, "origin", f"expected [x, y, yaw], got {origin!r}")
+    if origin[2] != 0:
+        raise WorldError(path, "origin", f"a rotated map (yaw {origin[2]}) is not supported; use yaw 0")
+    negate = data.get("negate", 0)
+    if negate not in (0, 1) or isinstance(negate, float):
+        raise WorldError(path, "negate", f"expected 0 or 1, got {negate!r}")
+    occupied_thresh = _number(path, data, "occupied_thresh", default=0.65)
+    free_thresh = _number(path, data, "free_thresh", default=0.25)
+    if not 0.0 <= free_thresh <= occupied_thresh <= 1.0:
+        raise WorldError(path, "free_thresh",
+                         f"need 0 <= free_thresh ({free_thresh}) <= occupied_thresh ({occupied_thresh}) <= 1")
+    mode = data.get("mode", "trinary")
+    if mode not in MAP_MODES:
+        raise WorldError(path, "mode", f"expected one of {', '.join(MAP_MODES)}, got {mode!r}")
+
+    image_path = (path.parent / image_name)
+    pixels, alpha = _read_image(path, image_path)
+    occupancy = _occupancy_from_pixels(pixels, alpha, negate=bool(negate), mode=mode,
+                                       occupied_thresh=occupied_thresh, free_thresh=free_thresh)
+    occupancy = np.ascontiguousarray(occupancy[::-1])  # image row 0 is the top: flip so row 0 = lowest y
+    return OccupancyMap(occupied=np.ascontiguousarray(occupancy != 0), resolution=resolution,
+                        origin_x=float(origin[0]), origin_y=float(origin[1]), source=str(path),
+                        occupancy=occupancy)
+
+
+def _read_image(map_path: Path, image_path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        with Image.open(image_path) as image:
+            image.load()
+            has_alpha = image.mode in ("LA", "RGBA", "PA") or "transparency" in image.info
+            if has_alpha:
+                rgba = image.convert("LA")
+                both = np.asarray(rgba)
+                return both[..., 0].astype(np.float64), both[..., 1].astype(np.float64)
+            if image.mode in ("I", "I;16", "F"):
+                grey = np.asarray(image).astype(np.float64)
+                return grey * (255.0 / max(1.0, float(grey.max()))), None
+            return np.asarray(image.convert("L")).astype(np.float64), None
+    except FileNotFoundError:
+        raise WorldError(map_path, "image", f"image file {image_path} not found") from None
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise WorldError(map_path, "image", f"{image_path} is not a readable image ({exc})") from None
+
+
+def _occupancy_from_pixels(pixels: np.ndarray, alpha: np.ndarray | None, *, negate: bool, mode: str,
+                           occupied_thresh: float, free_thresh: float) -> np.ndarray:
+    """map_server's rule: p = (255 - v) / 255 (or v / 255 with negate); p > occupied -> 100."""
+    if mode == "raw":
+        values = np.clip(pixels, 0, 255).astype(np.int16)
+        return np.where(values <= 100, values, -1).astype(np.int8)
+    p = pixels / 255.0 if negate else (255.0 - pixels) / 255.0
+    out = np.full(pixels.shape, -1, dtype=np.int8)
+    out[p > occupied_thresh] = 100
+    out[p < free_thresh] = 0
+    if mode == "scale":
+        between = (p >= free_thresh) & (p <= occupied_thresh)
+        scaled = 99.0 * (p - free_thresh) / max(1e-12, occupied_thresh - free_thresh)
+        out[between] = np.clip(np.rint(scaled[between]), 1, 99).astype(np.int8)
+    if alpha is not None:
+        out[alpha < 255] = -1  # map_server: a transparent pixel is unknown
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Scenarios
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load a scenario YAML and its map. Format problems raise WorldError; see validate_scenario."""
+    path = Path(path)
+    data = _read_yaml(path)
+    map_name = data.get("map")
+    if map_name is None:
+        raise WorldError(path, "map", "missing")
+    if not isinstance(map_name, str) or not map_name:
+        raise WorldError(path, "map", f"expected a map YAML file name, got {map_name!r}")
+    map_path = path.parent / map_name
+    if not map_path.exists():
+        raise WorldError(path, "map", f"map file {map_path} not found")
+    occupancy_map = load_map(map_path)
+
+    start_data = _mapping(path, data, "start")
+    start = Pose2D(_number(path, start_data, "x", prefix="start."),
+                   _number(path, start_data, "y", prefix="start."),
+                   _number(path, start_data, "theta", default=0.0, prefix="start."))
+    goal_data = _mapping(path, data, "goal")
+    goal = Goal(_number(path, goal_data, "x", prefix="goal."),
+                _number(path, goal_data, "y", prefix="goal."),
+                _number(path, goal_data, "half_size", default=20.0, prefix="goal."))
+    if goal.half_size <= 0:
+        raise WorldError(path, "goal.half_size", f"must be positive, got {goal.half_size}")
+    object_data = _mapping(path, data, "object", required=False)
+    spec = ObjectSpec(_number(path, object_data, "length", default=40.0, prefix="object."),
+                      _number(path, object_data, "width", default=20.0, prefix="object."),
+                      _number(path, object_data, "mass", default=1.0, prefix="object."))
+    for key in ("length", "width", "mass"):
+        if getattr(spec, key) <= 0:
+            raise WorldError(path, f"object.{key}", f"must be positive, got {getattr(spec, key)}")
+    if spec.width > spec.length:
+        raise WorldError(path, "object.width", f"the width ({spec.width}) must not exceed the length "
+                         f"({spec.length}): length is the long side 2a")
+    known = {"map", "start", "goal", "object", "name", "description"}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise WorldError(path, unknown[0], f"unknown field (known: {', '.join(sorted(known))})")
+    name = data.get("name") or path.stem
+    return Scenario(name=str(name), path=str(path), map_path=str(map_path), map=occupancy_map,
+                    start=start, goal=goal, object=spec)
+
+
+def validate_scenario(scenario: Scenario) -> None:
+    """Geometric checks: start inside the map and free, goal inside the map, object fits."""
+    from .collision import pose_is_free  # local import: collision compiles kernels
+
+    world = scenario.map
+    path = scenario.path
+    spec = scenario.object
+    if spec.width >= min(world.width, world.height):
+        raise WorldError(path, "object", f"the object ({spec.length} x {spec.width}) is larger than the "
+                         f"map ({world.width:g} x {world.height:g})")
+    start = scenario.start
+    if not world.contains(start.x, start.y):
+        raise WorldError(path, "start", f"({start.x:g}, {start.y:g}) is outside the map "
+                         f"[{world.origin_x:g}, {world.origin_x + world.width:g}] x "
+                         f"[{world.origin_y:g}, {world.origin_y + world.height:g}]")
+    if not pose_is_free(world, spec, start.x, start.y, start.theta):
+        raise WorldError(path, "start", f"the object at ({start.x:g}, {start.y:g}, theta {start.theta:g}) "
+                         "overlaps an obstacle or the map edge")
+    goal = scenario.goal
+    if not world.contains(goal.x, goal.y):
+        raise WorldError(path, "goal", f"({goal.x:g}, {goal.y:g}) is outside the map")
+
+
+SHIPPED_WORLDS = ("open", "room", "mouse", "pteranodon", "rooms")
+
+
+def worlds_dir() -> Path:
+    """The shipped worlds: from the installed share/ when built, else from the source tree."""
+    source = Path(__file__).resolve().parents[1] / "worlds"
+    if source.is_dir():
+        return source
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory("piano_sim")) / "worlds"
+    except Exception:  # noqa: BLE001 - no ament index: fall back to the source layout
+        return source
+
+
+def resolve_scenario(name_or_path: str | Path) -> Path:
+    """A path to a scenario YAML, or the name of a shipped world ('mouse')."""
+    candidate = Path(name_or_path)
+    if candidate.suffix in (".yaml", ".yml") or candidate.exists():
+        return candidate
+    shipped = worlds_dir() / f"{name_or_path}.yaml"
+    if shipped.exists():
+        return shipped
+    raise WorldError(name_or_path, None, f"no such scenario file, and not a shipped world "
+                     f"({', '.join(SHIPPED_WORLDS)})")
+
+
+def load(name_or_path: str | Path) -> Scenario:
+    """Resolve, load and validate a scenario: what every command does with its SCENARIO argument."""
+    scenario = load_scenario(resolve_scenario(name_or_path))
+    validate_scenario(scenario)
+    return scenario
