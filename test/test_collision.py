@@ -149,7 +149,7 @@ def test_step_into_wall_leaves_pose_unchanged_and_counts_collision():
     start = (60.0 - A - 1.0, 50.0, 0.0)  # the front edge 1 unit from the wall
     env = PianoEnv(scenario(occ, start=start), SimParams())
     env.reset()
-    push_right = encode_joint_action([3, 0, 0, 3])  # +x in the body frame: (1,1)+(1,1)+(1,-1)+(1,-1)
+    push_right = encode_joint_action([0, 0, 3, 3])  # +x, no turn: (1,1)+(1,1)+(1,-1)+(1,-1), 2 sqrt 2
     for n in range(1, 4):
         obs, reward, terminated, truncated, info = env.step(push_right)
         assert (obs.x, obs.y, obs.theta) == start  # bit for bit
@@ -158,8 +158,9 @@ def test_step_into_wall_leaves_pose_unchanged_and_counts_collision():
         assert env.stats.path_length == 0.0
         assert reward == 0.0 and not terminated and not truncated
     # the opposite push is free and moves
-    obs, _, _, _, info = env.step(encode_joint_action([1, 2, 2, 1]))
-    assert info.moved and not info.collided and obs.x < start[0]
+    obs, _, _, _, info = env.step(encode_joint_action([1, 1, 2, 2]))
+    assert info.moved and not info.collided and obs.theta == 0.0
+    assert obs.x == pytest.approx(start[0] - 2 * math.sqrt(2), abs=1e-12) and obs.y == start[1]
     assert env.stats.collisions == 3
 
 

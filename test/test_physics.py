@@ -261,3 +261,14 @@ def test_env_rejects_bad_joint_action():
     for bad in (-1, 256):
         with pytest.raises(ValueError):
             env.step(bad)
+
+
+def test_pure_sideways_translation_is_2_sqrt2():
+    """All four x-signs +1, y-signs (+, +, -, -): +x by (step/4) * 4 / sqrt 2 = 2 sqrt 2, no turn."""
+    table = joint_action_table(SPEC, STEP)
+    for actions, direction in (([0, 0, 3, 3], (1, 0)), ([1, 1, 2, 2], (-1, 0)),
+                               ([0, 1, 1, 0], (0, 1)), ([3, 2, 2, 3], (0, -1))):
+        joint = encode_joint_action(actions)
+        assert table.rotation[joint] == 0.0
+        expected = 2 * math.sqrt(2) * np.array(direction)
+        np.testing.assert_allclose(table.translation[joint], expected, atol=1e-14)
