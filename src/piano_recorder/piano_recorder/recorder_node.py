@@ -1,0 +1,234 @@
+"""The recorder node: raw subscriptions to the graph's topics, written to a rosbag2 MCAP bag.
+
+    python -m piano_recorder.recorder_node --ros-args -p output:=runs/bag1
+    ros2 run piano_recorder recorder_node --ros-args -p output:=runs/bag1 -p topics:="['/clock']"
+
+It publishes nothing on the graph's topics. SIGINT and SIGTERM finish the bag (summary and
+metadata.yaml); after SIGKILL, `bag repair DIR` rebuilds it. The bag logic is in bag.py.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from collections.abc import Iterable
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_check_compatible
+
+from .bag import BagError, BagWriter, DiskFullError
+from .qos import dump_profiles
+from .schema import leading_stamp, split_type_name
+from .stamp import cdr_leading_stamp_ns
+
+NODE_NAME = "piano_recorder"
+SUBSCRIPTION_DEPTH = 1000
+
+
+def message_class(type_name: str):
+    package, namespace, name = split_type_name(type_name)
+    return getattr(importlib.import_module(f"{package}.{namespace}"), name)
+
+
+def request_qos(publisher_profiles: list[QoSProfile]) -> QoSProfile:
+    """rosbag2's rule: reliable / transient_local only when every publisher offers it."""
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in publisher_profiles)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publisher_profiles)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+
+        def describe(text: str, kind: int, **extra) -> ParameterDescriptor:
+            return ParameterDescriptor(description=text, type=kind, **extra)
+
+        self.declare_parameter("output", "", describe(
+            "bag folder to create (required; must not exist or be empty)", ParameterType.PARAMETER_STRING,
+            read_only=True))
+        self.declare_parameter("topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            description="topics to record; unset or empty = every topic discovered", read_only=True))
+        self.declare_parameter("exclude_topics", ["/parameter_events"], describe(
+            "topics never recorded", ParameterType.PARAMETER_STRING_ARRAY, read_only=True))
+        self.declare_parameter("discovery_period", 0.2, describe(
+            "seconds between looks at the graph for new topics (> 0)", ParameterType.PARAMETER_DOUBLE,
+            read_only=True))
+        self.declare_parameter("max_bag_size", 0, describe(
+            "split to a new .mcap after this many bytes (0 = never)", ParameterType.PARAMETER_INTEGER,
+            read_only=True))
+        self.declare_parameter("max_bag_duration", 0.0, describe(
+            "split to a new .mcap after this many seconds of receive time (0 = never)",
+            ParameterType.PARAMETER_DOUBLE, read_only=True))
+        self.declare_parameter("flush_period", 1.0, describe(
+            "seconds between forced chunk ends, bounding what a SIGKILL can lose (0 = chunk size only)",
+            ParameterType.PARAMETER_DOUBLE, read_only=True))
+        self.add_on_set_parameters_callback(lambda _: SetParametersResult(successful=False))
+
+        get = self.get_parameter
+        output = get("output").value
+        topics = self.get_parameter_or("topics", Parameter("topics", Parameter.Type.STRING_ARRAY, []))
+        self.wanted = [t for t in (topics.value or []) if t]
+        self.excluded = set(t for t in get("exclude_topics").value if t)
+        discovery_period = float(get("discovery_period").value)
+        max_bag_size = int(get("max_bag_size").value)
+        max_bag_duration = float(get("max_bag_duration").value)
+        flush_period = float(get("flush_period").value)
+        if not output:
+            raise ValueError("parameter 'output' (the bag folder) is required")
+        if discovery_period <= 0:
+            raise ValueError("parameter 'discovery_period' must be > 0")
+        if max_bag_size < 0 or max_bag_duration < 0 or flush_period < 0:
+            raise ValueError("max_bag_size, max_bag_duration and flush_period must be >= 0")
+
+        self.bag = BagWriter(output, max_bag_size=max_bag_size,
+                             max_bag_duration_ns=int(max_bag_duration * 1e9))
+        self.failed: str | None = None
+        self._recorded: dict[str, object] = {}
+        self.create_timer(discovery_period, self.discover)
+        if flush_period > 0:
+            self.create_timer(flush_period, self.flush)
+        self.get_logger().info(
+            f"recording {'all topics' if not self.wanted else ', '.join(self.wanted)} to {output}")
+        self.discover()
+
+    def discover(self) -> None:
+        if self.failed:
+            return
+        for name, types in self.get_topic_names_and_types():
+            if name in self._recorded or name in self.excluded:
+                continue
+            if self.wanted and name not in self.wanted:
+                continue
+            publishers = [p for p in self.get_publishers_info_by_topic(name)
+                          if p.node_name != NODE_NAME or p.node_namespace != self.get_namespace()]
+            if not publishers:
+                continue  # the QoS to ask for comes from the publishers
+            type_name = types[0]
+            if len(types) > 1:
+                self.get_logger().warning(f"{name} has several types {types}; recording {type_name}")
+            try:
+                msg_type = message_class(type_name)
+                self.bag.add_topic(name, type_name, dump_profiles([p.qos_profile for p in publishers]))
+            except (ImportError, AttributeError, LookupError, ValueError) as err:
+                self.get_logger().error(f"cannot record {name} ({type_name}): {err}")
+                self.excluded.add(name)
+                continue
+            qos = request_qos([p.qos_profile for p in publishers])
+            stamped = leading_stamp(type_name)
+            self._recorded[name] = self.create_subscription(
+                msg_type, name, self._callback(name, stamped), qos, raw=True)
+            self.get_logger().info(
+                f"recording {name} [{type_name}] {qos.reliability.name.lower()}/"
+                f"{qos.durability.name.lower()}")
+
+    def _callback(self, topic: str, stamped: bool):
+        clock = self.get_clock()
+
+        def on_message(data: bytes) -> None:
+            if self.failed:
+                return
+            received = clock.now().nanoseconds
+            published = cdr_leading_stamp_ns(data) if stamped else None
+            try:
+                self.bag.write(topic, data, received, received if published is None else published)
+            except BagError as err:
+                self._stop(str(err), disk_full=isinstance(err, DiskFullError))
+
+        return on_message
+
+    def flush(self) -> None:
+        if self.failed:
+            return
+        try:
+            self.bag.flush()
+        except BagError as err:
+            self._stop(str(err), disk_full=isinstance(err, DiskFullError))
+
+    def _stop(self, message: str, *, disk_full: bool) -> None:
+        self.failed = message
+        self.get_logger().error(message)
+        for subscription in self._recorded.values():
+            self.destroy_subscription(subscription)
+        self._recorded.clear()
+        if rclpy.ok(context=self.context):
+            rclpy.try_shutdown(context=self.context)
+
+    def close(self) -> None:
+        """Finish the bag (idempotent)."""
+        try:
+            self.bag.close()
+        except BagError as err:
+            self.get_logger().error(str(err))
+            self.failed = self.failed or str(err)
+
+
+def wait_until_recording(node: Node, topics: Iterable[str], timeout: float,
+                         recorder_name: str = NODE_NAME) -> bool:
+    """True once, for every topic, the recorder has a subscription that every publisher of the
+    topic can match (compatible QoS), as seen in `node`'s view of the graph; False on timeout.
+
+    The check runs on the graph (discovery data); call it from a node that is being spun or not,
+    it only reads the graph. DDS matching itself is not visible from a third node, so a short
+    settle follows (one more pass after all topics look ready)."""
+    pending = list(topics)
+    deadline = time.monotonic() + timeout
+    ready_passes = 0
+    while True:
+        missing = []
+        for topic in pending:
+            subs = [s for s in node.get_subscriptions_info_by_topic(topic) if s.node_name == recorder_name]
+            pubs = [p for p in node.get_publishers_info_by_topic(topic) if p.node_name != recorder_name]
+            if not subs or not pubs:
+                missing.append(topic)
+                continue
+            compatible = all(
+                qos_check_compatible(p.qos_profile, s.qos_profile)[0].name != "ERROR"
+                for p in pubs for s in subs)
+            if not compatible:
+                missing.append(topic)
+        if not missing:
+            ready_passes += 1
+            if ready_passes >= 2:
+                return True
+        else:
+            ready_passes = 0
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.05)
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = RecorderNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, BagError) as err:
+        print(f"recorder_node: error: {err}", file=sys.stderr)
+        status = 2
+    finally:
+        if node is not None:
+            node.close()
+            if node.failed:
+                status = 1
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
