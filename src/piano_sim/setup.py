@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='Piano mover developers',
     maintainer_email='piano-mover@example.com',
-    description="Simulator of the piano mover's world: rigid rectangle physics, swept collision, corner range sensors.",
+    description="Simulator of the piano mover's world: rigid rectangle physics, swept collision, "
+                "corner range sensors.",
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -15,14 +15,24 @@ RAY_OFFSETS = np.deg2rad([-90.0, -45.0, 0.0, 45.0, 90.0])  # around the corner's
 
 
 def quantise(ranges: np.ndarray, max_range: float = SENSOR_RANGE, levels: int = SENSOR_LEVELS) -> np.ndarray:
-    """Ranges -> levels 0..levels-1: equal bins over [0, max_range); beyond (or inf) -> top level."""
-    r = np.asarray(ranges, dtype=np.float32).astype(np.float64)
+    """Ranges (any shape) -> levels 0..levels-1: equal bins over [0, max_range); beyond or inf -> top."""
     bins = levels - 1
-    level = np.floor(r * (bins / max_range))
-    level = np.where(np.isfinite(level) & (r < max_range), level, bins)
-    return np.clip(level, 0, bins).astype(np.int64)
+    scaled = np.asarray(ranges, dtype=np.float32).astype(np.float64) * (bins / max_range)
+    return np.minimum(np.floor(scaled), bins).astype(np.int64)  # floor(inf) = inf -> top level
+
+
+def obstacle_bits(levels: np.ndarray, levels_count: int = SENSOR_LEVELS) -> np.ndarray:
+    """The bit each corner tells its peers (levels: (..., rays)): 1 when it senses an obstacle
+    closer than the top level."""
+    return (np.asarray(levels).min(axis=-1) < levels_count - 1).astype(np.int64)
 
 
 def obstacle_bit(levels: np.ndarray, levels_count: int = SENSOR_LEVELS) -> int:
-    """The one bit a corner tells its peers: 1 when it senses an obstacle closer than the top level."""
-    return int(np.any(np.asarray(levels) < levels_count - 1))
+    """One corner's bit (levels: (rays,))."""
+    return int(obstacle_bits(levels, levels_count))
+
+
+def peer_bits(own_bits: np.ndarray) -> np.ndarray:
+    """What each corner hears: 1 when any *other* corner's bit is 1."""
+    own = np.asarray(own_bits, dtype=np.int64)
+    return ((own.sum() - own) > 0).astype(np.int64)

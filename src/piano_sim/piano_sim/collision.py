@@ -9,6 +9,11 @@ plain-Python reading of the same loops). Sampling rules that make "no tunnelling
 A boundary check suffices along a motion that starts free: an obstacle can only enter the
 rectangle through its boundary. A pose checked on its own (the start) checks the area too.
 Everything outside the map counts as an obstacle.
+
+Speed: a clearance map (distance from each cell to the nearest obstacle) lets a check skip all
+points when a disc around the centre that holds the whole rectangle is provably free, and lets
+a corner skip its rays when nothing lies within sensor range. The skips are conservative, so
+results are exactly those of the full check.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import math
 
 import numba
 import numpy as np
+from scipy import ndimage
 
 from .world import ObjectSpec, OccupancyMap
 
@@ -45,6 +51,24 @@ def area_samples(spec: ObjectSpec, resolution: float, spacing: float = SAMPLE_SP
     return np.ascontiguousarray(np.stack([gx.ravel(), gy.ravel()], axis=1))
 
 
+def clearance_map(world: OccupancyMap) -> np.ndarray:
+    """Per cell, a lower bound on the distance (world units) from any point of the cell to any
+    obstacle or the map edge: the centre-to-centre distance transform less one cell diagonal."""
+    padded = np.pad(world.occupied, 1, constant_values=True)
+    distance = ndimage.distance_transform_edt(~padded)[1:-1, 1:-1]
+    return np.ascontiguousarray((distance - math.sqrt(2.0)) * world.resolution)
+
+
+@numba.njit(cache=True, nogil=True)
+def clearance_at(clearance, resolution, origin_x, origin_y, x, y):
+    rows, cols = clearance.shape
+    ix = int(math.floor((x - origin_x) / resolution))
+    iy = int(math.floor((y - origin_y) / resolution))
+    if ix < 0 or iy < 0 or ix >= cols or iy >= rows:
+        return -1.0
+    return clearance[iy, ix]
+
+
 @numba.njit(cache=True, nogil=True)
 def points_blocked(occupied, resolution, origin_x, origin_y, body_points, x, y, theta):
     """True if any body point, placed at pose (x, y, theta), lies in an occupied or outside cell."""
@@ -63,19 +87,26 @@ def points_blocked(occupied, resolution, origin_x, origin_y, body_points, x, y, 
 
 
 @numba.njit(cache=True, nogil=True)
-def sweep_blocked(occupied, resolution, origin_x, origin_y, body_points, reach,
+def sweep_blocked(occupied, clearance, resolution, origin_x, origin_y, body_points, reach,
                   x, y, theta, dx, dy, dtheta, spacing):
     """True if the rectangle hits anything while moving linearly by (dx, dy, dtheta).
 
     reach is the largest distance of a body point from the centre: a point moves at most
-    |d| + |dtheta| * reach, which fixes the number of sub-steps.
+    |d| + |dtheta| * reach, which fixes the number of sub-steps. A sub-step whose centre has
+    clearance beyond reach holds the whole rectangle in free space and needs no point check.
     """
-    travel = math.sqrt(dx * dx + dy * dy) + abs(dtheta) * reach
+    distance = math.sqrt(dx * dx + dy * dy)
+    if clearance_at(clearance, resolution, origin_x, origin_y, x, y) > reach + distance:
+        return False  # the disc swept by the whole motion is free
+    travel = distance + abs(dtheta) * reach
     n = max(1, int(math.ceil(travel / (spacing * resolution))))
     for k in range(1, n + 1):
         f = k / n
-        if points_blocked(occupied, resolution, origin_x, origin_y, body_points,
-                          x + f * dx, y + f * dy, theta + f * dtheta):
+        cx = x + f * dx
+        cy = y + f * dy
+        if clearance_at(clearance, resolution, origin_x, origin_y, cx, cy) > reach:
+            continue
+        if points_blocked(occupied, resolution, origin_x, origin_y, body_points, cx, cy, theta + f * dtheta):
             return True
     return False
 
@@ -132,7 +163,8 @@ def ray_distance(occupied, resolution, origin_x, origin_y, px, py, ux, uy, max_r
 
 
 @numba.njit(cache=True, nogil=True)
-def cast_rays(occupied, resolution, origin_x, origin_y, corners, ray_angles, x, y, theta, max_range, out):
+def cast_rays(occupied, clearance, resolution, origin_x, origin_y, corners, ray_angles, x, y, theta,
+              max_range, out):
     """Fill out[i, j] with the range of ray j of corner i at pose (x, y, theta).
 
     corners: (4, 2) body-frame corner positions; ray_angles: (4, 5) body-frame ray directions.
@@ -142,6 +174,10 @@ def cast_rays(occupied, resolution, origin_x, origin_y, corners, ray_angles, x, 
     for i in range(corners.shape[0]):
         px = x + c * corners[i, 0] - s * corners[i, 1]
         py = y + s * corners[i, 0] + c * corners[i, 1]
+        if clearance_at(clearance, resolution, origin_x, origin_y, px, py) > max_range:
+            for j in range(ray_angles.shape[1]):
+                out[i, j] = math.inf  # nothing within range of this corner
+            continue
         for j in range(ray_angles.shape[1]):
             angle = theta + ray_angles[i, j]
             out[i, j] = ray_distance(occupied, resolution, origin_x, origin_y, px, py,
@@ -159,5 +195,6 @@ def motion_is_free(world: OccupancyMap, spec: ObjectSpec, x: float, y: float, th
     """Moving linearly from (x, y, theta) by (dx, dy, dtheta) touches no obstacle (start assumed free)."""
     samples = boundary_samples(spec, world.resolution)
     reach = float(np.hypot(samples[:, 0], samples[:, 1]).max())
-    return not sweep_blocked(world.occupied, world.resolution, world.origin_x, world.origin_y, samples,
+    return not sweep_blocked(world.occupied, clearance_map(world), world.resolution, world.origin_x,
+                             world.origin_y, samples,
                              reach, x, y, theta, dx, dy, dtheta, SAMPLE_SPACING)

@@ -58,12 +58,16 @@ class PianoEnv:
         self.params = params
         self.table: JointActionTable = joint_action_table(scenario.object, params.step_length)
         world = scenario.map
-        self._grid = (world.occupied, world.resolution, world.origin_x, world.origin_y)
+        self._grid = (world.occupied, collision.clearance_map(world), world.resolution, world.origin_x,
+                      world.origin_y)
         self._boundary = collision.boundary_samples(scenario.object, world.resolution)
         self._reach = float(np.hypot(self._boundary[:, 0], self._boundary[:, 1]).max())
         self.corners = np.ascontiguousarray(corner_positions(scenario.object), dtype=np.float64)
         self.ray_angles = np.ascontiguousarray(PUSH_ANGLES[:, None] + RAY_OFFSETS[None, :])
         self._ranges = np.empty((4, len(RAY_OFFSETS)), dtype=np.float64)
+        # Python floats of the table: indexing numpy scalars costs more than the physics itself.
+        self._motions = [(float(tx), float(ty), float(r), bool(m)) for (tx, ty), r, m
+                         in zip(self.table.translation, self.table.rotation, self.table.moves, strict=True)]
         self.x = self.y = self.theta = 0.0
         self.stats = EpisodeStats()
 
@@ -75,13 +79,11 @@ class PianoEnv:
         return self.observe(), {"seed": seed}
 
     def step(self, joint_action: int) -> tuple[Observation, float, bool, bool, StepInfo]:
-        if not 0 <= joint_action < len(self.table.rotation):
-            raise ValueError(f"joint action {joint_action} outside 0..{len(self.table.rotation) - 1}")
-        bx, by = self.table.translation[joint_action]
-        dtheta = float(self.table.rotation[joint_action])
+        if not 0 <= joint_action < len(self._motions):
+            raise ValueError(f"joint action {joint_action} outside 0..{len(self._motions) - 1}")
+        bx, by, dtheta, moves = self._motions[joint_action]
         c, s = math.cos(self.theta), math.sin(self.theta)
         dx, dy = c * bx - s * by, s * bx + c * by
-        moves = bool(self.table.moves[joint_action])
         collided = moves and collision.sweep_blocked(*self._grid, self._boundary, self._reach, self.x, self.y,
                                                      self.theta, dx, dy, dtheta, collision.SAMPLE_SPACING)
         moved = moves and not collided

@@ -1,0 +1,61 @@
+"""The learned tables of a run in one file: four Q tables, the training agent's tables, metadata.
+
+A NumPy .npz with arrays q0..q3 and the training agent's arrays (v for the paper's agent),
+plus `meta`, a JSON string with the format name and version, the scenario and the parameters.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "piano-tables"
+VERSION = 1
+
+
+class TablesError(ValueError):
+    """A tables file that cannot be used; str() is one line naming the file."""
+
+
+def save_tables(path: str | Path, q_tables: list[np.ndarray], training: dict[str, np.ndarray],
+                meta: dict[str, Any]) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = {"format": FORMAT, "version": VERSION, **meta}
+    arrays = {f"q{i}": q for i, q in enumerate(q_tables)}
+    arrays.update({f"training_{k}": v for k, v in training.items()})
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, meta=np.array(json.dumps(header)), **arrays)
+    tmp.replace(path)  # never leave a half-written tables file behind
+    return path
+
+
+def load_tables(path: str | Path) -> tuple[list[np.ndarray], dict[str, np.ndarray], dict[str, Any]]:
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            files = set(data.files)
+            if "meta" not in files:
+                raise TablesError(f"{path}: not a piano tables file (no 'meta' entry)")
+            meta = json.loads(str(data["meta"]))
+            if meta.get("format") != FORMAT:
+                raise TablesError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+            if meta.get("version") != VERSION:
+                raise TablesError(f"{path}: format version {meta.get('version')!r}, this program reads "
+                                  f"version {VERSION}")
+            missing = [f"q{i}" for i in range(4) if f"q{i}" not in files]
+            if missing:
+                raise TablesError(f"{path}: missing Q table(s) {', '.join(missing)}")
+            q_tables = [np.array(data[f"q{i}"], dtype=np.float64) for i in range(4)]
+            training = {k[len("training_"):]: np.array(data[k]) for k in files if k.startswith("training_")}
+    except FileNotFoundError:
+        raise TablesError(f"{path}: file not found") from None
+    except (zipfile.BadZipFile, ValueError, OSError, json.JSONDecodeError) as exc:
+        if isinstance(exc, TablesError):
+            raise
+        raise TablesError(f"{path}: not a readable tables file ({exc})") from None
+    return q_tables, training, meta

@@ -1,0 +1,295 @@
+"""Training in one process: the simulator core and the three kinds of agent, step by step.
+
+One step, in the order the node graph runs it (docs/interfaces.md):
+  1. the simulator observes: pose and the 4 x 5 ranges;
+  2. each corner quantises its ranges, tells its bit, hears its peers' bits, and proposes the
+     Q-values of its four actions in its state;
+  3. the training agent indicates a direction from the pose;
+  4. the intermediate agent picks the joint action;
+  5. the simulator steps; the corners, the training agent and the intermediate agent learn
+     from the outcome.
+Training episodes learn online with greedy policies; evaluation episodes freeze the tables.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from intermediate_agent.params import IntermediateParams
+from intermediate_agent.selector import IntermediateAgent
+from learning_agents.params import LearnerParams
+from learning_agents.qlearning import CornerLearner, state_index
+from piano_interfaces.encoding import obstacle_bits, peer_bits, quantise
+from piano_sim.env import PianoEnv
+from piano_sim.params import SimParams
+from piano_sim.world import Scenario
+from training_agent.params import TrainingParams
+from training_agent.registry import make_training_agent
+from training_agent.td import Grid
+
+from .tables import TablesError, load_tables, save_tables
+
+METRIC_FIELDS = ["phase", "episode", "steps", "collisions", "reached", "path_length", "wall_time_s",
+                 "steps_per_s"]
+
+
+@dataclass
+class RunConfig:
+    episodes: int = 1000
+    eval_episodes: int = 1
+    max_steps: int = 5000
+    seed: int = 0
+    training_agent: str = "paper"
+    learner: LearnerParams = field(default_factory=LearnerParams)
+    training: TrainingParams = field(default_factory=TrainingParams)
+    intermediate: IntermediateParams = field(default_factory=IntermediateParams)
+    step_length: float = 4.0
+    path_every: int = 50  # keep the path of every n-th training episode (for pictures)
+
+    def validate(self) -> None:
+        if self.episodes < 0 or self.eval_episodes < 0:
+            raise ValueError("episodes and eval_episodes must be >= 0")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
+    def sim_params(self) -> SimParams:
+        return SimParams(step_length=self.step_length, max_steps=self.max_steps,
+                         sensor_range=self.learner.sensor_range, sensor_levels=self.learner.sensor_levels)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class EpisodeResult:
+    phase: str
+    episode: int
+    steps: int
+    collisions: int
+    reached: bool
+    path_length: float
+    wall_time_s: float
+    path: np.ndarray | None = None  # (steps + 1, 3) poses, when kept
+    actions: np.ndarray | None = None  # (steps,) joint actions, when kept
+
+    def row(self) -> dict[str, Any]:
+        sps = self.steps / self.wall_time_s if self.wall_time_s > 0 else 0.0
+        return {"phase": self.phase, "episode": self.episode, "steps": self.steps,
+                "collisions": self.collisions, "reached": int(self.reached),
+                "path_length": round(self.path_length, 6), "wall_time_s": round(self.wall_time_s, 6),
+                "steps_per_s": round(sps, 1)}
+
+
+class Agents:
+    """The six agents of the paper's architecture, as plain objects."""
+
+    def __init__(self, scenario: Scenario, env: PianoEnv, config: RunConfig):
+        world = scenario.map
+        self.learners = [CornerLearner(i, config.learner) for i in range(4)]
+        grid = Grid(world.origin_x, world.origin_y, world.width, world.height, config.training.cell_size)
+        self.training = make_training_agent(config.training_agent, grid, config.training, config.seed)
+        self.intermediate = IntermediateAgent.for_table(env.table, config.intermediate, config.seed)
+
+    def set_learning(self, on: bool) -> None:
+        self.training.learning = on
+
+    def q_tables(self) -> list[np.ndarray]:
+        return [learner.q for learner in self.learners]
+
+    def load(self, path: str | Path, *, parts: str = "all") -> dict[str, Any]:
+        """Start from a saved tables file; parts = 'all' or 'corners' (e.g. from another world)."""
+        q_tables, training, meta = load_tables(path)
+        for learner, q in zip(self.learners, q_tables, strict=True):
+            try:
+                learner.load_table(q)
+            except ValueError as exc:
+                raise TablesError(f"{path}: {exc}") from None
+        if parts == "all":
+            try:
+                self.training.load_tables(training)
+            except ValueError as exc:
+                raise TablesError(f"{path}: {exc} (learned in {meta.get('scenario')!r}; "
+                                  "use --init-parts corners to load only the corners)") from None
+        return meta
+
+
+class InProcessRun:
+    """A run of episodes with the simulator core and the agents in this process."""
+
+    def __init__(self, scenario: Scenario, config: RunConfig | None = None):
+        config = config or RunConfig()
+        config.validate()
+        self.scenario = scenario
+        self.config = config
+        self.env = PianoEnv(scenario, config.sim_params())
+        self.agents = Agents(scenario, self.env, config)
+        self.total_steps = 0
+
+    def corner_states(self, ranges: np.ndarray) -> list[int]:
+        """The four corners' states at once: the same functions each corner node applies to its own."""
+        p = self.config.learner
+        levels = quantise(ranges, p.sensor_range, p.sensor_levels)
+        heard = peer_bits(obstacle_bits(levels, p.sensor_levels))
+        return state_index(levels, heard, p.sensor_levels).tolist()
+
+    def run_episode(self, episode: int, *, learning: bool = True, keep_path: bool = False,
+                    on_step: Callable[[int, int, tuple[float, float, float], int], None] | None = None
+                    ) -> EpisodeResult:
+        env, agents = self.env, self.agents
+        learners, training, intermediate = agents.learners, agents.training, agents.intermediate
+        corner_actions = env.table.corner_actions
+        agents.set_learning(learning)
+        started = time.perf_counter()
+        obs, _ = env.reset(seed=self.config.seed + episode)
+        training.begin_episode()
+        intermediate.begin_episode()
+        states = self.corner_states(obs.ranges)
+        poses = [(obs.x, obs.y, obs.theta)] if keep_path else None
+        actions = [] if keep_path else None
+        proposals = np.empty((4, 4))
+        while True:
+            for i, learner in enumerate(learners):
+                proposals[i] = learner.action_values(states[i])
+            direction = training.direction(obs.x, obs.y)
+            joint = intermediate.choose(proposals, direction, obs.theta)
+            next_obs, _, terminated, truncated, info = env.step(joint)
+            next_states = self.corner_states(next_obs.ranges)
+            if learning:
+                for i, learner in enumerate(learners):
+                    learner.update(states[i], int(corner_actions[joint, i]), next_states[i],
+                                   collided=info.collided, moved=info.moved)
+            training.update(obs.x, obs.y, next_obs.x, next_obs.y, reached=info.reached,
+                            collided=info.collided, moved=info.moved)
+            intermediate.observe(joint, info.moved)
+            if on_step is not None:
+                on_step(episode, env.stats.steps, (next_obs.x, next_obs.y, next_obs.theta), joint)
+            if keep_path:
+                poses.append((next_obs.x, next_obs.y, next_obs.theta))
+                actions.append(joint)
+            obs, states = next_obs, next_states
+            if terminated or truncated:
+                break
+        training.end_episode(info.reached)
+        stats = env.stats
+        self.total_steps += stats.steps
+        return EpisodeResult("train" if learning else "eval", episode, stats.steps, stats.collisions,
+                             stats.reached, stats.path_length, time.perf_counter() - started,
+                             np.array(poses) if keep_path else None,
+                             np.array(actions, dtype=np.int64) if keep_path else None)
+
+
+def summarise(results: list[EpisodeResult], wall_time: float, total_steps: int) -> dict[str, Any]:
+    train = [r for r in results if r.phase == "train"]
+    evals = [r for r in results if r.phase == "eval"]
+    first = next((r.episode for r in train if r.reached), None)
+    last = train[-100:]
+    return {
+        "episodes": len(train),
+        "first_success_episode": first,
+        "successes": sum(r.reached for r in train),
+        "successes_last_100": sum(r.reached for r in last),
+        "mean_steps_last_100": float(np.mean([r.steps for r in last])) if last else None,
+        "collisions_per_episode_last_100": float(np.mean([r.collisions for r in last])) if last else None,
+        "eval_episodes": len(evals),
+        "eval_reached": sum(r.reached for r in evals),
+        "eval_steps": [r.steps for r in evals],
+        "eval_path_length": [round(r.path_length, 3) for r in evals],
+        "wall_time_s": round(wall_time, 3),
+        "total_steps": total_steps,
+        "steps_per_s": round(total_steps / wall_time, 1) if wall_time > 0 else None,
+    }
+
+
+def train(scenario: Scenario, config: RunConfig, output: str | Path | None = None, *,
+          init: str | Path | None = None, init_parts: str = "all", progress: bool = True,
+          trace: bool = False) -> dict[str, Any]:
+    """`piano train`: train, evaluate, and write metrics, summary, tables and paths to output."""
+    run = InProcessRun(scenario, config)
+    init_meta = run.agents.load(init, parts=init_parts) if init else None
+    out = Path(output) if output else None
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+    trace_rows: list[tuple] = []
+    on_step = (lambda e, k, pose, joint: trace_rows.append((e, k, *pose, joint))) if trace else None
+    results: list[EpisodeResult] = []
+    started = time.perf_counter()
+    bar = _progress_bar(config.episodes + config.eval_episodes, progress, scenario.name)
+    successes = 0
+    try:
+        for episode in range(config.episodes):
+            keep = episode % max(1, config.path_every) == 0 or episode == config.episodes - 1
+            result = run.run_episode(episode, learning=True, keep_path=keep, on_step=on_step)
+            results.append(result)
+            successes += result.reached
+            _advance(bar, result, successes, run.total_steps, started)
+        for k in range(config.eval_episodes):
+            result = run.run_episode(config.episodes + k, learning=False, keep_path=True, on_step=on_step)
+            results.append(result)
+            _advance(bar, result, successes, run.total_steps, started)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - started
+    summary = {"scenario": scenario.name, "scenario_path": scenario.path, "seed": config.seed,
+               "mode": "in-process", "training_agent": config.training_agent,
+               **summarise(results, wall, run.total_steps), "config": config.to_dict(),
+               "init": str(init) if init else None, "init_scenario": (init_meta or {}).get("scenario")}
+    if out:
+        write_outputs(out, run, results, summary, trace_rows if trace else None)
+    summary["results"] = results
+    return summary
+
+
+def write_outputs(out: Path, run: InProcessRun, results: list[EpisodeResult], summary: dict[str, Any],
+                  trace_rows: list[tuple] | None) -> None:
+    with open(out / "metrics.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        writer.writeheader()
+        for r in results:
+            writer.writerow(r.row())
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    save_tables(out / "tables.npz", run.agents.q_tables(), run.agents.training.tables(),
+                {"scenario": run.scenario.name, "seed": run.config.seed,
+                 "training_agent": run.config.training_agent, "config": run.config.to_dict()})
+    kept = {f"{r.phase}_{r.episode}": r.path for r in results if r.path is not None}
+    kept.update({f"{r.phase}_{r.episode}_actions": r.actions for r in results if r.actions is not None})
+    np.savez_compressed(out / "paths.npz", **kept)
+    if trace_rows is not None:
+        with open(out / "trace.csv", "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["episode", "step", "x", "y", "theta", "joint_action"])
+            writer.writerows(trace_rows)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def _progress_bar(total: int, enabled: bool, name: str):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=f"train {name}", unit="ep", dynamic_ncols=True)
+
+
+def _advance(bar, result: EpisodeResult, successes: int, total_steps: int, started: float) -> None:
+    if bar is None:
+        return
+    elapsed = max(1e-9, time.perf_counter() - started)
+    bar.set_postfix(ep=result.episode, steps=result.steps, ok=successes, sps=f"{total_steps / elapsed:.0f}",
+                    refresh=False)
+    bar.update(1)

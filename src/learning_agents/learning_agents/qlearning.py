@@ -1,0 +1,69 @@
+"""A corner learning agent: Q-learning of obstacle avoidance (paper section 3.2).
+
+State = the corner's five sensor levels and the one bit heard from its peers (15,552 states);
+actions = the four push directions. It knows nothing of the goal: its only reward is the
+collision penalty. After a collision, or a step in which the object did not move, the
+bootstrap max_o Q(s', o) is replaced by Q(s, o) (the paper's rule).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from piano_interfaces.encoding import obstacle_bit, quantise
+
+from .params import LearnerParams
+
+N_ACTIONS = 4
+
+
+def state_index(levels: np.ndarray, peer_bit, levels_count: int) -> np.ndarray:
+    """Index of (levels, bit): levels as base-6 digits, ray 0 least significant, the bit on top.
+
+    levels (..., rays) and peer_bit (...) broadcast, so all four corners go in one call.
+    """
+    levels = np.asarray(levels, dtype=np.int64)
+    rays = levels.shape[-1]
+    digits = levels_count ** np.arange(rays, dtype=np.int64)
+    return levels @ digits + (np.asarray(peer_bit, dtype=np.int64) != 0) * levels_count ** rays
+
+
+class CornerLearner:
+    def __init__(self, corner: int, params: LearnerParams = LearnerParams()):
+        if corner not in range(4):
+            raise ValueError(f"corner must be 0, 1, 2 or 3, got {corner}")
+        params.validate()
+        self.corner = corner
+        self.params = params
+        self.q = np.full((params.n_states, N_ACTIONS), params.initial_q, dtype=np.float64)
+
+    # -- sensing --------------------------------------------------------------------------
+    def levels(self, ranges: np.ndarray) -> np.ndarray:
+        return quantise(ranges, self.params.sensor_range, self.params.sensor_levels)
+
+    def own_bit(self, levels: np.ndarray) -> int:
+        """What this corner tells its peers."""
+        return obstacle_bit(levels, self.params.sensor_levels)
+
+    def state(self, levels: np.ndarray, peer_bit: int) -> int:
+        return int(state_index(levels, peer_bit, self.params.sensor_levels))
+
+    # -- acting and learning --------------------------------------------------------------
+    def action_values(self, state: int) -> np.ndarray:
+        """The proposal: Q-values of the four actions in this state (a copy)."""
+        return self.q[state].copy()
+
+    def update(self, state: int, action: int, next_state: int, *, collided: bool, moved: bool) -> float:
+        """One Q-learning update; returns the new Q(s, a)."""
+        p = self.params
+        reward = p.penalty if collided else 0.0
+        q_sa = self.q[state, action]
+        bootstrap = q_sa if (collided or not moved) else self.q[next_state].max()
+        new = (1.0 - p.alpha) * q_sa + p.alpha * (reward + p.gamma * bootstrap)
+        self.q[state, action] = new
+        return float(new)
+
+    def load_table(self, table: np.ndarray) -> None:
+        if table.shape != self.q.shape:
+            raise ValueError(f"corner {self.corner}: Q table of shape {table.shape}, expected {self.q.shape}")
+        self.q[...] = table
