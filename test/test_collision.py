@@ -9,12 +9,12 @@ import math
 
 import numpy as np
 import pytest
+
+from piano_sim import collision
 from piano_sim.env import PianoEnv
 from piano_sim.params import SimParams
 from piano_sim.physics import encode_joint_action
 from piano_sim.world import Goal, ObjectSpec, OccupancyMap, Pose2D, Scenario
-
-from piano_sim import collision
 
 SPEC = ObjectSpec()
 A, B = SPEC.a, SPEC.b

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from piano_sim.env import EpisodeStats, Observation, PianoEnv, StepInfo
 from piano_sim.params import SimParams
 from piano_sim.physics import encode_joint_action

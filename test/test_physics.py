@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+
 from piano_sim.env import PianoEnv
 from piano_sim.params import SimParams
 from piano_sim.physics import (

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from piano_interfaces.encoding import (
     RAY_OFFSETS,
     SENSOR_RANGE,
@@ -15,12 +16,11 @@ from piano_interfaces.encoding import (
     peer_bits,
     quantise,
 )
+from piano_sim import collision
 from piano_sim.env import PianoEnv
 from piano_sim.params import SimParams
 from piano_sim.physics import PUSH_ANGLES
 from piano_sim.world import Goal, ObjectSpec, OccupancyMap, Pose2D, Scenario
-
-from piano_sim import collision
 
 SPEC = ObjectSpec()
 R2 = math.sqrt(2.0)
