@@ -1,0 +1,129 @@
+"""The recorder node as a process on a private ROS domain: SIGINT/SIGTERM finish the bag, SIGKILL
+leaves one that repair makes whole; decoded messages equal what was published."""
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+if sys.prefix not in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+    os.environ["AMENT_PREFIX_PATH"] = os.pathsep.join(
+        p for p in (os.environ.get("AMENT_PREFIX_PATH", ""), sys.prefix) if p)
+
+import rclpy  # noqa: E402
+import yaml  # noqa: E402
+from mcap_ros2.reader import read_ros2_messages  # noqa: E402
+from nav_msgs.msg import OccupancyGrid  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile  # noqa: E402
+from rosbags.highlevel import AnyReader  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from piano_recorder.recorder_node import wait_until_recording  # noqa: E402
+from piano_recorder.repair import repair_bag  # noqa: E402
+
+COUNT = 30
+# A private domain, local discovery only, for this module's processes (not the whole session's).
+GRAPH_ENV = {"ROS_DOMAIN_ID": str(random.randint(100, 200)), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+
+
+@pytest.fixture(scope="module")
+def publisher_node():
+    saved = {key: os.environ.get(key) for key in GRAPH_ENV}
+    os.environ.update(GRAPH_ENV)
+    context = rclpy.Context()
+    try:
+        rclpy.init(context=context, domain_id=int(GRAPH_ENV["ROS_DOMAIN_ID"]))
+        node = rclpy.create_node("live_test_publisher", context=context)
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    chat = node.create_publisher(String, "/chat", 10)
+    grid_pub = node.create_publisher(OccupancyGrid, "/map", QoSProfile(
+        depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    grid = OccupancyGrid()
+    grid.header.frame_id = "map"
+    grid.header.stamp.sec = 42
+    grid.info.width, grid.info.height = 3, 1
+    grid.data = [0, 100, -1]
+    grid_pub.publish(grid)  # latched before the recorder exists
+    yield node, chat
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def start_recorder(output: Path) -> subprocess.Popen:
+    env = dict(os.environ, **GRAPH_ENV)
+    env["PYTHONPATH"] = os.pathsep.join(
+        p for p in (str(ROOT / "src" / "piano_recorder"), env.get("PYTHONPATH", "")) if p)
+    return subprocess.Popen(
+        [sys.executable, "-m", "piano_recorder.recorder_node", "--ros-args",
+         "-p", f"output:={output}", "-p", "topics:=[/chat, /map]", "-p", "flush_period:=0.2"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def record_some(node, chat, output: Path, tag: str) -> subprocess.Popen:
+    process = start_recorder(output)
+    assert wait_until_recording(node, ["/chat", "/map"], timeout=20.0), "recorder did not subscribe"
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    for i in range(COUNT):
+        chat.publish(String(data=f"{tag} {i}"))
+        executor.spin_once(timeout_sec=0.005)
+    time.sleep(0.6)  # delivery, then at least one flush period
+    executor.remove_node(node)
+    return process
+
+
+def read_back(folder: Path):
+    with AnyReader([folder], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        chats = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()
+                 if c.topic == "/chat"]
+    files = sorted(folder.glob("*.mcap"))
+    maps = [m.ros_msg for f in files for m in read_ros2_messages(str(f)) if m.channel.topic == "/map"]
+    return counts, chats, maps
+
+
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])
+def test_stop_signal_gives_complete_bag(publisher_node, tmp_path, stop):
+    node, chat = publisher_node
+    output = tmp_path / f"bag_{stop.name.lower()}"
+    process = record_some(node, chat, output, stop.name)
+    process.send_signal(stop)
+    log, _ = process.communicate(timeout=20)
+    assert process.returncode == 0, log
+    assert "recording /chat [std_msgs/msg/String]" in log
+    info = yaml.safe_load((output / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    listed = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    counts, chats, maps = read_back(output)
+    assert listed == counts == {"/chat": COUNT, "/map": 1}
+    assert chats == [f"{stop.name} {i}" for i in range(COUNT)]
+    assert maps[0].header.stamp.sec == 42 and list(maps[0].data) == [0, 100, -1]
+    map_qos = next(t for t in info["topics_with_message_count"] if t["topic_metadata"]["name"] == "/map")
+    assert map_qos["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"
+
+
+def test_sigkill_then_repair(publisher_node, tmp_path):
+    node, chat = publisher_node
+    output = tmp_path / "bag_killed"
+    process = record_some(node, chat, output, "kill")
+    process.kill()
+    process.communicate(timeout=20)
+    assert not (output / "metadata.yaml").exists()
+    report = repair_bag(output)
+    assert report.files[0].rewritten
+    counts, chats, maps = read_back(output)
+    assert counts == {"/chat": COUNT, "/map": 1}  # flushed every 0.2 s, so nothing was lost
+    assert chats == [f"kill {i}" for i in range(COUNT)]
+    assert maps[0].header.stamp.sec == 42
