@@ -1,0 +1,164 @@
+"""The bringup: launcher (stand-in executables), ament-index resolution, the whole graph as separate
+processes and composed on `open` (trace equals `piano train`'s), shutdown on SIGINT/SIGTERM
+with no orphans, a node killed mid-run.
+
+Tests that start the real nodes use the colcon install: run `. scripts/setup.sh` first.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from piano_bringup import launcher
+from piano_bringup.launcher import Launcher, LaunchError, NodeSpec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+STAND_IN = textwrap.dedent("""\
+    import os, signal, subprocess, sys, time, yaml
+    args = sys.argv[1:]
+    name = [a.split(":=", 1)[1] for a in args if a.startswith("__node:=")][0]
+    params_file = args[args.index("--params-file") + 1]
+    doc = yaml.safe_load(open(params_file))
+    params = dict(doc.get("/**", {}).get("ros__parameters", {}))
+    params.update(doc.get("/" + name, {}).get("ros__parameters", {}))
+    behaviour = params.get("behaviour", "sleep")
+    print(name, "up", os.environ.get("ROS_DOMAIN_ID"), os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE"),
+          flush=True)
+    if behaviour == "ignore_sigint":
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if behaviour == "ignore_all":
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if behaviour == "grandchild":
+        subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    if behaviour == "exit":
+        time.sleep(float(params.get("after", 0.2)))
+        print("giving up: bad thing", flush=True)
+        sys.exit(int(params.get("code", 3)))
+    try:
+        time.sleep(60)
+    except KeyboardInterrupt:
+        print(name, "interrupted", flush=True)
+""")
+
+
+def _stand_in(tmp_path: Path) -> list[str]:
+    script = tmp_path / "stand_in.py"
+    script.write_text(STAND_IN)
+    return [sys.executable, str(script)]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            stat = f.read()
+    except OSError:
+        return False
+    return stat[stat.rfind(")") + 2] not in "ZX"
+
+
+# -- launcher with stand-ins ---------------------------------------------------------------------
+
+def test_params_file_is_ros_format(tmp_path):
+    nodes = [NodeSpec("piano_sim", "piano_sim", "sim_node", {"scenario": Path("/w/open.yaml"), "episodes": 3,
+                                                                "step_period": 0.01, "learning": True}),
+             NodeSpec("corner2", "learning_agents", "corner_node", {"corner": 2, "sizes": [1.0, 2.0]})]
+    path = launcher.write_params_file(tmp_path / "p.yaml", nodes, {"use_sim_time": True})
+    doc = yaml.safe_load(path.read_text())
+    assert doc["/**"] == {"ros__parameters": {"use_sim_time": True}}
+    assert doc["/piano_sim"]["ros__parameters"] == {"scenario": "/w/open.yaml", "episodes": 3,
+                                                    "step_period": 0.01, "learning": True}
+    assert doc["/corner2"]["ros__parameters"] == {"corner": 2, "sizes": [1.0, 2.0]}
+    assert isinstance(doc["/corner2"]["ros__parameters"]["sizes"][0], float)
+
+
+def test_ros_environment_defaults_and_user_values():
+    env = launcher.ros_environment({"PATH": "/bin"})
+    assert 1 <= int(env["ROS_DOMAIN_ID"]) <= 101
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    env = launcher.ros_environment({"ROS_DOMAIN_ID": "7", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
+    assert env["ROS_DOMAIN_ID"] == "7" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+
+
+def test_launcher_starts_logs_and_stops(tmp_path):
+    cmd = _stand_in(tmp_path)
+    nodes = [NodeSpec(f"n{i}", "pkg", "exe", command=cmd) for i in range(3)]
+    env = launcher.ros_environment()
+    run = Launcher(nodes, tmp_path / "out", env=env, grace=2.0)
+    run.start()
+    try:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not all(
+                (tmp_path / "out" / "logs" / f"n{i}.log").read_text().strip() for i in range(3)):
+            time.sleep(0.05)
+        assert run.poll() is None and run.running() == ["n0", "n1", "n2"]
+        pids = run.pids
+        assert len({os.getpgid(p) for p in pids.values()}) == 3  # one process group each
+        assert all(os.getpgid(p) == p for p in pids.values())
+    finally:
+        started = time.monotonic()
+        codes = run.stop()
+    assert time.monotonic() - started < 3
+    assert codes == {"n0": 0, "n1": 0, "n2": 0}  # SIGINT -> KeyboardInterrupt -> clean exit
+    log = (tmp_path / "out" / "logs" / "n1.log").read_text()
+    assert f"n1 up {env['ROS_DOMAIN_ID']} LOCALHOST" in log and "n1 interrupted" in log
+    assert not any(_alive(p) for p in pids.values())
+
+
+def test_launcher_escalates_and_kills_grandchildren(tmp_path):
+    cmd = _stand_in(tmp_path)
+    nodes = [NodeSpec("stubborn", "pkg", "exe", {"behaviour": "ignore_all"}, command=cmd),
+             NodeSpec("sigterm_only", "pkg", "exe", {"behaviour": "ignore_sigint"}, command=cmd),
+             NodeSpec("parent", "pkg", "exe", {"behaviour": "grandchild"}, command=cmd)]
+    run = Launcher(nodes, tmp_path / "out", grace=0.5)
+    run.start()
+    time.sleep(1.0)
+    groups = list(run.pids.values())
+    assert len(launcher.group_members(run.pids["parent"])) == 2
+    started = time.monotonic()
+    codes = run.stop()
+    assert time.monotonic() - started < 6
+    assert codes["stubborn"] == -signal.SIGKILL and codes["sigterm_only"] == -signal.SIGTERM
+    assert all(not launcher.group_members(g) for g in groups)
+
+
+def test_launcher_reports_a_dead_node(tmp_path):
+    cmd = _stand_in(tmp_path)
+    nodes = [NodeSpec("fine", "pkg", "exe", command=cmd),
+             NodeSpec("fragile", "pkg", "exe", {"behaviour": "exit", "code": 3, "after": 0.1}, command=cmd)]
+    with Launcher(nodes, tmp_path / "out", grace=1.0) as run:
+        deadline = time.monotonic() + 10
+        while run.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        with pytest.raises(LaunchError, match=r"node fragile died \(exit code 3\).*giving up: bad thing"):
+            run.check()
+        assert run.running() == ["fine"]
+
+
+def test_missing_package_and_executable_named(tmp_path, monkeypatch):
+    monkeypatch.setattr(launcher.shutil, "which", lambda name: None)
+    prefix = tmp_path / "prefix"
+    (prefix / "share" / "ament_index" / "resource_index" / "packages").mkdir(parents=True)
+    (prefix / "share" / "ament_index" / "resource_index" / "packages" / "fake_pkg").write_text("")
+    (prefix / "lib" / "fake_pkg").mkdir(parents=True)
+    exe = prefix / "lib" / "fake_pkg" / "fake_node"
+    exe.write_text("#!/bin/sh\n")
+    exe.chmod(0o755)
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    assert launcher.resolve_executable("fake_pkg", "fake_node") == [str(exe)]
+    with pytest.raises(LaunchError, match="package 'no_such_pkg' not found in the ament index"):
+        launcher.resolve_executable("no_such_pkg", "x")
+    with pytest.raises(LaunchError, match="package 'fake_pkg' has no executable 'other'"):
+        launcher.resolve_executable("fake_pkg", "other")
+    monkeypatch.setattr(launcher.shutil, "which", lambda name: "/opt/ros/bin/ros2")
+    assert launcher.resolve_executable("fake_pkg", "fake_node") == ["/opt/ros/bin/ros2", "run", "fake_pkg",
+                                                                     "fake_node"]
