@@ -239,6 +239,14 @@ WORLDS = (world_open, world_room, world_mouse, world_pteranodon, world_rooms)
 # Writing
 
 
+def without_specks(occ: np.ndarray) -> np.ndarray:
+    """Drop wall cells that no 2 x 2 block of wall covers (one-cell bumps on curved outlines):
+    afterwards every wall is at least two cells thick in x and in y."""
+    from scipy.ndimage import binary_opening
+
+    return binary_opening(occ, structure=np.ones((2, 2), dtype=bool), border_value=1)
+
+
 def write_world(world: World, out: Path) -> None:
     maps = out / "maps"
     maps.mkdir(parents=True, exist_ok=True)
@@ -326,6 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     for make in WORLDS:
         world = make()
+        world.occ = without_specks(world.occ)
         write_world(world, args.out)
         report = check_scenario(load_scenario(args.out / f"{world.name}.yaml"))
         print(format_report(report))

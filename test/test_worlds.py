@@ -127,6 +127,10 @@ def test_shipped_world_loads_and_validates(shipped):
     # a solid border wall, at least two cells thick
     occ = world.occupied
     assert occ[:2].all() and occ[-2:].all() and occ[:, :2].all() and occ[:, -2:].all()
+    # every wall cell belongs to a 2 x 2 block of wall: no wall is thinner than two cells
+    from scipy.ndimage import binary_opening
+
+    assert np.array_equal(binary_opening(occ, structure=np.ones((2, 2)), border_value=1), occ)
 
 
 def test_shipped_start_is_free(shipped):
