@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from .world import Scenario, WorldError, load_scenario, resolve_scenario
+from .world import Scenario, WorldError, load_scenario, resolve_scenario, validate_scenario
 
 _FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
 
@@ -136,16 +136,12 @@ def check_scenario(scenario: Scenario | str | Path) -> CheckReport:
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(resolve_scenario(scenario))
-    from .world import validate_scenario  # validate_scenario imports collision (numba) lazily
-
     world, spec = scenario.map, scenario.object
     start_problem = None
     try:
         validate_scenario(scenario)
     except WorldError as exc:
-        if exc.field == "goal":
-            pass  # reported below with more detail
-        else:
+        if exc.field != "goal":  # the goal is reported below, with more detail
             start_problem = f"{exc.field}: {exc.reason}" if exc.field != "start" else exc.reason
     goal_problem = _goal_problem(scenario)
 
