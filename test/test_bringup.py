@@ -162,3 +162,56 @@ def test_missing_package_and_executable_named(tmp_path, monkeypatch):
     monkeypatch.setattr(launcher.shutil, "which", lambda name: "/opt/ros/bin/ros2")
     assert launcher.resolve_executable("fake_pkg", "fake_node") == ["/opt/ros/bin/ros2", "run", "fake_pkg",
                                                                      "fake_node"]
+
+
+# -- following the step records (no graph) ---------------------------------------------------------
+
+def _record(k, episode, step, x, *, learning=True, terminated=False, truncated=False, done=False,
+            reached=False, collisions=0, path_length=0.0):
+    from piano_interfaces.codec import StepRecord
+
+    return StepRecord(k * 10, episode, step, x, 2.0 * x, 0.5, False, True, reached, terminated, truncated,
+                      learning, done, path_length, collisions)
+
+
+def test_follower_builds_results_and_trace_in_any_order():
+    from piano_bringup.graph_run import StepFollower
+    from piano_bringup.trainer import RunConfig
+
+    follower = StepFollower(RunConfig(episodes=1, eval_episodes=1, max_steps=2, path_every=1), trace=True)
+    follower.on_record(_record(0, 0, 0, 1.0))
+    follower.on_command(0, (1, 0, 0, 0))  # command for observation 0 before record 1
+    follower.on_record(_record(1, 0, 1, 2.0))
+    follower.on_record(_record(2, 0, 2, 3.0, terminated=True, reached=True, path_length=8.0, collisions=1))
+    follower.on_command(10, (0, 1, 0, 0))  # command for observation 1 after record 2
+    follower.on_record(_record(3, 1, 0, 1.0, learning=False))
+    follower.on_record(_record(4, 1, 1, 5.0, learning=False, truncated=True, done=True))
+    assert follower.done and not follower.complete
+    follower.on_command(30, (3, 3, 3, 3))
+    assert follower.complete
+    rows = follower.finish()
+    assert rows == [(0, 1, 2.0, 4.0, 0.5, 1), (0, 2, 3.0, 6.0, 0.5, 4), (1, 1, 5.0, 10.0, 0.5, 255)]
+    train, evaluation = follower.results
+    got = (train.phase, train.steps, train.reached, train.collisions, train.path_length)
+    assert got == ("train", 2, True, 1, 8.0)
+    assert evaluation.phase == "eval" and evaluation.steps == 1 and not evaluation.reached
+    assert train.path.tolist() == [[1.0, 2.0, 0.5], [2.0, 4.0, 0.5], [3.0, 6.0, 0.5]]
+    assert train.actions.tolist() == [1, 4] and evaluation.actions.tolist() == [255]
+    assert follower.total_steps == 3 and follower.successes == 1
+
+
+def test_follower_names_lost_records():
+    from piano_bringup.graph_run import GraphError, StepFollower
+    from piano_bringup.trainer import RunConfig
+
+    follower = StepFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
+    follower.on_record(_record(0, 0, 0, 1.0))
+    with pytest.raises(GraphError, match="step 3 after step 0"):
+        follower.on_record(_record(3, 0, 3, 1.0))
+    follower = StepFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
+    with pytest.raises(GraphError, match="began with step 2"):
+        follower.on_record(_record(2, 0, 2, 1.0))
+    follower = StepFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
+    follower.on_record(_record(0, 0, 0, 1.0))
+    with pytest.raises(GraphError, match="ended the run after 1 of 2 episodes"):
+        follower.on_record(_record(1, 0, 1, 1.0, terminated=True, done=True))

@@ -18,6 +18,7 @@ ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the user set it, so that runs on 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import random
@@ -25,6 +26,7 @@ import shutil
 import signal
 import socket
 import subprocess
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -200,6 +202,22 @@ def tail(path: Path, lines: int = 10) -> list[str]:
     return [line for line in text.splitlines() if line.strip()][-lines:]
 
 
+@contextlib.contextmanager
+def _signals_held():
+    """SIGINT and SIGTERM ignored for the duration (main thread only; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for sig in saved:
+            signal.signal(sig, signal.SIG_IGN)
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
 @dataclass
 class _Child:
     spec: NodeSpec
@@ -297,7 +315,15 @@ class Launcher:
             time.sleep(0.02)
 
     def stop(self) -> dict[str, int | None]:
-        """Stop every node: SIGINT, then SIGTERM, then SIGKILL; returns each node's exit code."""
+        """Stop every node: SIGINT, then SIGTERM, then SIGKILL; returns each node's exit code.
+
+        A second Ctrl-C or SIGTERM while stopping does not cut the stop short (it is bounded:
+        grace + 4 s at most).
+        """
+        with _signals_held():
+            return self._stop()
+
+    def _stop(self) -> dict[str, int | None]:
         if self.children:
             for sig, wait in ((signal.SIGINT, self.grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
                 if not self._alive():

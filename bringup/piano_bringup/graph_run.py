@@ -1,0 +1,520 @@
+"""A run of the node graph: start the nodes (separate processes, or composed in this process), wait
+until the graph is whole, start the simulator, follow the run, write what `piano train` writes.
+
+The bringup's own node (`piano_bringup`, wall time: use_sim_time false) waits until every node
+of the run is in the graph and every topic of the contract has its publishers and subscribers
+(docs/interfaces.md), calls /piano/start, follows /piano/step (and /piano/command for the
+joint actions) for the progress bar, the per-episode metrics and the per-step trace, ends on
+the record with done = 1, gathers the tables the nodes saved into one tables.npz
+(piano_bringup.tables format) and writes the outputs with trainer.write_outputs.
+
+Output folder: metrics.csv, summary.json ("mode": "graph" or "composed"), tables.npz,
+paths.npz, trace.csv (with trace=True), params.yaml (the run's ROS parameters), logs/<node>.log
+(separate processes), nodes/ (each node's own saved tables).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from piano_interfaces import names
+
+from .composed import compose, make_executor
+from .launcher import Launcher, LaunchError, NodeSpec, ros_environment
+from .tables import TablesError, load_tables
+from .trainer import EpisodeResult, RunConfig, summarise, write_outputs
+
+BRINGUP_NODE = "piano_bringup"
+DEFAULT_STEP_PERIOD = 0.01  # seconds of sim time per observation
+
+
+class GraphError(RuntimeError):
+    """The graph run failed; str() is one line (naming the node when one is to blame)."""
+
+
+# -- the nodes of a run and their parameters -------------------------------------------------------
+
+@dataclass(frozen=True)
+class NodeKind:
+    package: str
+    executable: str
+    module: str
+    cls: str
+
+
+SIM = NodeKind("piano_sim", "sim_node", "piano_sim.sim_node", "SimNode")
+CORNER = NodeKind("learning_agents", "corner_node", "learning_agents.corner_node", "CornerNode")
+TRAINING = NodeKind("training_agent", "training_node", "training_agent.training_node", "TrainingNode")
+INTERMEDIATE = NodeKind("intermediate_agent", "intermediate_node", "intermediate_agent.intermediate_node",
+                        "IntermediateNode")
+
+
+@dataclass
+class GraphPlan:
+    """What one run starts: the node specs, the parameters every node takes, the files nodes save."""
+
+    nodes: list[NodeSpec]
+    kinds: dict[str, NodeKind]
+    common: dict[str, Any]
+    corner_tables: list[Path]
+    training_tables: Path
+    init_meta: dict[str, Any] | None = None
+
+
+def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | None = None,
+               init_parts: str = "all", step_period: float = DEFAULT_STEP_PERIOD) -> GraphPlan:
+    """The seven nodes with the run's parameters (the same RunConfig `piano train` uses)."""
+    nodes_dir = work / "nodes"
+    nodes_dir.mkdir(parents=True, exist_ok=True)
+    corner_out = [nodes_dir / f"corner{i}_q.npy" for i in range(4)]
+    training_out = nodes_dir / "training_tables.npz"
+    for path in [*corner_out, training_out]:
+        path.unlink(missing_ok=True)  # only what this run saves is gathered
+    corner_in = [""] * 4
+    training_in = ""
+    init_meta = None
+    if init:
+        q_tables, training, init_meta = load_tables(init)
+        for i, q in enumerate(q_tables):
+            corner_in[i] = str(nodes_dir / f"init_corner{i}_q.npy")
+            np.save(corner_in[i], q)
+        if init_parts == "all":
+            training_in = str(nodes_dir / "init_training_tables.npz")
+            np.savez(training_in, **training)
+    lp, tp, ip = config.learner, config.training, config.intermediate
+    sim = {"scenario": str(scenario.path), "episodes": config.episodes, "eval_episodes": config.eval_episodes,
+           "max_steps": config.max_steps, "seed": config.seed, "step_period": float(step_period),
+           "step_length": float(config.step_length), "sensor_range": float(lp.sensor_range),
+           "sensor_levels": int(lp.sensor_levels)}
+    learner = {"alpha": float(lp.alpha), "gamma": float(lp.gamma), "initial_q": float(lp.initial_q),
+               "penalty": float(lp.penalty), "sensor_range": float(lp.sensor_range),
+               "sensor_levels": int(lp.sensor_levels)}
+    training = {"mode": config.training_agent, "seed": config.seed, "alpha": float(tp.alpha),
+                "gamma": float(tp.gamma), "initial_v": float(tp.initial_v),
+                "goal_reward": float(tp.goal_reward),
+                "cell_size": float(tp.cell_size), "blocked_penalty": float(tp.blocked_penalty),
+                "blocked_target_update": bool(tp.blocked_target_update),
+                "blocked_target_reward": float(tp.blocked_target_reward),
+                "tables_in": training_in, "tables_out": str(training_out)}
+    intermediate = {"seed": config.seed, "sector": float(ip.sector), "deadlock_rule": bool(ip.deadlock_rule),
+                    "wide_sector": float(ip.wide_sector), "widen_after": int(ip.widen_after),
+                    "any_after": int(ip.any_after), "step_length": float(config.step_length)}
+    nodes = [NodeSpec(names.SIM_NODE, SIM.package, SIM.executable, sim)]
+    kinds = {names.SIM_NODE: SIM}
+    for i in range(4):
+        name = names.corner_node(i)
+        params = {"corner": i, **learner, "tables_in": corner_in[i], "tables_out": str(corner_out[i])}
+        nodes.append(NodeSpec(name, CORNER.package, CORNER.executable, params))
+        kinds[name] = CORNER
+    nodes.append(NodeSpec(names.TRAINING_NODE, TRAINING.package, TRAINING.executable, training))
+    kinds[names.TRAINING_NODE] = TRAINING
+    nodes.append(NodeSpec(names.INTERMEDIATE_NODE, INTERMEDIATE.package, INTERMEDIATE.executable,
+                          intermediate))
+    kinds[names.INTERMEDIATE_NODE] = INTERMEDIATE
+    return GraphPlan(nodes, kinds, {"use_sim_time": True}, corner_out, training_out, init_meta)
+
+
+def contract_endpoints() -> list[tuple[str, int, int]]:
+    """(topic, publishers, subscribers) the graph must show before the first step (docs/interfaces.md).
+
+    Counts are minimums over the seven nodes (the bringup's own subscriptions are checked on
+    the bringup's side: each of them must see its publisher).
+    """
+    endpoints = [(names.STEP_TOPIC, 1, 5), (names.COMMAND_TOPIC, 1, 1), (names.DIRECTION_TOPIC, 1, 1),
+                 (names.CLOCK_TOPIC, 1, 1)]
+    for i in range(4):
+        endpoints += [(names.scan_topic(i), 1, 1), (names.bit_topic(i), 1, 3),
+                      (names.proposal_topic(i), 1, 1)]
+    return endpoints
+
+
+# -- following the run (no rclpy: fed decoded records) ----------------------------------------------
+
+@dataclass
+class _Episode:
+    episode: int
+    learning: bool
+    started: float
+    poses: list[tuple[float, float, float]]
+    keep: bool
+    last_stamp: int = -1
+    last_step: int = 0
+    actions: dict[int, int] = field(default_factory=dict)  # step -> joint action (for kept paths)
+
+
+class StepFollower:
+    """Per-episode results and the per-step trace from /piano/step records and /piano/command.
+
+    A record (episode e, step k > 0) holds the pose after step k; the joint action of step k
+    is the command stamped like record (e, k - 1). Commands and records may arrive in either
+    order: a row waits until its command is known.
+    """
+
+    def __init__(self, config: RunConfig, *, trace: bool = False,
+                 on_episode: Callable[[EpisodeResult, int, int], None] | None = None,
+                 clock: Callable[[], float] = time.perf_counter):
+        self.config = config
+        self.trace = trace
+        self.on_episode = on_episode
+        self.clock = clock
+        self.results: list[EpisodeResult] = []
+        self.total_steps = 0
+        self.successes = 0
+        self.done = False
+        self.records = 0
+        self.last_record_time = clock()
+        self._commands: dict[int, int] = {}  # stamp -> joint action, not yet used
+        self._waiting: dict[int, tuple[_Episode | None, int]] = {}  # stamp of the answered record -> row
+        self._rows: dict[tuple[int, int], list] = {}
+        self._current: _Episode | None = None
+        self._kept: list[tuple[EpisodeResult, _Episode]] = []
+        self._expected = config.episodes + config.eval_episodes
+
+    # commands
+    def on_command(self, stamp: int, actions) -> None:
+        joint = int(actions[0]) + 4 * int(actions[1]) + 16 * int(actions[2]) + 64 * int(actions[3])
+        waiting = self._waiting.pop(stamp, None)
+        if waiting is None:
+            self._commands[stamp] = joint
+        else:
+            self._fill(*waiting, joint)
+
+    def _fill(self, episode: _Episode | None, key: tuple[int, int], joint: int) -> None:
+        if self.trace:
+            self._rows[key][5] = joint
+        if episode is not None:
+            episode.actions[key[1]] = joint
+
+    # records
+    def on_record(self, rec) -> None:
+        """rec: a piano_interfaces.codec.StepRecord."""
+        now = self.clock()
+        self.last_record_time = now
+        self.records += 1
+        ep = self._current
+        if ep is None or rec.episode != ep.episode:
+            if ep is not None:
+                raise GraphError(f"step record of episode {rec.episode} before episode {ep.episode} ended")
+            if rec.done and len(self.results) == self._expected:
+                self.done = True  # a closing record after the last episode
+                return
+            if rec.step != 0:
+                raise GraphError(f"episode {rec.episode} began with step {rec.step}, not 0 (records lost?)")
+            expected = len(self.results)
+            if rec.episode != expected:
+                raise GraphError(f"step record of episode {rec.episode}, expected episode {expected} "
+                                 "(records lost?)")
+            keep = (rec.episode >= self.config.episodes or rec.episode % max(1, self.config.path_every) == 0
+                    or rec.episode == self.config.episodes - 1)
+            ep = self._current = _Episode(rec.episode, rec.learning, now, [(rec.x, rec.y, rec.theta)], keep)
+        elif rec.step == ep.last_step and rec.stamp == ep.last_stamp:
+            pass  # the same record again
+        else:
+            if rec.step != ep.last_step + 1:
+                raise GraphError(f"episode {rec.episode}: step {rec.step} after step {ep.last_step} "
+                                 "(records lost?)")
+            key = (rec.episode, rec.step)
+            if self.trace:
+                self._rows[key] = [rec.episode, rec.step, rec.x, rec.y, rec.theta, None]
+            joint = self._commands.pop(ep.last_stamp, None)
+            owner = ep if ep.keep else None
+            if joint is None:
+                self._waiting[ep.last_stamp] = (owner, key)
+            else:
+                self._fill(owner, key, joint)
+            if ep.keep:
+                ep.poses.append((rec.x, rec.y, rec.theta))
+        ep.last_stamp, ep.last_step = rec.stamp, rec.step
+        if rec.terminated or rec.truncated:
+            self._end_episode(rec, now)
+        if rec.done:
+            if len(self.results) != self._expected:
+                raise GraphError(f"the simulator ended the run after {len(self.results)} of "
+                                 f"{self._expected} episodes")
+            self.done = True
+
+    def _end_episode(self, rec, now: float) -> None:
+        ep = self._current
+        self._current = None
+        result = EpisodeResult("train" if ep.learning else "eval", ep.episode, rec.step, rec.collisions,
+                               rec.reached, rec.path_length, now - ep.started)
+        if ep.keep:
+            result.path = np.array(ep.poses)
+            self._kept.append((result, ep))  # actions filled in as commands arrive; see finish()
+        self.results.append(result)
+        self.total_steps += rec.step
+        self.successes += bool(rec.reached and ep.learning)
+        if self.on_episode is not None:
+            self.on_episode(result, self.successes, self.total_steps)
+
+    @property
+    def complete(self) -> bool:
+        return not self._waiting
+
+    def finish(self) -> list[tuple] | None:
+        """After done (and once complete): fix the kept paths' actions; the trace rows, when traced."""
+        if self._waiting:
+            stamps = sorted(self._waiting)[:3]
+            raise GraphError(f"{len(self._waiting)} command(s) never seen on {names.COMMAND_TOPIC} "
+                             f"(for observations stamped {stamps} ns ...)")
+        for result, ep in self._kept:
+            result.actions = np.array([ep.actions[k] for k in range(1, result.steps + 1)], dtype=np.int64)
+        self._kept.clear()
+        if not self.trace:
+            return None
+        return [tuple(row) for _, row in sorted(self._rows.items())]
+
+
+# -- the run ----------------------------------------------------------------------------------------
+
+@dataclass
+class GraphOptions:
+    composed: bool = False
+    startup_timeout: float = 60.0  # s to wait for every node and every match
+    step_timeout: float = 30.0  # s without a step record before the run is declared stuck
+    tables_timeout: float = 10.0  # s after done for the nodes' tables to be saved
+    step_period: float = DEFAULT_STEP_PERIOD
+    progress: bool = True
+    trace: bool = False
+    grace: float = 3.0  # s between SIGINT and SIGTERM when stopping nodes
+
+
+def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Path | None = None,
+              init_parts: str = "all", options: GraphOptions | None = None) -> dict[str, Any]:
+    """`piano run`: the graph on `scenario`; writes the outputs to `output`; returns the summary."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    options = options or GraphOptions()
+    config.validate()
+    out = Path(output)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        plan = plan_graph(scenario, config, out, init=init, init_parts=init_parts,
+                          step_period=options.step_period)
+    except TablesError as exc:
+        raise GraphError(str(exc)) from None
+    env = ros_environment()
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        os.environ[key] = env[key]  # this process's own node joins the same domain
+    mode = "composed" if options.composed else "graph"
+    launch: Launcher | None = None
+    composed_nodes: list = []
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]),
+               signal_handler_options=SignalHandlerOptions.NO)
+    executor = None
+    bringup = None
+    bar = None
+    try:
+        executor = make_executor(context)
+        if options.composed:
+            composed_nodes = compose(plan, context)
+            for node in composed_nodes:
+                executor.add_node(node)
+        else:
+            launch = Launcher(plan.nodes, out, env=env, common=plan.common, grace=options.grace)
+            launch.start()
+        bringup = _BringupNode(context, config, options, scenario.name)
+        executor.add_node(bringup.node)
+        check = launch.check if launch else (lambda: None)
+        started_up = time.perf_counter()
+        bringup.wait_for_graph(executor, plan, check)
+        startup_s = time.perf_counter() - started_up
+        bar = bringup.bar
+        started = time.perf_counter()
+        bringup.start(executor, check)
+        bringup.follow(executor, check)
+        wall = time.perf_counter() - started
+        if launch:
+            launch.expected_exit = True
+        q_tables, training = _gather_tables(plan, executor, check, options.tables_timeout)
+        trace_rows = bringup.follower.finish()
+    except LaunchError as exc:
+        raise GraphError(str(exc)) from None
+    finally:
+        if bar is not None:
+            bar.close()
+        if launch is not None:
+            launch.stop()
+        for node in composed_nodes:
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - tearing down: keep going
+                pass
+        if bringup is not None:
+            bringup.node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown(context=context)
+    follower = bringup.follower
+    summary = {"scenario": scenario.name, "scenario_path": scenario.path, "seed": config.seed, "mode": mode,
+               "training_agent": config.training_agent,
+               **summarise(follower.results, wall, follower.total_steps), "config": config.to_dict(),
+               "init": str(init) if init else None,
+               "init_scenario": (plan.init_meta or {}).get("scenario"),
+               "graph": {"ros_domain_id": int(env["ROS_DOMAIN_ID"]),
+                         "discovery_range": env["ROS_AUTOMATIC_DISCOVERY_RANGE"],
+                         "startup_s": round(startup_s, 3), "step_period": options.step_period}}
+    shim = SimpleNamespace(scenario=scenario, config=config,
+                           agents=SimpleNamespace(q_tables=lambda: q_tables,
+                                                  training=SimpleNamespace(tables=lambda: training)))
+    write_outputs(out, shim, follower.results, summary, trace_rows)
+    summary["results"] = follower.results
+    return summary
+
+
+def _gather_tables(plan: GraphPlan, executor, check, timeout: float):
+    """The tables the nodes saved when the run ended (waiting for them up to `timeout` s)."""
+    deadline = time.monotonic() + timeout
+    paths = [*plan.corner_tables, plan.training_tables]
+    while True:
+        missing = [p for p in paths if not p.exists()]
+        if not missing:
+            try:
+                q_tables = [np.load(p, allow_pickle=False) for p in plan.corner_tables]
+                with np.load(plan.training_tables, allow_pickle=False) as data:
+                    training = {k: np.array(data[k]) for k in data.files}
+                return q_tables, training
+            except (OSError, ValueError, EOFError):
+                pass  # still being written
+        if time.monotonic() > deadline:
+            who = ", ".join(p.name for p in missing) or "unreadable tables"
+            raise GraphError(f"the nodes did not save their tables within {timeout:g} s after the run "
+                             f"({who})")
+        executor.spin_once(timeout_sec=0.05)
+        check()
+
+
+class _BringupNode:
+    def __init__(self, context, config: RunConfig, options: GraphOptions, scenario_name: str):
+        from rclpy.node import Node
+        from sensor_msgs.msg import JointState
+        from std_srvs.srv import Trigger
+
+        from piano_interfaces import codec
+
+        self.codec = codec
+        self.options = options
+        self.node = Node(BRINGUP_NODE, context=context)
+        self.bar = _progress_bar(config.episodes + config.eval_episodes, options.progress, scenario_name)
+        self.started = time.perf_counter()
+        self.follower = StepFollower(config, trace=options.trace, on_episode=self._advance)
+        self.error: Exception | None = None
+        qos = codec.STEP_QOS
+        self.step_sub = self.node.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
+        self.command_sub = self.node.create_subscription(JointState, names.COMMAND_TOPIC, self._on_command,
+                                                         qos)
+        self.start_client = self.node.create_client(Trigger, names.START_SERVICE)
+
+    def _on_step(self, msg) -> None:
+        if self.error is not None:
+            return
+        try:
+            self.follower.on_record(self.codec.decode_step(msg))
+        except (GraphError, self.codec.CodecError) as exc:
+            self.error = exc
+
+    def _on_command(self, msg) -> None:
+        if self.error is not None:
+            return
+        try:
+            stamp, actions = self.codec.decode_command(msg)
+            self.follower.on_command(stamp, actions)
+        except self.codec.CodecError as exc:
+            self.error = exc
+
+    def _advance(self, result: EpisodeResult, successes: int, total_steps: int) -> None:
+        if self.bar is None:
+            return
+        elapsed = max(1e-9, time.perf_counter() - self.started)
+        self.bar.set_postfix(ep=result.episode, steps=result.steps, ok=successes,
+                             sps=f"{total_steps / elapsed:.0f}", refresh=False)
+        self.bar.update(1)
+
+    def missing(self, plan: GraphPlan) -> list[str]:
+        """What the graph still lacks: nodes, then endpoints, then the start service."""
+        present = set(self.node.get_node_names())
+        lacking = [f"node {spec.name}" for spec in plan.nodes if spec.name not in present]
+        if lacking:
+            return lacking
+        for topic, pubs, subs in contract_endpoints():
+            have_p, have_s = self.node.count_publishers(topic), self.node.count_subscribers(topic)
+            if topic in (names.STEP_TOPIC, names.COMMAND_TOPIC):
+                have_s -= 1  # the bringup's own subscription
+            if have_p < pubs or have_s < subs:
+                lacking.append(f"{topic} ({have_p}/{pubs} publishers, {have_s}/{subs} subscribers)")
+        for sub in (self.step_sub, self.command_sub):
+            if sub.get_publisher_count() < 1:
+                lacking.append(f"bringup subscription {sub.topic_name} unmatched")
+        if not self.start_client.service_is_ready():
+            lacking.append(f"service {names.START_SERVICE}")
+        return lacking
+
+    def wait_for_graph(self, executor, plan: GraphPlan, check) -> None:
+        deadline = time.monotonic() + self.options.startup_timeout
+        while True:
+            check()
+            lacking = self.missing(plan)
+            if not lacking:
+                return
+            if time.monotonic() > deadline:
+                more = f"; and {len(lacking) - 4} more" if len(lacking) > 4 else ""
+                shown = "; ".join(lacking[:4]) + more
+                raise GraphError(f"the graph was not up within {self.options.startup_timeout:g} s: "
+                                 f"missing {shown}")
+            executor.spin_once(timeout_sec=0.05)
+
+    def start(self, executor, check) -> None:
+        from std_srvs.srv import Trigger
+
+        future = self.start_client.call_async(Trigger.Request())
+        deadline = time.monotonic() + self.options.startup_timeout
+        while not future.done():
+            check()
+            if time.monotonic() > deadline:
+                raise GraphError(f"{names.START_SERVICE} did not answer within "
+                                 f"{self.options.startup_timeout:g} s")
+            executor.spin_once(timeout_sec=0.05)
+        response = future.result()
+        if response is None or not response.success:
+            reason = response.message if response is not None else "no response"
+            raise GraphError(f"{names.START_SERVICE} refused: {reason}")
+        self.started = time.perf_counter()
+        self.follower.last_record_time = self.follower.clock()
+
+    def follow(self, executor, check) -> None:
+        follower = self.follower
+        last_check = time.monotonic()
+        while not (follower.done and follower.complete):
+            executor.spin_once(timeout_sec=0.05)
+            if self.error is not None:
+                raise GraphError(str(self.error))
+            now = time.monotonic()
+            if now - last_check > 0.2:
+                last_check = now
+                check()
+                quiet = follower.clock() - follower.last_record_time
+                if follower.done:
+                    if quiet > 5.0:
+                        return  # finish() names what is missing
+                elif quiet > self.options.step_timeout:
+                    raise GraphError(f"no step record on {names.STEP_TOPIC} for {quiet:.0f} s "
+                                     f"(after {follower.records} records): the graph is stuck")
+
+
+def _progress_bar(total: int, enabled: bool, name: str):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=f"run {name}", unit="ep", dynamic_ncols=True)
+
