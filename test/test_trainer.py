@@ -228,3 +228,50 @@ def test_tables_file_is_an_npz_with_meta(open_tables):
     with zipfile.ZipFile(open_tables) as z:
         names = set(z.namelist())
     assert {"meta.npy", "q0.npy", "q1.npy", "q2.npy", "q3.npy", "training_v.npy"} <= names
+
+
+# -- docs/parameters.md cannot drift from the dataclasses ---------------------------------------
+
+def documented_defaults() -> dict[str, dict[str, str]]:
+    """section name -> {parameter name: default cell}, from the tables of docs/parameters.md."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "parameters.md").read_text()
+    sections: dict[str, dict[str, str]] = {}
+    current = None
+    for line in doc.splitlines():
+        if line.startswith("## "):
+            current = sections.setdefault(line[3:].strip(), {})
+        elif current is not None and line.startswith("|") and not line.startswith("|---"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if cells[:2] != ["name", "default"]:
+                current[cells[0]] = cells[1]
+    return sections
+
+
+def test_parameters_doc():
+    import dataclasses
+    import math
+
+    from intermediate_agent.params import IntermediateParams
+    from learning_agents.params import LearnerParams
+    from piano_sim.params import SimParams
+    from training_agent.params import TrainingParams
+
+    classes = [LearnerParams, TrainingParams, IntermediateParams, SimParams, RunConfig]
+    namespace = {"__builtins__": {}, "pi": math.pi, "True": True, "False": False,
+                 **{c.__name__: c for c in classes}}
+    sections = documented_defaults()
+    for cls in classes:
+        rows = sections.get(cls.__name__)
+        assert rows is not None, f"docs/parameters.md: no section '## {cls.__name__}'"
+        fields = dataclasses.fields(cls)
+        assert set(rows) == {f.name for f in fields}, cls.__name__
+        for f in fields:
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            span = rows[f.name].split("`")
+            assert len(span) >= 3, f"{cls.__name__}.{f.name}: no code span in {rows[f.name]!r}"
+            value = eval(span[1], namespace)  # noqa: S307 - our own doc, builtins removed
+            if isinstance(default, float):
+                assert isinstance(value, (int, float)) and not isinstance(value, bool)
+                assert math.isclose(value, default, rel_tol=1e-12), f"{cls.__name__}.{f.name}"
+            else:
+                assert type(value) is type(default) and value == default, f"{cls.__name__}.{f.name}"
