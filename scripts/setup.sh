@@ -22,7 +22,7 @@ _piano_setup() {
              -not -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)
   if [ ! -f install/setup.bash ] || [ "$(cat install/.source.sha256 2>/dev/null)" != "$src_hash" ]; then
     echo "setup: colcon build" >&2
-    rm -rf build install
+    # Built in place (no rm -rf): commands running from install/ meanwhile keep working.
     PATH="$VENV/bin:$PATH" "$VENV/bin/colcon" --log-base log build --base-paths src bringup \
       --build-base build --install-base install >log/colcon-build.txt 2>&1 \
       || { echo "setup: colcon build failed, see log/colcon-build.txt" >&2; tail -20 log/colcon-build.txt >&2; return 1; }

@@ -135,8 +135,16 @@ def _summary_line(summary: dict, output: Path) -> str:
 
 # -- main ----------------------------------------------------------------------------------
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line (`piano train: argument --episodes: ...`), exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        print(f"{self.prog}: {message}", file=sys.stderr)
+        sys.exit(EXIT_USAGE)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="piano",
+    parser = _Parser(prog="piano",
                                      description="The piano mover: hierarchical multi-agent RL.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     check = sub.add_parser("check", help="check a scenario and print what it holds")

@@ -37,11 +37,16 @@ def save_tables(path: str | Path, q_tables: list[np.ndarray], training: dict[str
 def load_tables(path: str | Path) -> tuple[list[np.ndarray], dict[str, np.ndarray], dict[str, Any]]:
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
+        loaded = np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise TablesError(f"{path}: not an .npz tables file (a single array)")
+        with loaded as data:
             files = set(data.files)
             if "meta" not in files:
                 raise TablesError(f"{path}: not a piano tables file (no 'meta' entry)")
             meta = json.loads(str(data["meta"]))
+            if not isinstance(meta, dict):
+                raise TablesError(f"{path}: 'meta' is not a JSON object")
             if meta.get("format") != FORMAT:
                 raise TablesError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
             if meta.get("version") != VERSION:
@@ -54,7 +59,7 @@ def load_tables(path: str | Path) -> tuple[list[np.ndarray], dict[str, np.ndarra
             training = {k[len("training_"):]: np.array(data[k]) for k in files if k.startswith("training_")}
     except FileNotFoundError:
         raise TablesError(f"{path}: file not found") from None
-    except (zipfile.BadZipFile, ValueError, OSError, json.JSONDecodeError) as exc:
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, json.JSONDecodeError) as exc:
         if isinstance(exc, TablesError):
             raise
         raise TablesError(f"{path}: not a readable tables file ({exc})") from None

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from .params import TrainingParams
+from .planner import PlannerTrainingAgent
 from .td import Grid, TDTrainingAgent
 
-TRAINING_AGENTS = {"paper": TDTrainingAgent}
+TRAINING_AGENTS = {"paper": TDTrainingAgent, "planner": PlannerTrainingAgent}
 
 
 def make_training_agent(mode: str, grid: Grid, params: TrainingParams = TrainingParams(), seed: int = 0):
