@@ -82,6 +82,7 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init-parts", choices=("all", "corners"), default="all",
                         help="what to load with --init: all tables, or only the four corners' Q tables")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-pictures", action="store_true", help="do not draw the run's pictures")
 
 
 def run_config(args: argparse.Namespace):
@@ -120,6 +121,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     except TablesError as exc:
         raise UserError(str(exc)) from None
     print(_summary_line(summary, output))
+    if not args.no_pictures:
+        from piano_bringup.pictures import run_pictures
+
+        run_pictures(output, scenario)
     return 0
 
 

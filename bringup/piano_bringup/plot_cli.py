@@ -1,0 +1,27 @@
+"""`piano plot RUN_DIR`: the pictures of a run (trajectory, learning curves, value map)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .cli import UserError
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from .pictures import run_pictures
+
+    run_dir: Path = args.run
+    missing = [name for name in ("summary.json", "metrics.csv", "paths.npz", "tables.npz")
+               if not (run_dir / name).exists()]
+    if missing:
+        raise UserError(f"{run_dir}: not a run folder (missing {', '.join(missing)})")
+    for path in run_pictures(run_dir):
+        print(path)
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    plot = sub.add_parser("plot", help="draw the pictures of a run folder")
+    plot.add_argument("run", type=Path, help="a run's output folder (of piano train or piano run)")
+    plot.set_defaults(func=cmd_plot)
