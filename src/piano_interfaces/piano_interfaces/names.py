@@ -14,6 +14,7 @@ CLOCK_TOPIC = "/clock"  # rosgraph_msgs/Clock
 MAP_TOPIC = "/piano/map"  # nav_msgs/OccupancyGrid, reliable + transient local
 POSE_TOPIC = "/piano/pose"  # geometry_msgs/PoseStamped, frame map
 STEP_TOPIC = "/piano/step"  # sensor_msgs/JointState used as a stamped record, fields STEP_FIELDS
+FOOTPRINT_TOPIC = "/piano/footprint"  # geometry_msgs/PolygonStamped, frame map: the object's 4 corners
 START_SERVICE = "/piano/start"  # std_srvs/Trigger: the simulator starts the run when called
 
 # Published by the agents
