@@ -27,8 +27,8 @@ import numpy as np
 from intermediate_agent.params import IntermediateParams
 from intermediate_agent.selector import IntermediateAgent
 from learning_agents.params import LearnerParams
-from learning_agents.qlearning import CornerLearner, state_index
-from piano_interfaces.encoding import obstacle_bits, peer_bits, quantise
+from learning_agents.qlearning import CornerLearner, update_corners
+from learning_agents.qlearning import corner_states as corner_states_kernel
 from piano_sim.env import PianoEnv
 from piano_sim.params import SimParams
 from piano_sim.world import Scenario
@@ -135,11 +135,13 @@ class InProcessRun:
         self.total_steps = 0
 
     def corner_states(self, ranges: np.ndarray) -> list[int]:
-        """The four corners' states at once: the same functions each corner node applies to its own."""
+        """The four corners' states at once: the same functions each corner node applies to its own
+        (quantise, obstacle_bits, peer_bits, state_index), in one compiled pass."""
         p = self.config.learner
-        levels = quantise(ranges, p.sensor_range, p.sensor_levels)
-        heard = peer_bits(obstacle_bits(levels, p.sensor_levels))
-        return state_index(levels, heard, p.sensor_levels).tolist()
+        out = np.empty(4, dtype=np.int64)
+        corner_states_kernel(np.asarray(ranges, dtype=np.float32), (p.sensor_levels - 1) / p.sensor_range,
+                             p.sensor_levels, out)
+        return out.tolist()
 
     def run_episode(self, episode: int, *, learning: bool = True, keep_path: bool = False,
                     on_step: Callable[[int, int, tuple[float, float, float], int], None] | None = None
@@ -152,30 +154,53 @@ class InProcessRun:
         obs, _ = env.reset(seed=self.config.seed + episode)
         training.begin_episode()
         intermediate.begin_episode()
-        states = self.corner_states(obs.ranges)
         poses = [(obs.x, obs.y, obs.theta)] if keep_path else None
         actions = [] if keep_path else None
+        # Fast path: the corners' proposals are read in place from their Q tables by the intermediate
+        # agent's kernel, and the four Q updates of a step run in one kernel; the same values as
+        # action_values / choose / update (learning_agents.qlearning, test_speed_equivalence).
+        p = self.config.learner
+        scale, levels = (p.sensor_levels - 1) / p.sensor_range, p.sensor_levels
+        lp = learners[0].params
+        tables = tuple(learner.q for learner in learners)
+        fast = (all(learner.params == lp for learner in learners)
+                and all(q.dtype == np.float64 and q.flags.c_contiguous for q in tables))
+        actions_of = [np.ascontiguousarray(row, dtype=np.int64) for row in corner_actions]
+        alpha, gamma, penalty = lp.alpha, lp.gamma, lp.penalty
+        states, next_states = np.empty(4, dtype=np.int64), np.empty(4, dtype=np.int64)
+        corner_states_kernel(np.asarray(obs.ranges, dtype=np.float32), scale, levels, states)
         proposals = np.empty((4, 4))
+        choose_from_tables, choose = intermediate.choose_from_tables, intermediate.choose
+        direction_of, training_update, observe = training.direction, training.update, intermediate.observe
+        step = env.step
         while True:
-            for i, learner in enumerate(learners):
-                proposals[i] = learner.action_values(states[i])
-            direction = training.direction(obs.x, obs.y)
-            joint = intermediate.choose(proposals, direction, obs.theta)
-            next_obs, _, terminated, truncated, info = env.step(joint)
-            next_states = self.corner_states(next_obs.ranges)
-            if learning:
+            direction = direction_of(obs.x, obs.y)
+            if fast:
+                joint = choose_from_tables(tables, states, direction, obs.theta)
+            else:
                 for i, learner in enumerate(learners):
-                    learner.update(states[i], int(corner_actions[joint, i]), next_states[i],
-                                   collided=info.collided, moved=info.moved)
-            training.update(obs.x, obs.y, next_obs.x, next_obs.y, reached=info.reached,
+                    proposals[i] = learner.action_values(int(states[i]))
+                joint = choose(proposals, direction, obs.theta)
+            next_obs, _, terminated, truncated, info = step(joint)
+            corner_states_kernel(np.asarray(next_obs.ranges, dtype=np.float32), scale, levels, next_states)
+            if learning:
+                if fast:
+                    update_corners(tables, states, actions_of[joint], next_states, info.collided, info.moved,
+                                   alpha, gamma, penalty)
+                else:
+                    for i, learner in enumerate(learners):
+                        learner.update(int(states[i]), int(corner_actions[joint, i]), int(next_states[i]),
+                                       collided=info.collided, moved=info.moved)
+            training_update(obs.x, obs.y, next_obs.x, next_obs.y, reached=info.reached,
                             collided=info.collided, moved=info.moved)
-            intermediate.observe(joint, info.moved)
+            observe(joint, info.moved)
             if on_step is not None:
                 on_step(episode, env.stats.steps, (next_obs.x, next_obs.y, next_obs.theta), joint)
             if keep_path:
                 poses.append((next_obs.x, next_obs.y, next_obs.theta))
                 actions.append(joint)
-            obs, states = next_obs, next_states
+            obs = next_obs
+            states, next_states = next_states, states  # the old buffer is refilled next step
             if terminated or truncated:
                 break
         training.end_episode(info.reached)

@@ -13,17 +13,77 @@ Joint actions tried since the object last moved are not tried again at the same 
 physics is deterministic, they would fail again); when a level has no untried candidate the
 next level is used at once. If every moving action has failed, the memory is cleared.
 With deadlock_rule off, only level 0 is used and nothing is remembered (the paper as written).
+
+Speed: `choose` runs the candidates, the summed Q and the argmax in one compiled kernel
+(`_choose_kernel`), which computes exactly what `candidates`, `summed_q` and the numpy mask and
+argmax compute (same sums in the same order, same tests); the seeded tie-break stays in Python,
+drawing from the same generator in the same way.
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from .params import IntermediateParams
 
 N_CORNERS = 4
+
+
+@numba.njit(cache=True, nogil=True)
+def _choose_kernel(tables, rows, actions, ux, uy, translates, moves, tried, cos_rel, sin_rel, cos_narrow,
+                   cos_wide, start_level, deadlock, best):
+    """candidates + summed Q + argmax: the best joint actions into best; returns (count, level).
+
+    Q_i(a_i) = tables[i][rows[i], a_i], summed over the corners from corner 0 on. tried is
+    cleared here when every moving action has failed, as `candidates` does.
+    """
+    n = actions.shape[0]
+    level = start_level
+    while True:
+        found = False
+        for j in range(n):
+            if level == 2:
+                m = moves[j]
+            else:
+                cos_offset = ux[j] * cos_rel + uy[j] * sin_rel
+                m = translates[j] and cos_offset >= (cos_narrow if level == 0 else cos_wide)
+            if deadlock and tried[j]:
+                m = False
+            best[j] = 1 if m else 0  # the mask, for now
+            found = found or m
+        if found or not deadlock:
+            break
+        if level == 2:
+            tried[:] = False
+            for j in range(n):
+                best[j] = 1 if moves[j] else 0
+            break
+        level += 1
+    # values = where(mask, summed Q, -inf); best = flatnonzero(values == values.max())
+    top = -np.inf
+    for j in range(n):
+        if best[j] == 1:
+            value = (tables[0][rows[0], actions[j, 0]] + tables[1][rows[1], actions[j, 1]]
+                     + tables[2][rows[2], actions[j, 2]] + tables[3][rows[3], actions[j, 3]])
+            if value > top:
+                top = value
+    count = 0
+    for j in range(n):
+        if best[j] == 1:
+            value = (tables[0][rows[0], actions[j, 0]] + tables[1][rows[1], actions[j, 1]]
+                     + tables[2][rows[2], actions[j, 2]] + tables[3][rows[3], actions[j, 3]])
+        else:
+            value = -np.inf
+        if value == top:
+            best[count] = j
+            count += 1
+    return count, level
+
+
+_ROWS = np.arange(N_CORNERS, dtype=np.int64)
 
 
 class IntermediateAgent:
@@ -41,6 +101,8 @@ class IntermediateAgent:
         body_angle = np.nan_to_num(self.translation_angle)
         self._ux, self._uy = np.cos(body_angle), np.sin(body_angle)
         self._actions_of = [np.ascontiguousarray(self.corner_actions[:, i]) for i in range(N_CORNERS)]
+        self._actions = np.ascontiguousarray(self.corner_actions, dtype=np.int64)
+        self._best = np.empty(len(self.moves), dtype=np.int64)
         self.rng = np.random.default_rng([seed, 2])
         self.still_steps = 0
         self.tried = np.zeros(len(self.moves), dtype=bool)
@@ -91,11 +153,29 @@ class IntermediateAgent:
 
     def choose(self, proposals: np.ndarray, direction: float, theta: float) -> int:
         """The joint action for this step. proposals: (4, 4) Q-values, row = corner."""
-        proposals = np.asarray(proposals, dtype=np.float64)
-        mask, self.last_level = self.candidates(direction, theta)
-        values = np.where(mask, self.summed_q(proposals), -np.inf)
-        best = np.flatnonzero(values == values.max())
-        return int(best[0] if len(best) == 1 else best[int(self.rng.integers(len(best)))])
+        proposals = np.ascontiguousarray(proposals, dtype=np.float64)
+        return self.choose_from_tables((proposals, proposals, proposals, proposals), _ROWS, direction, theta)
+
+    def choose_from_tables(self, tables: tuple[np.ndarray, ...], rows: np.ndarray, direction: float,
+                           theta: float) -> int:
+        """choose() with the proposals read in place: proposal i = tables[i][rows[i]].
+
+        tables: the four corners' Q tables (float64, C-contiguous), rows (4,) int64 their states.
+        """
+        p = self.params
+        if not p.deadlock_rule:
+            start = 0
+        else:
+            still = self.still_steps
+            start = 0 if still < p.widen_after else (1 if still < p.any_after else 2)
+        relative = direction - theta  # the indicated direction in the body frame
+        best = self._best
+        count, self.last_level = _choose_kernel(
+            tables, rows, self._actions, self._ux, self._uy, self.translates, self.moves, self.tried,
+            math.cos(relative), math.sin(relative), math.cos(p.sector) - 1e-9, math.cos(p.wide_sector) - 1e-9,
+            start, p.deadlock_rule,
+            best)
+        return int(best[0]) if count == 1 else int(best[int(self.rng.integers(count))])
 
     def observe(self, joint: int, moved: bool) -> None:
         """The outcome of the executed joint action."""

@@ -4,12 +4,17 @@ It has no sensors and does not know its shape. Its state is the grid cell of the
 centre; it learns V by V(s) <- V(s) + alpha [r + gamma V(s') - V(s)] with r = 1 on reaching the
 goal, and indicates the direction toward the best-valued of its 8 neighbouring cells.
 Ties are broken by a seeded generator, so a run is reproducible for a given seed.
+
+Speed: the cell, the 8 neighbours' argmax and the TD update are compiled kernels computing
+exactly what the plain formulas compute (Python's float floor division, the same sums in the
+same order); the seeded tie-break stays in Python, drawing from the same generator the same way.
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from .params import TrainingParams
@@ -17,6 +22,53 @@ from .params import TrainingParams
 # The 8 neighbours, counter-clockwise from east; the direction of neighbour k is k * 45 degrees.
 NEIGHBOURS = np.array([(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)])
 NEIGHBOUR_ANGLES = np.arange(8) * (math.pi / 4)
+_ANGLES = [float(a) for a in NEIGHBOUR_ANGLES]
+_STEPS = [(int(dr), int(dc)) for dc, dr in NEIGHBOURS]  # (row, col) offsets as Python ints
+
+
+@numba.njit(cache=True, nogil=True)
+def cell_of(origin_x, origin_y, cell_size, rows, cols, x, y):
+    """Grid.cell: (row, col) of a point, clamped into the grid (Python's float //)."""
+    col = min(cols - 1, max(0, int((x - origin_x) // cell_size)))
+    row = min(rows - 1, max(0, int((y - origin_y) // cell_size)))
+    return row, col
+
+
+@numba.njit(cache=True, nogil=True)
+def _best_neighbours(padded, dr, dc, origin_x, origin_y, cell_size, rows, cols, x, y, best):
+    """The cell of (x, y) and the neighbours k whose value equals the largest, into best."""
+    row, col = cell_of(origin_x, origin_y, cell_size, rows, cols, x, y)
+    top = -np.inf
+    for k in range(dr.shape[0]):
+        value = padded[row + dr[k], col + dc[k]]
+        if value > top:
+            top = value
+    count = 0
+    for k in range(dr.shape[0]):
+        if padded[row + dr[k], col + dc[k]] == top:
+            best[count] = k
+            count += 1
+    return row, col, count
+
+
+@numba.njit(cache=True, nogil=True)
+def _td_update(v, origin_x, origin_y, cell_size, x, y, next_x, next_y, reached, collided, alpha, gamma,
+               goal_reward, blocked_penalty, blocked_target_update, blocked_target_reward, has_target,
+               target_row, target_col):
+    """TDTrainingAgent.update's arithmetic on V (rows, cols); the target, when any, inside the grid."""
+    rows, cols = v.shape
+    r, c = cell_of(origin_x, origin_y, cell_size, rows, cols, x, y)
+    if reached:
+        v[r, c] += alpha * (goal_reward - v[r, c])
+        return
+    if collided:
+        v[r, c] += alpha * (blocked_penalty + gamma * v[r, c] - v[r, c])
+        if blocked_target_update and has_target and (target_row != r or target_col != c):
+            v[target_row, target_col] += alpha * (blocked_target_reward + gamma * v[r, c]
+                                                  - v[target_row, target_col])
+        return
+    r2, c2 = cell_of(origin_x, origin_y, cell_size, rows, cols, next_x, next_y)
+    v[r, c] += alpha * (gamma * v[r2, c2] - v[r, c])
 
 
 class Grid:
@@ -53,8 +105,11 @@ class TDTrainingAgent:
         self._padded = np.full((grid.rows + 2, grid.cols + 2), -np.inf)
         self.v = self._padded[1:-1, 1:-1]
         self.v[...] = params.initial_v
-        self._dr = NEIGHBOURS[:, 1] + 1
-        self._dc = NEIGHBOURS[:, 0] + 1
+        self._dr = np.ascontiguousarray(NEIGHBOURS[:, 1] + 1, dtype=np.int64)
+        self._dc = np.ascontiguousarray(NEIGHBOURS[:, 0] + 1, dtype=np.int64)
+        self._best = np.empty(len(NEIGHBOURS), dtype=np.int64)
+        self._frame = (float(grid.origin_x), float(grid.origin_y), float(grid.cell_size), int(grid.rows),
+                       int(grid.cols))
         self.rng = np.random.default_rng([seed, 1])
         self.learning = True
         self._target: tuple[int, int] | None = None
@@ -64,12 +119,12 @@ class TDTrainingAgent:
 
     def direction(self, x: float, y: float) -> float:
         """Indicated direction (radians, world frame) toward the best-valued neighbouring cell."""
-        row, col = self.grid.cell(x, y)
-        values = self._padded[row + self._dr, col + self._dc]
-        best = np.flatnonzero(values == values.max())
-        k = int(best[0] if len(best) == 1 else best[int(self.rng.integers(len(best)))])
-        self._target = (row + int(NEIGHBOURS[k][1]), col + int(NEIGHBOURS[k][0]))
-        return float(NEIGHBOUR_ANGLES[k])
+        best = self._best
+        row, col, count = _best_neighbours(self._padded, self._dr, self._dc, *self._frame, x, y, best)
+        k = int(best[0]) if count == 1 else int(best[int(self.rng.integers(count))])
+        dr, dc = _STEPS[k]
+        self._target = (row + dr, col + dc)
+        return _ANGLES[k]
 
     def update(self, x: float, y: float, next_x: float, next_y: float, *,
                reached: bool, collided: bool, moved: bool) -> None:
@@ -77,7 +132,15 @@ class TDTrainingAgent:
         if not self.learning:
             return
         p = self.params
-        s = self.grid.cell(x, y)
+        t = self._target
+        rows, cols = self.v.shape
+        if t is None or (0 <= t[0] < rows and 0 <= t[1] < cols):
+            ox, oy, size, _, _ = self._frame
+            _td_update(self.v, ox, oy, size, x, y, next_x, next_y, reached, collided, p.alpha, p.gamma,
+                       p.goal_reward, p.blocked_penalty, p.blocked_target_update, p.blocked_target_reward,
+                       t is not None, -1 if t is None else t[0], -1 if t is None else t[1])
+            return
+        s = self.grid.cell(x, y)  # a target outside the grid (a grid of one cell): numpy's indexing
         if reached:
             self.v[s] += p.alpha * (p.goal_reward - self.v[s])  # terminal: V(goal) = 0
             return
