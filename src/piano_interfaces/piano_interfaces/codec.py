@@ -144,8 +144,8 @@ class StepRecordWriter:
         self.msg = JointState()
         self.msg.header.frame_id = names.MAP_FRAME
         self.msg.name = list(_STEP_NAMES)
-        self._values = array.array("d", [0.0] * len(_STEP_NAMES))
-        self.msg.position = self._values
+        self.msg.position = array.array("d", [0.0] * len(_STEP_NAMES))
+        self._values = self.msg.position  # the setter may copy: fill the message's own array
 
     def fill(self, ns: int, episode: int, step: int, x: float, y: float, theta: float, collided: bool,
              moved: bool, reached: bool, terminated: bool, truncated: bool, learning: bool, done: bool,
@@ -202,8 +202,8 @@ class VectorWriter:
         self.msg = JointState()
         self.msg.header.frame_id = frame_id
         self.msg.name = list(field_names)
-        self._values = array.array("d", [0.0] * len(field_names))
-        self.msg.position = self._values
+        self.msg.position = array.array("d", [0.0] * len(field_names))
+        self._values = self.msg.position
 
     def fill(self, ns: int, values) -> JointState:
         set_stamp(self.msg.header.stamp, ns)
@@ -242,10 +242,9 @@ class CommandWriter:
         self.msg = JointState()
         self.msg.header.frame_id = names.MAP_FRAME
         self.msg.name = list(_COMMAND_NAMES)
-        self._actions = array.array("d", [0.0] * N_CORNERS)
-        self._angles = array.array("d", [0.0] * N_CORNERS)
-        self.msg.position = self._actions
-        self.msg.velocity = self._angles
+        self.msg.position = array.array("d", [0.0] * N_CORNERS)
+        self.msg.velocity = array.array("d", [0.0] * N_CORNERS)
+        self._actions, self._angles = self.msg.position, self.msg.velocity
         self.msg.effort = array.array("d", [float(force)] * N_CORNERS)
 
     def fill(self, ns: int, actions) -> JointState:
@@ -283,8 +282,8 @@ class ScanWriter:
         msg.header.frame_id = names.corner_frame(corner)
         msg.angle_min, msg.angle_max, msg.angle_increment = -math.pi / 2, math.pi / 2, math.pi / 4
         msg.range_min, msg.range_max = 0.0, float(range_max)
-        self._ranges = array.array("f", [0.0] * RAYS_PER_CORNER)
-        msg.ranges = self._ranges
+        msg.ranges = array.array("f", [0.0] * RAYS_PER_CORNER)
+        self._ranges = msg.ranges
         self.msg = msg
 
     def fill(self, ns: int, ranges) -> LaserScan:
@@ -335,8 +334,8 @@ class FootprintWriter:
     def __init__(self) -> None:
         self.msg = PolygonStamped()
         self.msg.header.frame_id = names.MAP_FRAME
-        self._points = [Point32() for _ in range(N_CORNERS)]
-        self.msg.polygon.points = self._points
+        self.msg.polygon.points = [Point32() for _ in range(N_CORNERS)]
+        self._points = self.msg.polygon.points
 
     def fill(self, ns: int, corners: np.ndarray) -> PolygonStamped:
         set_stamp(self.msg.header.stamp, ns)

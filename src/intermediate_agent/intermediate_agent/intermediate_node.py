@@ -1,0 +1,157 @@
+"""The intermediate agent as a node: from the four proposals and the direction, the command.
+
+A thin adapter of intermediate_agent.selector.IntermediateAgent to docs/interfaces.md: when it
+has the four corners' proposals, the training agent's direction and the step record of t_k, it
+chooses the joint action and publishes /piano/command (the four corners' actions, their push
+angles and force), stamped t_k. It learns of the outcome from the next record (moved).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from piano_interfaces import codec, names
+from piano_sim.physics import joint_action_table
+from piano_sim.world import ObjectSpec, WorldError, load
+
+from .params import IntermediateParams
+from .selector import IntermediateAgent
+
+BIG = 2**31 - 1
+
+
+class IntermediateNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(kwargs.pop("node_name", names.INTERMEDIATE_NODE), **kwargs)
+        d = codec.declare
+        self.seed = d(self, "seed", 0, "Run seed (the same as the simulator's).", int_range=(0, BIG))
+        self.force = d(self, "force", 1.0, "Force magnitude f of each corner's push (effort of the command).",
+                       float_range=(1e-9, 1e9))
+        literal = d(self, "literal", False, "The paper as written: no deadlock rule "
+                    "(as piano train --literal).")
+        scenario = d(self, "scenario", "", "Scenario whose object (size) defines the joint actions; empty = "
+                     "the paper's 40 x 20 rectangle.")
+        codec.refuse_changes(self, ["seed", "force", "literal", "scenario"])
+        spec = ObjectSpec()
+        if scenario:
+            try:
+                spec = load(scenario).object
+            except WorldError as exc:
+                raise codec.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
+        params = IntermediateParams()
+        if literal:
+            params = replace(params, deadlock_rule=False)
+        table = joint_action_table(spec)
+        self.corner_actions = table.corner_actions
+        self.agent = IntermediateAgent.for_table(table, params, self.seed)
+        self.rejects = codec.Rejects()
+
+        qos = codec.STEP_QOS
+        self.command_pub = self.create_publisher(JointState, names.COMMAND_TOPIC, qos)
+        for i in range(4):
+            self.create_subscription(JointState, names.proposal_topic(i), self._proposal_callback(i), qos)
+        self.create_subscription(PoseStamped, names.DIRECTION_TOPIC, self._on_direction, qos)
+        self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
+        self._command = codec.CommandWriter(self.force)
+        self.proposals: dict[int, np.ndarray] = {}  # stamp -> (4, 4), rows filled as they come
+        self.heard: dict[int, int] = {}  # stamp -> bit mask of corners heard
+        self.directions: dict[int, float] = {}
+        self.records: list[codec.StepRecord] = []
+        self.prev_joint: int | None = None
+
+    # -- inputs ----------------------------------------------------------------------------------
+    def _proposal_callback(self, corner: int):
+        topic = names.proposal_topic(corner)
+        bit = 1 << corner
+
+        def callback(msg: JointState) -> None:
+            try:
+                ns, values = codec.decode_proposal(msg)
+            except codec.CodecError as exc:
+                return self._reject(topic, str(exc))
+            rows = self.proposals.get(ns)
+            if rows is None:
+                rows = self.proposals[ns] = np.empty((4, 4))
+            rows[corner] = values
+            self.heard[ns] = self.heard.get(ns, 0) | bit
+            self._advance()
+
+        return callback
+
+    def _on_direction(self, msg: PoseStamped) -> None:
+        try:
+            ns, _, _, yaw = codec.decode_pose(msg)
+        except codec.CodecError as exc:
+            return self._reject(names.DIRECTION_TOPIC, str(exc))
+        self.directions[ns] = yaw
+        self._advance()
+
+    def _on_step(self, msg: JointState) -> None:
+        try:
+            record = codec.decode_step(msg)
+        except codec.CodecError as exc:
+            return self._reject(names.STEP_TOPIC, str(exc))
+        self.records.append(record)
+        self._advance()
+
+    # -- one observation -------------------------------------------------------------------------
+    def _advance(self) -> None:
+        agent = self.agent
+        while self.records:
+            r = self.records[0]
+            ns = r.stamp
+            if not r.final and (self.heard.get(ns, 0) != 0b1111 or ns not in self.directions):
+                return
+            self.records.pop(0)
+            if r.step == 0:
+                agent.begin_episode()
+            elif self.prev_joint is not None:
+                agent.observe(self.prev_joint, r.moved)
+            self.prev_joint = None
+            if r.final:
+                continue
+            joint = agent.choose(self.proposals.pop(ns), self.directions.pop(ns), r.theta)
+            del self.heard[ns]
+            self.prev_joint = joint
+            self.command_pub.publish(self._command.fill(ns, self.corner_actions[joint].tolist()))
+
+    def _reject(self, topic: str, reason: str) -> None:
+        count = self.rejects.add(topic)
+        self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
+                                  throttle_duration_sec=5.0)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = IntermediateNode()
+        executor = codec.make_executor()
+        executor.add_node(node)
+        codec.spin(executor)
+    except codec.ParameterError as exc:
+        rclpy.logging.get_logger(names.INTERMEDIATE_NODE).fatal(str(exc))
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise  # a real error; when shut down by a signal during start-up, exit quietly
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,194 @@
+"""A corner learning agent as a node (one per corner, parameter `corner`).
+
+A thin adapter of learning_agents.qlearning.CornerLearner to docs/interfaces.md: on its scan of
+observation t_k it publishes its bit; with the three peers' bits and the step record of t_k it
+forms its state, learns from the previous step (its own action from /piano/command of t_{k-1}),
+and, unless the record ends the episode, publishes its proposal (the Q-values of its 4 actions).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, LaserScan
+
+from piano_interfaces import codec, names
+
+from .params import LearnerParams
+from .qlearning import CornerLearner
+
+BIG = 2**31 - 1
+
+
+class CornerNode(Node):
+    def __init__(self, corner: int | None = None, **kwargs):
+        # The node name carries the corner, so read it before naming: from kwargs' overrides or args.
+        super().__init__(kwargs.pop("node_name", None) or _default_name(corner, kwargs), **kwargs)
+        d = codec.declare
+        self.corner = d(self, "corner", 0 if corner is None else corner, "Index of this corner, 0..3 "
+                        "(counter-clockwise from (+a, +b)).", int_range=(0, 3))
+        max_steps = d(self, "max_steps", 5000, "Max steps of an episode: the collision penalty is "
+                      "-1 / max_steps (as piano train).", int_range=(1, BIG))
+        self.tables_in = d(self, "tables_in", "", "Q table (.npy, shape (15552, 4)) to start from; empty = "
+                           "initial values.")
+        self.tables_out = d(self, "tables_out", "", "Where to save the Q table (.npy) on the done record "
+                            "and at shutdown; empty = do not save.")
+        codec.refuse_changes(self, ["corner", "max_steps", "tables_in", "tables_out"])
+        self.learner = CornerLearner(self.corner, LearnerParams(penalty=-1.0 / max_steps))
+        if self.tables_in:
+            _load_q(self.learner, self.tables_in)
+        self.rejects = codec.Rejects()
+        self.peers = [j for j in range(4) if j != self.corner]
+
+        qos = codec.STEP_QOS
+        self.bit_pub = self.create_publisher(JointState, names.bit_topic(self.corner), qos)
+        self.proposal_pub = self.create_publisher(JointState, names.proposal_topic(self.corner), qos)
+        self.create_subscription(LaserScan, names.scan_topic(self.corner), self._on_scan, qos)
+        for j in self.peers:
+            self.create_subscription(JointState, names.bit_topic(j), self._on_bit, qos)
+        self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
+        self.create_subscription(JointState, names.COMMAND_TOPIC, self._on_command, qos)
+        self._bit = codec.bit_writer(self.corner)
+        self._proposal = codec.proposal_writer(self.corner)
+
+        self.levels: dict[int, np.ndarray] = {}  # stamp -> own levels
+        self.heard: dict[int, int] = {}  # stamp -> number of peers' bits heard
+        self.peer_or: dict[int, int] = {}  # stamp -> OR of peers' bits heard
+        self.actions: dict[int, int] = {}  # stamp -> own executed action
+        self.records: list[codec.StepRecord] = []  # pending, in arrival (= stamp) order
+        self.prev: codec.StepRecord | None = None
+        self.prev_state = -1
+        self.saved = False
+
+    # -- inputs ----------------------------------------------------------------------------------
+    def _on_scan(self, msg: LaserScan) -> None:
+        try:
+            ns, ranges = codec.decode_scan(msg)
+        except codec.CodecError as exc:
+            return self._reject(names.scan_topic(self.corner), str(exc))
+        levels = self.learner.levels(ranges)
+        self.levels[ns] = levels
+        self.bit_pub.publish(self._bit.fill(ns, (float(self.learner.own_bit(levels)),)))
+        self._advance()
+
+    def _on_bit(self, msg: JointState) -> None:
+        try:
+            ns, bit = codec.decode_bit(msg)
+        except codec.CodecError as exc:
+            return self._reject("peer bit", str(exc))
+        self.heard[ns] = self.heard.get(ns, 0) + 1
+        self.peer_or[ns] = self.peer_or.get(ns, 0) | bit
+        self._advance()
+
+    def _on_step(self, msg: JointState) -> None:
+        try:
+            record = codec.decode_step(msg)
+        except codec.CodecError as exc:
+            return self._reject(names.STEP_TOPIC, str(exc))
+        self.records.append(record)
+        self._advance()
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            ns, actions = codec.decode_command(msg)
+        except codec.CodecError as exc:
+            return self._reject(names.COMMAND_TOPIC, str(exc))
+        self.actions[ns] = actions[self.corner]
+        self._advance()
+
+    # -- one observation -------------------------------------------------------------------------
+    def _advance(self) -> None:
+        while self.records:
+            record = self.records[0]
+            ns = record.stamp
+            if ns not in self.levels or self.heard.get(ns, 0) < 3:
+                return
+            prev = self.prev
+            learn = record.step > 0 and prev is not None and prev.learning
+            if learn and prev.stamp not in self.actions:
+                return
+            self.records.pop(0)
+            learner = self.learner
+            state = learner.state(self.levels.pop(ns), self.peer_or.pop(ns))
+            del self.heard[ns]
+            if learn:
+                learner.update(self.prev_state, self.actions[prev.stamp], state, collided=record.collided,
+                               moved=record.moved)
+            if prev is not None:
+                self.actions.pop(prev.stamp, None)
+            self.prev, self.prev_state = record, state
+            if not record.final:
+                self.proposal_pub.publish(self._proposal.fill(ns, learner.q[state]))
+            if record.done:
+                self.save()
+
+    def save(self) -> None:
+        if not self.tables_out:
+            return
+        path = Path(self.tables_out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp.npy")
+        np.save(tmp, self.learner.q)
+        tmp.replace(path)
+        if not self.saved:
+            self.get_logger().info(f"saved the Q table of corner {self.corner} to {path}")
+        self.saved = True
+
+    def _reject(self, topic: str, reason: str) -> None:
+        count = self.rejects.add(topic)
+        self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
+                                  throttle_duration_sec=5.0)
+
+
+def _default_name(corner: int | None, kwargs) -> str:
+    if corner is None:
+        for p in kwargs.get("parameter_overrides", []) or []:
+            if p.name == "corner" and isinstance(p.value, int):
+                corner = p.value
+    return names.corner_node(corner) if corner is not None else "corner_node"
+
+
+def _load_q(learner: CornerLearner, path: str) -> None:
+    try:
+        table = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise codec.ParameterError(f"parameter tables_in = {path!r} refused: cannot read a .npy table "
+                                   f"({type(exc).__name__}: {exc})") from None
+    try:
+        learner.load_table(np.asarray(table, dtype=np.float64))
+    except ValueError as exc:
+        raise codec.ParameterError(f"parameter tables_in = {path!r} refused: {exc}") from None
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = CornerNode()
+        executor = codec.make_executor()
+        executor.add_node(node)
+        codec.spin(executor)
+    except codec.ParameterError as exc:
+        rclpy.logging.get_logger("corner_node").fatal(str(exc))
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise  # a real error; when shut down by a signal during start-up, exit quietly
+    finally:
+        if node is not None:
+            node.save()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""The training agent as a node: learns V over the x-y grid from the step records, indicates a direction.
+
+A thin adapter of training_agent.registry.make_training_agent to docs/interfaces.md. Its grid is
+the extent of /piano/map (transient local); on each step record it learns from the step that led
+there and, unless the record ends the episode, publishes /piano/direction (centre + yaw).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from piano_interfaces import codec, names
+
+from .params import TrainingParams
+from .registry import TRAINING_AGENTS, make_training_agent
+from .td import Grid
+
+BIG = 2**31 - 1
+
+
+class TrainingNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(kwargs.pop("node_name", names.TRAINING_NODE), **kwargs)
+        d = codec.declare
+        self.mode = d(self, "mode", "paper", f"Training agent ({', '.join(TRAINING_AGENTS)}).")
+        self.seed = d(self, "seed", 0, "Run seed (the same as the simulator's).", int_range=(0, BIG))
+        max_steps = d(self, "max_steps", 5000, "Max steps of an episode: the blocked-step penalty is "
+                      "-1 / max_steps (as piano train).", int_range=(1, BIG))
+        cell_size = d(self, "cell_size", TrainingParams.cell_size, "Grid cell of the state (world units).",
+                      float_range=(1e-6, 1e6))
+        literal = d(self, "literal", False, "The paper as written: no update of the blocked target cell "
+                    "(as piano train --literal).")
+        self.tables_in = d(self, "tables_in", "", "Tables (.npz of the agent's tables(), e.g. v) to start "
+                           "from; empty = initial values.")
+        self.tables_out = d(self, "tables_out", "", "Where to save the agent's tables (.npz) on the done "
+                            "record and at shutdown; empty = do not save.")
+        if self.mode not in TRAINING_AGENTS:
+            raise codec.ParameterError(f"parameter mode = {self.mode!r} refused: unknown training agent "
+                                       f"(choose from {', '.join(TRAINING_AGENTS)})")
+        self.params = TrainingParams(blocked_penalty=-1.0 / max_steps, cell_size=cell_size)
+        if literal:
+            self.params = replace(self.params, blocked_target_update=False)
+        self.initial = _read_tables(self.tables_in) if self.tables_in else None
+        codec.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "tables_in",
+                                    "tables_out"])
+        self.agent = None  # made when the map (the grid's extent) arrives
+        self.rejects = codec.Rejects()
+        self.exit_code = 0
+        qos = codec.STEP_QOS
+        self.direction_pub = self.create_publisher(PoseStamped, names.DIRECTION_TOPIC, qos)
+        self.create_subscription(OccupancyGrid, names.MAP_TOPIC, self._on_map, codec.MAP_QOS)
+        self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
+        self._direction = codec.PoseWriter()
+        self.pending: list[codec.StepRecord] = []
+        self.prev: codec.StepRecord | None = None
+        self.saved = False
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        if self.agent is not None:
+            return
+        try:
+            ox, oy, width, height, _ = codec.map_extent(msg)
+        except codec.CodecError as exc:
+            return self._reject(names.MAP_TOPIC, str(exc))
+        grid = Grid(ox, oy, width, height, self.params.cell_size)
+        agent = make_training_agent(self.mode, grid, self.params, self.seed)
+        if self.initial is not None:
+            try:
+                agent.load_tables(self.initial)
+            except ValueError as exc:
+                self.get_logger().fatal(f"parameter tables_in = {self.tables_in!r} refused: {exc}")
+                self.exit_code = 2
+                self.context.try_shutdown()
+                return
+        self.agent = agent
+        for record in self.pending:
+            self._handle(record)
+        self.pending.clear()
+
+    def _on_step(self, msg: JointState) -> None:
+        try:
+            record = codec.decode_step(msg)
+        except codec.CodecError as exc:
+            return self._reject(names.STEP_TOPIC, str(exc))
+        if self.agent is None:
+            self.pending.append(record)
+        else:
+            self._handle(record)
+
+    def _handle(self, r: codec.StepRecord) -> None:
+        agent, prev = self.agent, self.prev
+        if r.step == 0:
+            agent.learning = r.learning
+            agent.begin_episode()
+        elif prev is not None:
+            agent.update(prev.x, prev.y, r.x, r.y, reached=r.reached, collided=r.collided, moved=r.moved)
+        self.prev = r
+        if r.final:
+            agent.end_episode(r.reached)
+            if r.done:
+                self.save()
+            return
+        self.direction_pub.publish(self._direction.fill(r.stamp, r.x, r.y, agent.direction(r.x, r.y)))
+
+    def save(self) -> None:
+        if not self.tables_out or self.agent is None:
+            return
+        path = Path(self.tables_out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, **self.agent.tables())
+        tmp.replace(path)
+        if not self.saved:
+            self.get_logger().info(f"saved the training agent's tables to {path}")
+        self.saved = True
+
+    def _reject(self, topic: str, reason: str) -> None:
+        count = self.rejects.add(topic)
+        self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
+                                  throttle_duration_sec=5.0)
+
+
+def _read_tables(path: str) -> dict[str, np.ndarray]:
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not hasattr(data, "files"):
+            raise ValueError("not an .npz archive")
+        with data:
+            return {k: np.array(data[k]) for k in data.files}
+    except (OSError, ValueError) as exc:
+        raise codec.ParameterError(f"parameter tables_in = {path!r} refused: cannot read an .npz of tables "
+                                   f"({type(exc).__name__}: {exc})") from None
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = TrainingNode()
+        executor = codec.make_executor()
+        executor.add_node(node)
+        codec.spin(executor)
+        code = node.exit_code
+    except codec.ParameterError as exc:
+        rclpy.logging.get_logger(names.TRAINING_NODE).fatal(str(exc))
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise  # a real error; when shut down by a signal during start-up, exit quietly
+    finally:
+        if node is not None:
+            code = code or node.exit_code
+            node.save()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
