@@ -64,10 +64,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(f"{scenario.name}: no path found by {args.planner} within {args.time:g} s "
               f"(seed {args.seed})")
         return EXIT_UNSOLVED
+    first = next((a["time"] for a in result.attempts if a["solved"]), None)
     print(f"{scenario.name}: shortest path {result.length:.1f} (centre length; SE(2) length "
           f"{result.se2_length:.1f}) found by {result.planner}, {len(result.path)} waypoints; "
-          f"planning time {result.planning_time:.1f} s (planner {args.planner}, budget {args.time:g} s, "
-          f"seed {args.seed})")
+          f"planning time {result.planning_time:.1f} s, first path after {first:.1f} s "
+          f"(planner {args.planner}, budget {args.time:g} s, seed {args.seed})")
     if args.output is not None:
         try:
             args.output.mkdir(parents=True, exist_ok=True)
