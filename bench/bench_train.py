@@ -69,14 +69,14 @@ PARTS = [
     ("  swept collision kernel (numba)", ("collision.py", "sweep_blocked")),
     ("simulator observe (20 rays + float32 copy)", ("env.py", "observe")),
     ("  ray kernel (numba)", ("collision.py", "cast_rays")),
-    ("corner states (quantise, bits, index)", ("trainer.py", "corner_states")),
-    ("intermediate choose (256 candidates)", ("selector.py", "choose")),
-    ("  sector candidates", ("selector.py", "candidates")),
-    ("  summed Q", ("selector.py", "summed_q")),
-    ("four Q updates (CornerLearner.update)", ("qlearning.py", "update")),
-    ("four proposals (CornerLearner.action_values)", ("qlearning.py", "action_values")),
+    ("corner states kernel (quantise, bits, index)", ("qlearning.py", "corner_states")),
+    ("intermediate choose (256 candidates, tie-break)", ("selector.py", "choose_from_tables")),
+    ("  candidates + summed Q + argmax kernel", ("selector.py", "_choose_kernel")),
+    ("four Q updates kernel (update_corners)", ("qlearning.py", "update_corners")),
     ("training direction (8 neighbours)", ("td.py", "direction")),
+    ("  cell + neighbours kernel", ("td.py", "_best_neighbours")),
     ("training TD update", ("td.py", "update")),
+    ("  TD kernel", ("td.py", "_td_update")),
     ("intermediate observe", ("selector.py", "observe")),
 ]
 
@@ -104,135 +104,46 @@ def profile(scenario, cfg: RunConfig
     return parts, top, steps
 
 
-# -- prototype of faster agents (this file only; the packages are not changed) ---------------------
-# Proposals for the agents' owners, measured by --prototype: the same results bit for bit (checked),
-# with the per-step numpy calls on tiny arrays replaced by one compiled kernel each.
-
-@numba.njit(cache=True)
-def _corner_states(ranges32, scale, levels_count, out):
-    """quantise + obstacle_bits + peer_bits + state_index of the four corners, in one pass."""
-    top = levels_count - 1
-    n_rays = ranges32.shape[1]
-    bits = np.zeros(4, dtype=np.int64)
-    for i in range(4):
-        index = 0
-        digit = 1
-        lowest = top
-        for k in range(n_rays):
-            level = np.floor(np.float64(ranges32[i, k]) * scale)
-            if level > top:
-                level = top
-            value = np.int64(level)
-            lowest = min(lowest, value)
-            index += value * digit
-            digit *= levels_count
-        out[i] = index
-        bits[i] = 1 if lowest < top else 0
-    total = bits.sum()
-    for i in range(4):
-        if total - bits[i] > 0:
-            out[i] += digit
+BASELINE_SCRIPT = """
+import sys, time
+sys.path[:0] = sys.argv[1].split("|")
+from piano_bringup.trainer import InProcessRun, RunConfig
+from piano_sim.world import load
+scenario = load(sys.argv[2])
+def go(episodes, max_steps):
+    run = InProcessRun(scenario, RunConfig(episodes=episodes, eval_episodes=0, max_steps=max_steps,
+                                           seed=int(sys.argv[5])))
+    t = time.perf_counter()
+    for e in range(episodes):
+        run.run_episode(e, learning=True)
+    return time.perf_counter() - t, run.total_steps
+go(1, 2000)
+print(*go(int(sys.argv[3]), int(sys.argv[4])))
+"""
 
 
-@numba.njit(cache=True)
-def _choose_kernel(proposals, actions, ux, uy, translates, moves, tried, cos_rel, sin_rel, cos_narrow,
-                   cos_wide, start_level, deadlock, best):
-    """IntermediateAgent.candidates + choose up to the tie-break: (number of best, level, cleared)."""
-    n = actions.shape[0]
-    values = np.empty(n)
-    for j in range(n):
-        values[j] = (proposals[0, actions[j, 0]] + proposals[1, actions[j, 1]] + proposals[2, actions[j, 2]]
-                     + proposals[3, actions[j, 3]])
-    mask = np.zeros(n, dtype=np.bool_)
-    level = start_level
-    cleared = False
-    while True:
-        found = False
-        for j in range(n):
-            if level == 2:
-                m = moves[j]
-            else:
-                m = translates[j] and (ux[j] * cos_rel + uy[j] * sin_rel) >= (cos_narrow if level == 0
-                                                                             else cos_wide)
-            if deadlock and tried[j]:
-                m = False
-            mask[j] = m
-            found = found or m
-        if found or not deadlock:
-            break
-        if level == 2:
-            cleared = True
-            for j in range(n):
-                mask[j] = moves[j]
-            break
-        level += 1
-    top = -np.inf
-    for j in range(n):
-        if mask[j] and values[j] > top:
-            top = values[j]
-    count = 0
-    for j in range(n):
-        if mask[j] and values[j] == top:
-            best[count] = j
-            count += 1
-    return count, level, cleared
+def export_commit(commit: str) -> Path:
+    """The commit's bringup/ and src/ in a temporary directory (git archive; the tree is untouched)."""
+    import subprocess
+    import tempfile
+
+    out = Path(tempfile.mkdtemp(prefix="bench_train_baseline_"))
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "bringup", "src"], check=True,
+                             capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(out)], input=archive, check=True)
+    return out
 
 
-def install_prototype() -> None:
-    """Patch InProcessRun.corner_states, TDTrainingAgent.direction and IntermediateAgent.choose."""
-    import math
+def time_baseline(tree: Path, args: argparse.Namespace) -> tuple[float, int]:
+    """(seconds, steps) of the same training run with the code in tree, in a child process (same core)."""
+    import subprocess
 
-    from intermediate_agent.selector import IntermediateAgent
-    from training_agent.td import NEIGHBOUR_ANGLES, NEIGHBOURS, TDTrainingAgent
-
-    def corner_states(self, ranges):
-        p = self.config.learner
-        out = np.empty(4, dtype=np.int64)
-        _corner_states(ranges, (p.sensor_levels - 1) / p.sensor_range, p.sensor_levels, out)
-        return out.tolist()
-
-    offsets = [(int(dr) + 1, int(dc) + 1) for dc, dr in NEIGHBOURS]
-    angles = NEIGHBOUR_ANGLES.tolist()
-
-    def direction(self, x, y):
-        row, col = self.grid.cell(x, y)
-        block = self._padded[row:row + 3, col:col + 3].tolist()
-        values = [block[dr][dc] for dr, dc in offsets]
-        top = max(values)
-        best = [k for k, v in enumerate(values) if v == top]
-        k = best[0] if len(best) == 1 else best[int(self.rng.integers(len(best)))]
-        self._target = (row + int(NEIGHBOURS[k][1]), col + int(NEIGHBOURS[k][0]))
-        return angles[k]
-
-    def choose(self, proposals, direction, theta):
-        p = self.params
-        if not hasattr(self, "_proto"):
-            self._proto = (np.ascontiguousarray(self.corner_actions, dtype=np.int64), np.empty(256, np.int64),
-                           math.cos(p.sector) - 1e-9, math.cos(p.wide_sector) - 1e-9)
-        actions, best, cos_narrow, cos_wide = self._proto
-        relative = direction - theta
-        start = 0 if (not p.deadlock_rule or self.still_steps < p.widen_after) else (
-            1 if self.still_steps < p.any_after else 2)
-        count, self.last_level, cleared = _choose_kernel(
-            np.asarray(proposals, dtype=np.float64), actions, self._ux, self._uy, self.translates, self.moves,
-            self.tried, math.cos(relative), math.sin(relative), cos_narrow, cos_wide, start, p.deadlock_rule,
-            best)
-        if cleared:
-            self.tried[:] = False
-        return int(best[0] if count == 1 else best[int(self.rng.integers(count))])
-
-    InProcessRun.corner_states = corner_states
-    TDTrainingAgent.direction = direction
-    IntermediateAgent.choose = choose
-
-
-def trajectories(scenario, cfg: RunConfig) -> list[tuple]:
-    run = InProcessRun(scenario, cfg)
-    out = []
-    for episode in range(cfg.episodes):
-        r = run.run_episode(episode, learning=True, keep_path=True)
-        out.append((r.steps, r.collisions, r.reached, r.path_length, r.path.tobytes(), r.actions.tobytes()))
-    return out + [tuple(q.tobytes() for q in run.agents.q_tables()) + (run.agents.training.v.tobytes(),)]
+    paths = [tree / "bringup", *sorted(p for p in (tree / "src").iterdir() if (p / "package.xml").exists())]
+    done = subprocess.run([sys.executable, "-c", BASELINE_SCRIPT, "|".join(map(str, paths)), args.world,
+                           str(args.episodes), str(args.max_steps), str(args.seed)],
+                          capture_output=True, text=True, check=True)
+    seconds, steps = done.stdout.split()
+    return float(seconds), int(steps)
 
 
 def cpu_model() -> str:
@@ -268,8 +179,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--core", type=int, default=0)
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
-    parser.add_argument("--prototype", action="store_true",
-                        help="also time the compiled-kernel prototype (checked bit-identical first)")
+    parser.add_argument("--baseline", default="",
+                        help="a git commit to compare with: its code is exported to a temporary directory "
+                             "and timed the same way, each of its runs right after one of this tree's")
+    parser.add_argument("--check", action="store_true",
+                        help="also check bench/reference_trace.json (identical traces and tables)")
     args = parser.parse_args(argv)
 
     try:
@@ -281,7 +195,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     run_training(scenario, config(args, 1, 2000))  # warm-up: numba cache / compilation, imports
     warmup = time.perf_counter() - t0
-    runs = [run_training(scenario, config(args, args.episodes, args.max_steps)) for _ in range(args.repeats)]
+    baseline_runs: list[tuple[float, int]] = []
+    baseline_dir = export_commit(args.baseline) if args.baseline else None
+    runs = []
+    for _ in range(args.repeats):
+        runs.append(run_training(scenario, config(args, args.episodes, args.max_steps)))
+        if baseline_dir is not None:
+            baseline_runs.append(time_baseline(baseline_dir, args))
     seconds, steps, collisions, successes = min(runs)
     rate = steps / seconds
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
@@ -291,6 +211,16 @@ def main(argv: list[str] | None = None) -> int:
           f"{pinned}); "
           f"peak RSS {peak_mib:.0f} MiB; {verdict} the {TARGET:,} target")
 
+    baseline_line = ""
+    if baseline_runs:
+        b_seconds, b_steps = min(baseline_runs)
+        b_rate = b_steps / b_seconds
+        baseline_line = (f"commit {args.baseline[:12]} (before): {b_rate:,.0f} steps/s "
+                         f"({1e6 / b_rate:.1f} us/step; "
+                         f"runs {', '.join(f'{r[0]:.2f}' for r in baseline_runs)} s), timed alternately with "
+                         f"this tree under the same load; this tree x{rate / b_rate:.2f}")
+        print(baseline_line)
+
     parts, top, prof_steps = profile(scenario, config(args, args.profile_episodes, args.max_steps))
     print(f"\ncProfile of {args.profile_episodes} episodes ({prof_steps:,} steps), us per step (cumulative):")
     for label, us, calls in parts:
@@ -299,28 +229,21 @@ def main(argv: list[str] | None = None) -> int:
     for name, us, per in top:
         print(f"  {us:8.1f}  {name}  ({per:.1f} calls/step)")
 
-    proto_line = ""
-    if args.prototype:
-        check = config(args, 2, args.max_steps)
-        reference = trajectories(scenario, check)
-        install_prototype()
-        run_training(scenario, config(args, 1, 2000))  # compile the prototype kernels
-        same = trajectories(scenario, check) == reference
-        proto_runs = [run_training(scenario, config(args, args.episodes, args.max_steps))
-                      for _ in range(args.repeats)]
-        p_seconds, p_steps, _, _ = min(proto_runs)
-        proto_rate = p_steps / p_seconds
-        proto_line = (f"prototype (compiled corner states, direction in Python, compiled candidate choice): "
-                      f"{proto_rate:,.0f} steps/s, x{proto_rate / rate:.2f}; identical paths, actions and "
-                      f"tables over 2 episodes: {'yes' if same else 'NO'}")
-        print(proto_line)
-        if not same:
-            print("bench: the prototype changed the results; not reported", file=sys.stderr)
-            proto_line = ""
+    check_line = ""
+    if args.check:
+        import subprocess
+
+        done = subprocess.run([sys.executable, str(ROOT / "bench" / "reference_trace.py"), "--check",
+                               str(ROOT / "bench" / "reference_trace.json")], capture_output=True, text=True)
+        check_line = (done.stdout.strip().splitlines() or ["no output"])[-1]
+        print(f"reference trace: {check_line}")
+        if done.returncode != 0:
+            print("bench: the results differ from bench/reference_trace.json", file=sys.stderr)
+            return 1
 
     if args.write:
         command = "taskset -c 0 .venv/bin/python bench/bench_train.py --write" + (
-            " --prototype" if args.prototype else "")
+            " --check" if args.check else "") + (f" --baseline {args.baseline}" if args.baseline else "")
         defaults = {"world": "mouse", "episodes": 20, "max_steps": 5000}
         for key, value in defaults.items():
             if getattr(args, key) != value:
@@ -357,8 +280,9 @@ inflates Python-level calls, so the sum exceeds the unprofiled 1e6 / rate). Cumu
 |---|---|---|
 {part_rows}
 
-{("Prototype (`--prototype`, in this bench file only, agents unchanged): " + proto_line + ".") if proto_line
- else ""}
+{("Before: " + baseline_line + ".") if baseline_line else ""}
+{("Same results: `bench/reference_trace.py --check bench/reference_trace.json`: " + check_line + ".")
+ if check_line else ""}
 
 Top entries by own time:
 
