@@ -2,19 +2,20 @@
 # Set the project up from nothing, idempotently: .venv with the pinned requirements,
 # then `colcon build` of every package into ./install. Re-runs only what changed.
 # Source it (`. scripts/setup.sh`) to get the environment, or run it to just build.
-set -euo pipefail
 PIANO_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-cd "$PIANO_ROOT"
 VENV="$PIANO_ROOT/.venv"
 
-_piano_setup() {
+_piano_setup() (
+  # A subshell: its options and cd stay here, so sourcing this file leaves the caller's shell as it was.
+  set -euo pipefail
+  cd "$PIANO_ROOT"
   local req_hash src_hash
   req_hash=$(sha256sum requirements.txt | cut -d' ' -f1)
   if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$VENV/.requirements.sha256" 2>/dev/null)" != "$req_hash" ]; then
     echo "setup: creating $VENV and installing requirements.txt" >&2
     python3 -m venv "$VENV"
     "$VENV/bin/pip" install -r requirements.txt >log/pip-install.txt 2>&1 \
-      || { echo "setup: pip install failed, see log/pip-install.txt" >&2; tail -20 log/pip-install.txt >&2; return 1; }
+      || { echo "setup: pip install failed, see log/pip-install.txt" >&2; tail -20 log/pip-install.txt >&2; exit 1; }
     echo "$req_hash" > "$VENV/.requirements.sha256"
   fi
   src_hash=$(find src bringup -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' \
@@ -25,24 +26,22 @@ _piano_setup() {
     # Built in place (no rm -rf): commands running from install/ meanwhile keep working.
     PATH="$VENV/bin:$PATH" "$VENV/bin/colcon" --log-base log build --base-paths src bringup \
       --build-base build --install-base install >log/colcon-build.txt 2>&1 \
-      || { echo "setup: colcon build failed, see log/colcon-build.txt" >&2; tail -20 log/colcon-build.txt >&2; return 1; }
+      || { echo "setup: colcon build failed, see log/colcon-build.txt" >&2; tail -20 log/colcon-build.txt >&2; exit 1; }
     echo "$src_hash" > install/.source.sha256
   fi
-}
+)
 
-mkdir -p log
+mkdir -p "$PIANO_ROOT/log"
 exec 9>"$PIANO_ROOT/.setup.lock"
 flock 9
-_piano_setup
+_piano_setup || { flock -u 9; echo "setup: failed" >&2; return 1 2>/dev/null || exit 1; }
 flock -u 9
 
 # The environment of a sourced ROS 2 workspace, without a system ROS: the venv holds the
 # Jazzy wheels (message definitions under .venv/share), install/ holds our packages.
 export PATH="$VENV/bin:$PATH"
 export VIRTUAL_ENV="$VENV"
-set +u
 # shellcheck disable=SC1091
 . "$PIANO_ROOT/install/setup.bash"
-set -u
 export AMENT_PREFIX_PATH="${AMENT_PREFIX_PATH:+$AMENT_PREFIX_PATH:}$VENV"
 export PIANO_ROOT

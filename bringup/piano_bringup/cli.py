@@ -75,7 +75,10 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
                         help="steps per episode (default 5000)")
     parser.add_argument("--seed", type=_count, default=0, help="seed of the tie-breaking generators")
     parser.add_argument("--output", "-o", type=Path, help="output folder (default runs/<scenario>)")
-    parser.add_argument("--training-agent", default="paper", help="training agent (default paper)")
+    parser.add_argument("--training-agent", default="paper",
+                        help="training agent: paper, planner (default paper)")
+    parser.add_argument("--intermediate-agent", default="paper",
+                        help="intermediate agent: paper, tabu (default paper)")
     parser.add_argument("--literal", action="store_true",
                         help="the paper's rules as written: no blocked-target update, no deadlock rule")
     parser.add_argument("--init", type=Path, help="start from a tables file (tables.npz of an earlier run)")
@@ -97,6 +100,11 @@ def run_config(args: argparse.Namespace):
     if args.training_agent not in TRAINING_AGENTS:
         raise UserError(f"--training-agent: unknown agent {args.training_agent!r} "
                         f"(choose from {', '.join(TRAINING_AGENTS)})")
+    from intermediate_agent.registry import INTERMEDIATE_AGENTS
+
+    if args.intermediate_agent not in INTERMEDIATE_AGENTS:
+        raise UserError(f"--intermediate-agent: unknown agent {args.intermediate_agent!r} "
+                        f"(choose from {', '.join(INTERMEDIATE_AGENTS)})")
     penalty = -1.0 / args.max_steps  # the paper: r = -1 / (max step number)
     training = TrainingParams(blocked_penalty=penalty)
     intermediate = IntermediateParams()
@@ -105,6 +113,7 @@ def run_config(args: argparse.Namespace):
         intermediate = replace(intermediate, deadlock_rule=False)
     return RunConfig(episodes=args.episodes, eval_episodes=args.eval_episodes, max_steps=args.max_steps,
                      seed=args.seed, training_agent=args.training_agent,
+                     intermediate_agent=args.intermediate_agent,
                      learner=LearnerParams(penalty=penalty), training=training, intermediate=intermediate)
 
 
@@ -192,4 +201,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run through the package's module, so subcommand modules share this module's UserError.
+    from piano_bringup.cli import main as package_main
+
+    sys.exit(package_main())

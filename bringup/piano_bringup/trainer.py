@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from intermediate_agent.params import IntermediateParams
-from intermediate_agent.selector import IntermediateAgent
+from intermediate_agent.registry import make_intermediate_agent
 from learning_agents.params import LearnerParams
 from learning_agents.qlearning import CornerLearner, update_corners
 from learning_agents.qlearning import corner_states as corner_states_kernel
@@ -49,6 +49,7 @@ class RunConfig:
     max_steps: int = 5000
     seed: int = 0
     training_agent: str = "paper"
+    intermediate_agent: str = "paper"
     learner: LearnerParams = field(default_factory=LearnerParams)
     training: TrainingParams = field(default_factory=TrainingParams)
     intermediate: IntermediateParams = field(default_factory=IntermediateParams)
@@ -97,7 +98,8 @@ class Agents:
         self.learners = [CornerLearner(i, config.learner) for i in range(4)]
         grid = Grid(world.origin_x, world.origin_y, world.width, world.height, config.training.cell_size)
         self.training = make_training_agent(config.training_agent, grid, config.training, config.seed)
-        self.intermediate = IntermediateAgent.for_table(env.table, config.intermediate, config.seed)
+        self.intermediate = make_intermediate_agent(config.intermediate_agent, env.table, config.intermediate,
+                                                    config.seed)
 
     def set_learning(self, on: bool) -> None:
         self.training.learning = on
@@ -172,9 +174,11 @@ class InProcessRun:
         proposals = np.empty((4, 4))
         choose_from_tables, choose = intermediate.choose_from_tables, intermediate.choose
         direction_of, training_update, observe = training.direction, training.update, intermediate.observe
+        set_pose = intermediate.set_pose
         step = env.step
         while True:
             direction = direction_of(obs.x, obs.y)
+            set_pose(obs.x, obs.y, obs.theta)
             if fast:
                 joint = choose_from_tables(tables, states, direction, obs.theta)
             else:

@@ -117,6 +117,9 @@ class IntermediateAgent:
         self.still_steps = 0
         self.tried[:] = False
 
+    def set_pose(self, x: float, y: float, theta: float) -> None:
+        """The pose of this step, before choose(); the paper's agent does not use it."""
+
     def summed_q(self, proposals: np.ndarray) -> np.ndarray:
         """(4, 4) proposals (corner, action) -> (256,) sum over corners of Q_i(a_i)."""
         a = self._actions_of

@@ -1,0 +1,58 @@
+"""An adaptive intermediate agent (the paper's future work): the paper's rule plus a short-term
+memory of what it already did where, within an episode.
+
+The physics is deterministic, so a greedy policy that returns to a pose it has been at repeats
+what it did there, and can cycle for ever (for example turning back and forth in front of a
+door, with frozen tables in evaluation). This agent remembers, for the current episode only,
+which joint actions it has taken at each pose (binned to pose_bin units and heading_bin
+radians) and does not take them again there while an untried candidate remains (the same
+escalation as the paper's deadlock rule). Nothing is learned across episodes: the memory is
+working memory, cleared by begin_episode.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .params import IntermediateParams
+from .selector import IntermediateAgent
+
+
+class TabuIntermediateAgent(IntermediateAgent):
+    name = "tabu"
+
+    def __init__(self, corner_actions: np.ndarray, translation_angle: np.ndarray, moves: np.ndarray,
+                 params: IntermediateParams = IntermediateParams(), seed: int = 0, *,
+                 pose_bin: float = 1.0, heading_bin: float = 0.02):
+        super().__init__(corner_actions, translation_angle, moves, params, seed)
+        self.pose_bin = pose_bin
+        self.heading_bin = heading_bin
+        self._done: dict[tuple[int, int, int], np.ndarray] = {}
+        self._key: tuple[int, int, int] | None = None
+
+    def begin_episode(self) -> None:
+        super().begin_episode()
+        self._done.clear()
+        self._key = None
+
+    def set_pose(self, x: float, y: float, theta: float) -> None:
+        self._key = (int(x // self.pose_bin), int(y // self.pose_bin), int(theta // self.heading_bin))
+
+    def choose_from_tables(self, tables, rows, direction: float, theta: float) -> int:
+        done_here = self._done.get(self._key) if self._key is not None else None
+        if done_here is None or not self.params.deadlock_rule:
+            return super().choose_from_tables(tables, rows, direction, theta)
+        tried = self.tried
+        self.tried = tried | done_here  # the kernel reads (and may clear) this mask
+        try:
+            return super().choose_from_tables(tables, rows, direction, theta)
+        finally:
+            self.tried = tried
+
+    def observe(self, joint: int, moved: bool) -> None:
+        if self._key is not None:
+            done = self._done.get(self._key)
+            if done is None:
+                done = self._done[self._key] = np.zeros(len(self.moves), dtype=bool)
+            done[joint] = True
+        super().observe(joint, moved)
