@@ -41,7 +41,11 @@ flock -u 9
 # Jazzy wheels (message definitions under .venv/share), install/ holds our packages.
 export PATH="$VENV/bin:$PATH"
 export VIRTUAL_ENV="$VENV"
+case $- in *u*) _piano_nounset=1 ;; *) _piano_nounset= ;; esac
+set +u  # colcon's setup.bash reads unset variables
 # shellcheck disable=SC1091
 . "$PIANO_ROOT/install/setup.bash"
+[ -n "$_piano_nounset" ] && set -u
+unset _piano_nounset
 export AMENT_PREFIX_PATH="${AMENT_PREFIX_PATH:+$AMENT_PREFIX_PATH:}$VENV"
 export PIANO_ROOT
