@@ -14,7 +14,9 @@ long detour, and nothing is ever shut for good.
 Before any goal is known the agent explores: it heads for the nearest unvisited cell (count-
 based exploration, which stops once the goal is found). Once a goal cell is known it heads
 down the shortest path to it. Paths are recomputed (Dijkstra, scipy) only when the model
-changes in a way that can move them; between, the direction is read off the distance field.
+changes in a way that can move them (a goal cell found, replan_after failed moves, or, while
+exploring, no unvisited neighbour left); between, the direction is read off the distance field
+with the current local edge costs.
 The indicated direction points at the centre of the next cell on the path, so the object
 keeps to cell centres instead of drifting along a cell's edge.
 """
@@ -37,7 +39,7 @@ STEP_LENGTHS = np.hypot(NEIGHBOURS[:, 0], NEIGHBOURS[:, 1])
 @dataclass(frozen=True)
 class PlannerParams:
     failure_scale: float = 2.0  # each failure_scale failures add one edge length to the cost
-    replan_every: int = 2  # recompute paths after this many new failures on one edge
+    replan_after: int = 2  # failed moves (anywhere) after which the paths are recomputed
 
 
 class PlannerTrainingAgent:
@@ -60,7 +62,7 @@ class PlannerTrainingAgent:
         self.known = np.zeros((*shape, 8), dtype=bool)  # the move to that neighbour has worked
         self.distance = np.zeros(shape)  # to the current targets (goal cells, or unvisited cells)
         self._stale = True
-        self._failure_events = 0
+        self._failures_since_plan = 0
         self._target: tuple[int, int, int] | None = None  # (row, col, k) of the last indication
         self._edges = self._edge_index()
 
@@ -98,25 +100,29 @@ class PlannerTrainingAgent:
         distance = dijkstra(graph, directed=True, indices=targets, min_only=True)
         self.distance = distance.reshape(self.grid.rows, self.grid.cols)
         self._stale = False
+        self._failures_since_plan = 0
 
     # -- the training agent's interface --------------------------------------------------
     def begin_episode(self) -> None:
         self._target = None
 
     def direction(self, x: float, y: float) -> float:
-        if self._stale:
-            self.replan()
         row, col = self.grid.cell(x, y)
         if self.learning and not self.visited[row, col]:
             self._visit(row, col)
+        exploring = not self.goal.any()
+        # Exploring next to unvisited cells needs no global plan: step into the cheapest of them.
+        local = exploring and self._has_unvisited_neighbour(row, col)
+        if self._stale and not local:
+            self.replan()
         best_k, best_value, ties = -1, math.inf, []
         for k, (dc, dr) in enumerate(NEIGHBOURS):
             r, c = row + int(dr), col + int(dc)
-            if not self.grid.inside(r, c):
+            if not self.grid.inside(r, c) or (local and self.visited[r, c]):
                 continue
             length = STEP_LENGTHS[k] * self.grid.cell_size
             cost = length * (1.0 + self.failures[row, col, k] / self.planner.failure_scale)
-            value = cost + self.distance[r, c]
+            value = cost if local else cost + self.distance[r, c]
             if value < best_value - 1e-9:
                 best_k, best_value, ties = k, value, [k]
             elif abs(value - best_value) <= 1e-9:
@@ -127,6 +133,13 @@ class PlannerTrainingAgent:
         self._target = (row, col, best_k)
         tx, ty = self.grid.centre(row + int(dr), col + int(dc))
         return math.atan2(ty - y, tx - x)
+
+    def _has_unvisited_neighbour(self, row: int, col: int) -> bool:
+        for dc, dr in NEIGHBOURS:
+            r, c = row + int(dr), col + int(dc)
+            if self.grid.inside(r, c) and not self.visited[r, c]:
+                return True
+        return False
 
     def update(self, x: float, y: float, next_x: float, next_y: float, *,
                reached: bool, collided: bool, moved: bool) -> None:
@@ -140,9 +153,7 @@ class PlannerTrainingAgent:
         if s2 != s:
             k = _neighbour_index(s, s2)
             if k is not None:
-                if not self.known[s[0], s[1], k]:
-                    self.known[s[0], s[1], k] = True
-                    self._stale = True
+                self.known[s[0], s[1], k] = True
                 self.failures[s[0], s[1], k] *= 0.5  # it works: forgive half its failures
             if not self.visited[s2]:
                 self._visit(*s2)
@@ -150,8 +161,8 @@ class PlannerTrainingAgent:
         if (collided or not moved) and self._target is not None and self._target[:2] == s:
             row, col, k = self._target
             self.failures[row, col, k] += 1.0
-            self._failure_events += 1
-            if self._failure_events % self.planner.replan_every == 0:
+            self._failures_since_plan += 1
+            if self._failures_since_plan >= self.planner.replan_after:
                 self._stale = True
 
     def _visit(self, row: int, col: int) -> None:
