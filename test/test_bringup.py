@@ -7,8 +7,11 @@ Tests that start the real nodes use the colcon install: run `. scripts/setup.sh`
 
 from __future__ import annotations
 
+import csv
+import json
 import os
 import signal
+import subprocess
 import sys
 import textwrap
 import time
@@ -215,3 +218,179 @@ def test_follower_names_lost_records():
     follower.on_record(_record(0, 0, 0, 1.0))
     with pytest.raises(GraphError, match="ended the run after 1 of 2 episodes"):
         follower.on_record(_record(1, 0, 1, 1.0, terminated=True, done=True))
+
+
+# -- the real graph (colcon install: run `. scripts/setup.sh` first) -------------------------------
+
+GRAPH_EXECUTABLES = [("piano_sim", "sim_node"), ("learning_agents", "corner_node"),
+                     ("training_agent", "training_node"), ("intermediate_agent", "intermediate_node"),
+                     ("piano_bringup", "piano")]
+
+
+def _installed() -> bool:
+    try:
+        for package, exe in GRAPH_EXECUTABLES:
+            launcher.executable_path(package, exe)
+    except LaunchError:
+        return False
+    return True
+
+
+needs_graph = pytest.mark.skipif(not _installed(),
+                                 reason="node executables not installed: . scripts/setup.sh")
+
+
+def _graph_env() -> dict[str, str]:
+    """The test's environment with a fresh ROS domain for this one run, localhost discovery only."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(launcher.pick_domain_id())
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+def _piano(*args: str) -> list[str]:
+    return [str(launcher.executable_path("piano_bringup", "piano")), *args]
+
+
+def _read_trace(path: Path) -> list[tuple]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["episode", "step", "x", "y", "theta", "joint_action"]
+    return [(int(e), int(k), float(x), float(y), float(t), int(j)) for e, k, x, y, t, j in rows[1:]]
+
+
+SAME_RESULT_ARGS = ["open", "--episodes", "2", "--max-steps", "3000", "--eval-episodes", "1", "--seed", "0"]
+
+
+@pytest.fixture(scope="module")
+def train_trace(tmp_path_factory):
+    from piano_bringup.cli import build_parser, run_config
+    from piano_bringup.trainer import train
+    from piano_sim.world import load
+
+    out = tmp_path_factory.mktemp("train")
+    config = run_config(build_parser().parse_args(["train", *SAME_RESULT_ARGS]))
+    summary = train(load("open"), config, out, progress=False, trace=True)
+    assert summary["successes"] >= 1  # the goal is reached
+    return _read_trace(out / "trace.csv"), summary
+
+
+def _children_of(pid: int) -> list[int]:
+    kids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    stat = f.read()
+            except OSError:
+                continue
+            if int(stat[stat.rfind(")") + 2:].split()[1]) == pid:
+                kids.append(int(entry))
+    return kids
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _wait_for(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@needs_graph
+@pytest.mark.parametrize("mode", ["separate", "composed"])
+def test_graph_trace_equals_train(tmp_path, train_trace, mode):
+    expected, train_summary = train_trace
+    out = tmp_path / "run"
+    extra = ["--composed"] if mode == "composed" else []
+    command = _piano("run", *SAME_RESULT_ARGS, "--trace", "--no-progress", "-o", str(out), *extra)
+    done = subprocess.run(command, env=_graph_env(), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    got = _read_trace(out / "trace.csv")
+    assert len(got) == len(expected)
+    first = next((a, b) for a, b in zip(got, expected, strict=True) if a != b) if got != expected else None
+    assert first is None, f"first differing step (graph, train): {first}"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode"] == ("composed" if mode == "composed" else "graph")
+    for key in ("episodes", "successes", "first_success_episode", "eval_steps", "eval_path_length",
+                "total_steps"):
+        assert summary[key] == train_summary[key], key
+    metrics = (out / "metrics.csv").read_text().splitlines()
+    assert metrics[0].split(",") == ["phase", "episode", "steps", "collisions", "reached", "path_length",
+                                     "wall_time_s", "steps_per_s"]
+    assert len(metrics) == 1 + 3
+    from piano_bringup.tables import load_tables
+
+    q_tables, training, meta = load_tables(out / "tables.npz")
+    assert len(q_tables) == 4 and "v" in training and meta["scenario"] == "open"
+    assert any((q != 2.0).any() for q in q_tables)  # they learned
+    if mode == "separate":
+        logs = sorted(p.name for p in (out / "logs").iterdir())
+        assert logs == sorted(f"{n}.log" for n in ["piano_sim", "corner0", "corner1", "corner2", "corner3",
+                                                   "training_agent", "intermediate_agent"])
+
+
+def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
+    err = tmp_path / "stderr.txt"
+    command = _piano("run", "open", "--episodes", "200", "--max-steps", "5000", "--no-progress",
+                     "-o", str(tmp_path / "run"))
+    with open(err, "w") as err_file:
+        process = subprocess.Popen(command, env=_graph_env(), stdout=subprocess.DEVNULL, stderr=err_file)
+    try:
+        _wait_for(lambda: "graph up" in err.read_text() or process.poll() is not None, 60,
+                  "the graph to come up")
+    except AssertionError:
+        process.kill()
+        raise
+    assert process.poll() is None, err.read_text()
+    return process, err
+
+
+@needs_graph
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_stops_every_node(tmp_path, sig, code):
+    process, err = _start_long_run(tmp_path)
+    children = _children_of(process.pid)
+    assert len(children) == 7, [_cmdline(p) for p in children]
+    time.sleep(0.5)  # stepping
+    started = time.monotonic()
+    process.send_signal(sig)
+    assert process.wait(timeout=15) == code, err.read_text()
+    assert time.monotonic() - started < 8
+    assert [p for p in children if _alive(p)] == []
+    assert [g for g in children if launcher.group_members(g)] == []  # nothing left in their groups
+    assert "all nodes stopped" in err.read_text()
+
+
+@needs_graph
+def test_killed_node_is_named(tmp_path):
+    process, err = _start_long_run(tmp_path)
+    children = _children_of(process.pid)
+    victim = next(p for p in children if "__node:=corner2" in _cmdline(p))
+    time.sleep(0.5)
+    os.kill(victim, signal.SIGKILL)
+    assert process.wait(timeout=20) == 1, err.read_text()
+    last = err.read_text().strip().splitlines()[-1]
+    assert "node corner2 died (killed by signal 9)" in last
+    assert [p for p in children if _alive(p)] == []
+
+
+@needs_graph
+def test_executables_resolve_through_the_ament_index(monkeypatch):
+    from ament_index_python.packages import get_package_prefix
+
+    monkeypatch.setattr(launcher.shutil, "which", lambda name: None)  # as without a `ros2` command
+    for package, exe in GRAPH_EXECUTABLES:
+        (path,) = launcher.resolve_executable(package, exe)
+        assert path == f"{get_package_prefix(package)}/lib/{package}/{exe}"
+        assert os.access(path, os.X_OK) and Path(path).resolve().is_relative_to(ROOT / "install")

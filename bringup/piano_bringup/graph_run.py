@@ -89,24 +89,18 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
         if init_parts == "all":
             training_in = str(nodes_dir / "init_training_tables.npz")
             np.savez(training_in, **training)
-    lp, tp, ip = config.learner, config.training, config.intermediate
-    sim = {"scenario": str(scenario.path), "episodes": config.episodes, "eval_episodes": config.eval_episodes,
+    _check_supported(config)
+    literal = not config.training.blocked_target_update
+    scenario_path = str(scenario.path)
+    sim = {"scenario": scenario_path, "episodes": config.episodes, "eval_episodes": config.eval_episodes,
            "max_steps": config.max_steps, "seed": config.seed, "step_period": float(step_period),
-           "step_length": float(config.step_length), "sensor_range": float(lp.sensor_range),
-           "sensor_levels": int(lp.sensor_levels)}
-    learner = {"alpha": float(lp.alpha), "gamma": float(lp.gamma), "initial_q": float(lp.initial_q),
-               "penalty": float(lp.penalty), "sensor_range": float(lp.sensor_range),
-               "sensor_levels": int(lp.sensor_levels)}
-    training = {"mode": config.training_agent, "seed": config.seed, "alpha": float(tp.alpha),
-                "gamma": float(tp.gamma), "initial_v": float(tp.initial_v),
-                "goal_reward": float(tp.goal_reward),
-                "cell_size": float(tp.cell_size), "blocked_penalty": float(tp.blocked_penalty),
-                "blocked_target_update": bool(tp.blocked_target_update),
-                "blocked_target_reward": float(tp.blocked_target_reward),
+           "step_length": float(config.step_length)}
+    learner = {"max_steps": config.max_steps}
+    training = {"mode": config.training_agent, "seed": config.seed, "max_steps": config.max_steps,
+                "cell_size": float(config.training.cell_size), "literal": literal,
                 "tables_in": training_in, "tables_out": str(training_out)}
-    intermediate = {"seed": config.seed, "sector": float(ip.sector), "deadlock_rule": bool(ip.deadlock_rule),
-                    "wide_sector": float(ip.wide_sector), "widen_after": int(ip.widen_after),
-                    "any_after": int(ip.any_after), "step_length": float(config.step_length)}
+    intermediate = {"seed": config.seed, "literal": not config.intermediate.deadlock_rule,
+                    "scenario": scenario_path}
     nodes = [NodeSpec(names.SIM_NODE, SIM.package, SIM.executable, sim)]
     kinds = {names.SIM_NODE: SIM}
     for i in range(4):
@@ -119,7 +113,31 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
     nodes.append(NodeSpec(names.INTERMEDIATE_NODE, INTERMEDIATE.package, INTERMEDIATE.executable,
                           intermediate))
     kinds[names.INTERMEDIATE_NODE] = INTERMEDIATE
-    return GraphPlan(nodes, kinds, {"use_sim_time": True}, corner_out, training_out, init_meta)
+    for spec in nodes[1:]:
+        spec.parameters["use_sim_time"] = True  # the simulator owns time; everyone else follows /clock
+    return GraphPlan(nodes, kinds, {}, corner_out, training_out, init_meta)
+
+
+def _check_supported(config: RunConfig) -> None:
+    """The nodes take the run's options as parameters; a RunConfig they cannot express is refused."""
+    from dataclasses import replace
+
+    from intermediate_agent.params import IntermediateParams
+    from learning_agents.params import LearnerParams
+    from training_agent.params import TrainingParams
+
+    penalty = -1.0 / config.max_steps
+    literal = not config.training.blocked_target_update
+    expressible = {
+        "learner": LearnerParams(penalty=penalty),
+        "training": replace(TrainingParams(blocked_penalty=penalty, cell_size=config.training.cell_size),
+                            blocked_target_update=not literal),
+        "intermediate": replace(IntermediateParams(), deadlock_rule=config.intermediate.deadlock_rule),
+    }
+    for name, value in expressible.items():
+        if getattr(config, name) != value:
+            raise GraphError(f"the node graph cannot run this configuration: {name} parameters "
+                             f"{getattr(config, name)} are not node parameters (docs/interfaces.md)")
 
 
 def contract_endpoints() -> list[tuple[str, int, int]]:
@@ -128,8 +146,8 @@ def contract_endpoints() -> list[tuple[str, int, int]]:
     Counts are minimums over the seven nodes (the bringup's own subscriptions are checked on
     the bringup's side: each of them must see its publisher).
     """
-    endpoints = [(names.STEP_TOPIC, 1, 5), (names.COMMAND_TOPIC, 1, 1), (names.DIRECTION_TOPIC, 1, 1),
-                 (names.CLOCK_TOPIC, 1, 1)]
+    endpoints = [(names.STEP_TOPIC, 1, 6), (names.COMMAND_TOPIC, 1, 5), (names.DIRECTION_TOPIC, 1, 1),
+                 (names.CLOCK_TOPIC, 1, 6), (names.MAP_TOPIC, 1, 1)]
     for i in range(4):
         endpoints += [(names.scan_topic(i), 1, 1), (names.bit_topic(i), 1, 3),
                       (names.proposal_topic(i), 1, 1)]
@@ -285,6 +303,8 @@ class GraphOptions:
     progress: bool = True
     trace: bool = False
     grace: float = 3.0  # s between SIGINT and SIGTERM when stopping nodes
+    settle: float = 3.0  # s the graph must stay whole before the first step (see wait_for_graph)
+    announce: Callable[[str], None] | None = None  # one-line news (graph up, done)
 
 
 def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Path | None = None,
@@ -328,7 +348,12 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         check = launch.check if launch else (lambda: None)
         started_up = time.perf_counter()
         bringup.wait_for_graph(executor, plan, check)
+        bringup.wait_spinning(executor, plan, check)
         startup_s = time.perf_counter() - started_up
+        if options.announce:
+            where = "composed in one process" if options.composed else f"{len(plan.nodes)} processes"
+            options.announce(f"graph up in {startup_s:.1f} s ({where}, ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']}, "
+                             f"discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}); starting {scenario.name}")
         bar = bringup.bar
         started = time.perf_counter()
         bringup.start(executor, check)
@@ -397,6 +422,7 @@ def _gather_tables(plan: GraphPlan, executor, check, timeout: float):
 class _BringupNode:
     def __init__(self, context, config: RunConfig, options: GraphOptions, scenario_name: str):
         from rclpy.node import Node
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
 
@@ -409,7 +435,10 @@ class _BringupNode:
         self.started = time.perf_counter()
         self.follower = StepFollower(config, trace=options.trace, on_episode=self._advance)
         self.error: Exception | None = None
-        qos = codec.STEP_QOS
+        # The agents are held in lockstep, the bringup is not: it may fall behind for a while (a busy
+        # machine). Its readers keep every sample (KEEP_ALL) so that nothing is dropped on its side.
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
         self.step_sub = self.node.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
         self.command_sub = self.node.create_subscription(JointState, names.COMMAND_TOPIC, self._on_command,
                                                          qos)
@@ -460,31 +489,94 @@ class _BringupNode:
         return lacking
 
     def wait_for_graph(self, executor, plan: GraphPlan, check) -> None:
+        """Until the graph is whole, and has stayed whole for `settle` s.
+
+        The graph's counts come from ROS discovery, a little ahead of the middleware matching each
+        writer with each reader; the first observation must not go to a reader not yet matched (in
+        lockstep, a lost first message stalls the run), hence the settling time. Measured on the
+        2-core machine under load: with 1 s, 3 of 10 runs lost the first scans in the corner nodes
+        (EventsExecutor) and stalled at the first record; with 3 s, none of 6.
+        """
         deadline = time.monotonic() + self.options.startup_timeout
+        whole_since = None
         while True:
             check()
             lacking = self.missing(plan)
-            if not lacking:
+            now = time.monotonic()
+            if lacking:
+                whole_since = None
+            elif whole_since is None:
+                whole_since = now
+            if whole_since is not None and now - whole_since >= self.options.settle:
                 return
-            if time.monotonic() > deadline:
+            if lacking and now > deadline:
                 more = f"; and {len(lacking) - 4} more" if len(lacking) > 4 else ""
                 shown = "; ".join(lacking[:4]) + more
                 raise GraphError(f"the graph was not up within {self.options.startup_timeout:g} s: "
                                  f"missing {shown}")
             executor.spin_once(timeout_sec=0.05)
 
+    def wait_spinning(self, executor, plan: GraphPlan, check) -> None:
+        """Until every node answers on its parameter service: proof that its executor spins.
+
+        A node is in the graph (and its subscriptions counted) as soon as it is constructed, maybe
+        well before it spins; a first observation that reaches it in between may never wake its
+        executor (seen with the EventsExecutor), and in lockstep the run would stall.
+        """
+        from rcl_interfaces.srv import GetParameters
+
+        pending = {spec.name: self.node.create_client(GetParameters, f"/{spec.name}/get_parameters")
+                   for spec in plan.nodes}
+        futures: dict[str, Any] = {}
+        asked: dict[str, float] = {}
+        deadline = time.monotonic() + self.options.startup_timeout
+        try:
+            while pending:
+                check()
+                now = time.monotonic()
+                for name, client in list(pending.items()):
+                    future = futures.get(name)
+                    if future is not None and future.done():
+                        self.node.destroy_client(pending.pop(name))
+                        continue
+                    if client.service_is_ready() and (future is None or now - asked[name] > 2.0):
+                        if future is not None:
+                            client.remove_pending_request(future)
+                        futures[name] = client.call_async(GetParameters.Request(names=["use_sim_time"]))
+                        asked[name] = now
+                if not pending:
+                    break
+                if now > deadline:
+                    raise GraphError(f"node(s) {', '.join(sorted(pending))} did not answer on their "
+                                     "parameter "
+                                     f"service within {self.options.startup_timeout:g} s (not spinning)")
+                executor.spin_once(timeout_sec=0.05)
+        finally:
+            for client in pending.values():
+                self.node.destroy_client(client)
+
     def start(self, executor, check) -> None:
         from std_srvs.srv import Trigger
 
-        future = self.start_client.call_async(Trigger.Request())
         deadline = time.monotonic() + self.options.startup_timeout
-        while not future.done():
-            check()
-            if time.monotonic() > deadline:
-                raise GraphError(f"{names.START_SERVICE} did not answer within "
-                                 f"{self.options.startup_timeout:g} s")
-            executor.spin_once(timeout_sec=0.05)
+        attempts = 0
+        while True:  # a request can be lost while the service's reply path is still matching: ask again
+            future = self.start_client.call_async(Trigger.Request())
+            attempts += 1
+            again = time.monotonic() + 3.0
+            while not future.done() and time.monotonic() < min(again, deadline):
+                check()
+                executor.spin_once(timeout_sec=0.05)
+            if future.done() or time.monotonic() >= deadline:
+                break
+            self.start_client.remove_pending_request(future)
+        if not future.done():
+            raise GraphError(f"{names.START_SERVICE} did not answer within "
+                             f"{self.options.startup_timeout:g} s")
         response = future.result()
+        if response is not None and not response.success and attempts > 1 and \
+                response.message == "already started":
+            response.success = True  # an earlier request did arrive
         if response is None or not response.success:
             reason = response.message if response is not None else "no response"
             raise GraphError(f"{names.START_SERVICE} refused: {reason}")

@@ -56,12 +56,16 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                      help="sim time of one step in seconds (default 0.01)")
     run.add_argument("--trace", action="store_true",
                      help="also write trace.csv: every step's pose and joint action")
-    run.set_defaults(func=cmd_run)
+    run.add_argument("--config", help="a YAML file of option defaults (keys = long option names), or the "
+                     "name of one in bringup/config (e.g. main); options given on the command line win")
+    run.set_defaults(func=cmd_run, parser=run)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from .graph_run import DEFAULT_STEP_PERIOD, GraphError, GraphOptions, run_graph
 
+    if args.config:
+        _apply_config(args, args.parser, args.config)
     scenario = _load_scenario(args.scenario)
     config = run_config(args)
     if args.init is not None and not Path(args.init).exists():
@@ -69,7 +73,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     output = args.output or Path("runs") / scenario.name
     options = GraphOptions(composed=args.composed, startup_timeout=args.startup_timeout,
                            step_timeout=args.step_timeout, progress=not args.no_progress, trace=args.trace,
-                           step_period=args.step_period or DEFAULT_STEP_PERIOD)
+                           step_period=args.step_period or DEFAULT_STEP_PERIOD, announce=_announce)
     previous = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, _on_sigterm)
     try:
@@ -90,6 +94,59 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     print(_summary_line(summary, output).replace(" steps/s;", f" steps/s ({summary['mode']});"))
     return 0
+
+
+def config_path(name: str) -> Path:
+    """A --config value: a YAML path, or the name of a file shipped in bringup/config."""
+    path = Path(name)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return path
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        shipped = Path(get_package_share_directory("piano_bringup")) / "config" / f"{name}.yaml"
+    except (LookupError, ValueError):
+        shipped = Path(__file__).resolve().parents[1] / "config" / f"{name}.yaml"
+    if not shipped.exists():
+        shipped = Path(__file__).resolve().parents[1] / "config" / f"{name}.yaml"
+    return shipped
+
+
+def _apply_config(args: argparse.Namespace, parser: argparse.ArgumentParser, name: str) -> None:
+    """Option defaults from a YAML mapping; an option the user gave on the command line wins."""
+    import yaml
+
+    path = config_path(name)
+    try:
+        values = yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise UserError(f"--config: {path}: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise UserError(f"--config: {path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(values, dict):
+        raise UserError(f"--config: {path}: expected a mapping of option names to values")
+    actions = {a.dest: a for a in parser._actions if a.option_strings}
+    for key, value in values.items():
+        dest = str(key).replace("-", "_")
+        action = actions.get(dest)
+        if action is None or dest in ("config", "help"):
+            raise UserError(f"--config: {path}: unknown option {key!r}")
+        if getattr(args, dest) != action.default:
+            continue  # given on the command line
+        if action.type is not None and value is not None and not isinstance(value, bool):
+            try:
+                value = action.type(str(value))
+            except (argparse.ArgumentTypeError, ValueError) as exc:
+                raise UserError(f"--config: {path}: {key}: {exc}") from None
+        elif action.nargs == 0 and not isinstance(value, bool):
+            raise UserError(f"--config: {path}: {key}: expected true or false, got {value!r}")
+        if action.choices is not None and value not in action.choices:
+            raise UserError(f"--config: {path}: {key}: {value!r} is not one of {list(action.choices)}")
+        setattr(args, dest, value)
+
+
+def _announce(message: str) -> None:
+    print(f"piano run: {message}", file=sys.stderr, flush=True)
 
 
 def _on_sigterm(signum, frame) -> None:

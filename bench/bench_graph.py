@@ -1,0 +1,305 @@
+"""Steps per second of the ROS 2 node graph on `mouse`: separate processes, composed, and `piano train`
+(in-process) in the same run, with the peak memory (VmHWM) of every process; --profile adds a
+cProfile of the composed mode (where the time goes); --write updates the "Node graph" section
+of docs/BENCHMARKS.md.
+
+    . scripts/setup.sh && .venv/bin/python bench/bench_graph.py --write
+
+Each mode runs as its own `piano` process with the same options (seed, episodes, max steps); the
+steps/s figure is the run's own (summary.json: steps from /piano/start to the last record over
+that wall time, so start-up is not counted; start-up is reported apart). Peak memory: VmHWM
+from /proc/<pid>/status of every process of the run, sampled every 0.2 s until it exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "BENCHMARKS.md"
+SECTION = "## Node graph"
+TARGETS = {"separate": 1000.0, "composed": 4000.0}
+
+
+def _piano() -> str:
+    from ament_index_python.packages import get_package_prefix
+
+    return str(Path(get_package_prefix("piano_bringup")) / "lib" / "piano_bringup" / "piano")
+
+
+def _status_kib(pid: int, key: str) -> int | None:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def _descendants(pid: int) -> list[int]:
+    parents: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    stat = f.read()
+                parents[int(entry)] = int(stat[stat.rfind(")") + 2 :].split()[1])
+            except (OSError, ValueError):
+                continue
+    found, frontier = [], [pid]
+    while frontier:
+        p = frontier.pop()
+        kids = [c for c, parent in parents.items() if parent == p]
+        found += kids
+        frontier += kids
+    return found
+
+
+def _label(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            args = f.read().decode(errors="replace").split("\0")
+    except OSError:
+        return str(pid)
+    node = next((a.split(":=", 1)[1] for a in args if a.startswith("__node:=")), None)
+    return (
+        node or Path(args[1] if len(args) > 1 and args[0].endswith(("python", "python3")) else args[0]).name
+    )
+
+
+def run_mode(mode: str, args: argparse.Namespace, out: Path) -> dict:
+    common = [
+        args.scenario,
+        "--episodes",
+        str(args.episodes),
+        "--max-steps",
+        str(args.max_steps),
+        "--eval-episodes",
+        str(args.eval_episodes),
+        "--seed",
+        str(args.seed),
+        "--no-progress",
+        "-o",
+        str(out),
+    ]
+    command = [_piano(), "train", *common] if mode == "in-process" else [_piano(), "run", *common]
+    if mode == "composed":
+        command.append("--composed")
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)  # every run picks its own free domain
+    started = time.perf_counter()
+    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peaks: dict[str, int] = {}
+    while process.poll() is None:
+        for pid in [process.pid, *_descendants(process.pid)]:
+            hwm = _status_kib(pid, "VmHWM")
+            if hwm is not None:
+                label = "bringup (piano)" if pid == process.pid else _label(pid)
+                peaks[label] = max(peaks.get(label, 0), hwm)
+        time.sleep(0.2)
+    stdout, stderr = process.communicate()
+    wall = time.perf_counter() - started
+    if process.returncode != 0:
+        raise SystemExit(f"bench_graph: {mode} failed ({process.returncode}): {stderr.strip()[-500:]}")
+    summary = json.loads((out / "summary.json").read_text())
+    return {
+        "mode": mode,
+        "steps_per_s": summary["steps_per_s"],
+        "total_steps": summary["total_steps"],
+        "run_s": summary["wall_time_s"],
+        "process_s": round(wall, 2),
+        "startup_s": (summary.get("graph") or {}).get("startup_s"),
+        "peak_kib": peaks,
+        "successes": summary["successes"],
+    }
+
+
+def profile_composed(args: argparse.Namespace, out: Path, top: int = 25) -> str:
+    """cProfile of the composed mode in this process: the functions with the most own time."""
+    import cProfile
+    import io
+    import pstats
+
+    from piano_bringup.cli import build_parser, run_config
+    from piano_bringup.graph_run import GraphOptions, run_graph
+    from piano_sim.world import load
+
+    parsed = build_parser().parse_args(
+        [
+            "run",
+            args.scenario,
+            "--episodes",
+            str(args.episodes),
+            "--max-steps",
+            str(args.max_steps),
+            "--eval-episodes",
+            str(args.eval_episodes),
+            "--seed",
+            str(args.seed),
+        ]
+    )
+    os.environ.pop("ROS_DOMAIN_ID", None)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    summary = run_graph(
+        load(args.scenario), run_config(parsed), out, options=GraphOptions(composed=True, progress=False)
+    )
+    profiler.disable()
+    text = io.StringIO()
+    stats = pstats.Stats(profiler, stream=text)
+    stats.sort_stats("tottime").print_stats(top)
+    print(
+        f"profiled composed run: {summary['total_steps']} steps, "
+        f"{summary['steps_per_s']} steps/s under cProfile"
+    )
+    return text.getvalue()
+
+
+def machine() -> str:
+    model = "unknown CPU"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    load = os.getloadavg()[0]
+    return f"{model}, {os.cpu_count()} cores; load avg {load:.2f} at the start"
+
+
+def section(results: list[dict], args: argparse.Namespace, where: str, notes: str) -> str:
+    lines = [
+        SECTION,
+        "",
+        "Written by `bench/bench_graph.py`. Command (repository root, after `. scripts/setup.sh`):",
+        "",
+        f"    .venv/bin/python bench/bench_graph.py --write{_flags(args)}",
+        "",
+        "What is timed: `piano train` (in-process), `piano run` (the node graph as 7 separate processes) "
+        "and "
+        f"`piano run --composed` (all 7 nodes in one process on one EventsExecutor), one after the other, on "
+        f"`{args.scenario}` with the same options ({args.episodes} training episodes, max {args.max_steps} "
+        f"steps, {args.eval_episodes} evaluation episode(s), seed {args.seed}), so the same steps. "
+        "Steps/s = steps of the run / its wall time from /piano/start to the last record (graph start-up "
+        "apart). Peak memory = VmHWM of each process (sampled every 0.2 s).",
+        "",
+        "| mode | steps/s | target | steps | run (s) | start-up (s) | whole process (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        target = TARGETS.get(r["mode"])
+        verdict = (
+            ""
+            if target is None
+            else (f"{target:,.0f}: " + ("meets" if r["steps_per_s"] >= target else "below"))
+        )
+        startup = "" if r["startup_s"] is None else f"{r['startup_s']:.1f}"
+        lines.append(
+            f"| {r['mode']} | **{r['steps_per_s']:,.0f}** | {verdict or '-'} | {r['total_steps']:,} | "
+            f"{r['run_s']:.1f} | {startup or '-'} | {r['process_s']:.1f} |"
+        )
+    lines += [
+        "",
+        "Peak memory (VmHWM, MiB) of each process:",
+        "",
+        "| mode | process | peak MiB |",
+        "|---|---|---|",
+    ]
+    for r in results:
+        for label, kib in sorted(r["peak_kib"].items()):
+            lines.append(f"| {r['mode']} | {label} | {kib / 1024:.0f} |")
+    total = {r["mode"]: sum(r["peak_kib"].values()) / 1024 for r in results}
+    lines += [
+        "",
+        "Sum of the peaks: " + ", ".join(f"{m} {v:.0f} MiB" for m, v in total.items()) + ".",
+        "",
+        f"Machine: {where}. Date: {datetime.date.today().isoformat()}. Python {platform.python_version()}.",
+        "",
+    ]
+    if notes:
+        lines += [notes.strip(), ""]
+    return "\n".join(lines)
+
+
+def _flags(args: argparse.Namespace) -> str:
+    defaults = build_parser().parse_args([])
+    flags = ""
+    for name in ("scenario", "episodes", "max_steps", "eval_episodes", "seed"):
+        if getattr(args, name) != getattr(defaults, name):
+            flags += f" --{name.replace('_', '-')} {getattr(args, name)}"
+    return flags + (" --profile" if args.profile else "")
+
+
+def write_section(text: str) -> None:
+    doc = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
+    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
+    if pattern.search(doc):
+        doc = pattern.sub(lambda m: text.rstrip() + "\n\n", doc, count=1)
+    else:
+        doc = doc.rstrip() + "\n\n" + text.rstrip() + "\n"
+    DOC.write_text(doc.rstrip() + "\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--scenario", default="mouse")
+    parser.add_argument("--episodes", type=int, default=4)
+    parser.add_argument("--max-steps", type=int, default=2000)
+    parser.add_argument("--eval-episodes", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--modes", default="in-process,separate,composed")
+    parser.add_argument(
+        "--profile", action="store_true", help="also cProfile the composed mode in this process"
+    )
+    parser.add_argument("--notes", type=Path, help="a Markdown file of notes to put under the table")
+    parser.add_argument(
+        "--write", action="store_true", help="update the Node graph section of docs/BENCHMARKS.md"
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    where = machine()
+    results = []
+    with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
+        for mode in args.modes.split(","):
+            result = run_mode(mode, args, Path(tmp) / mode)
+            results.append(result)
+            print(
+                f"{mode:>10}: {result['steps_per_s']:>9,.0f} steps/s ({result['total_steps']} steps in "
+                f"{result['run_s']:.1f} s, start-up {result['startup_s']}, process {result['process_s']} s); "
+                f"peak MiB "
+                + ", ".join(f"{k} {v / 1024:.0f}" for k, v in sorted(result["peak_kib"].items())),
+                flush=True,
+            )
+        profile = profile_composed(args, Path(tmp) / "profile") if args.profile else ""
+    if profile:
+        print(profile)
+    notes = args.notes.read_text() if args.notes else ""
+    text = section(results, args, where, notes)
+    if args.write:
+        write_section(text)
+        print(f"wrote the {SECTION[3:]} section of {DOC.relative_to(ROOT)}")
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
