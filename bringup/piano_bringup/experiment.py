@@ -1,0 +1,525 @@
+"""`piano experiment CONFIG.yaml`: rerun a set of trainings over several seeds, measure them
+against the OMPL yardstick, and write one results table.
+
+A config (bringup/config/experiments/*.yaml) holds:
+  name, description
+  defaults:  keys of a run, applied to every run
+  baseline:  planner (rrtstar), time_budget (s), seed: the OMPL yardstick, planned once per world
+             and cached in OUTPUT/baseline/<world>.json
+  runs:      a list; each has a name and a world, and may set any run key:
+    seeds (list), episodes, max_steps, eval_episodes, eval_every (frozen greedy evaluation every
+    N training episodes; 0 = only at the end), training_agent (paper | planner | route),
+    intermediate_agent (paper | tabu), literal (the paper's rules as written), init_from (the
+    name of another run of the config: its tables of the same seed seed this run's corners, as
+    `piano train --init-parts corners`), in_table (false: a helper run, left out of the table).
+
+Each (run, seed) is a job, run in its own spawned process (`--jobs` at a time), writing its
+run folder OUTPUT/<run>/seed<k>/ (what `piano train` writes, plus greedy.csv and pictures).
+A job whose folder already has a summary.json of the same job is not run again.
+
+The frozen greedy evaluations during training (eval_every) run on a deep copy of the run
+(simulator, tables and the agents' generators), so the training run continues exactly as
+it would have without them; their wall time is not counted in the training's wall time.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import replace
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RUN_KEYS = {"name", "world", "seeds", "episodes", "max_steps", "eval_episodes", "eval_every",
+            "training_agent", "intermediate_agent", "literal", "init_from", "in_table", "pictures"}
+RUN_DEFAULTS: dict[str, Any] = {"seeds": [0], "episodes": 1000, "max_steps": 5000, "eval_episodes": 1,
+                                "eval_every": 0, "training_agent": "paper", "intermediate_agent": "paper",
+                                "literal": False, "init_from": None, "in_table": True, "pictures": True}
+BASELINE_DEFAULTS: dict[str, Any] = {"planner": "rrtstar", "time_budget": 20.0, "seed": 0}
+NEAR_OMPL = 1.5  # "within 1.5x of OMPL"
+
+TABLE_COLUMNS = ["run", "world", "training_agent", "intermediate_agent", "rules", "init_from", "episodes",
+                 "max_steps", "seeds", "eval_reached", "first_success_median", "first_success_range",
+                 "train_successes_median", "successes_last_100_median", "eval_path_length_median",
+                 "ompl_length", "ratio_to_ompl", "collisions_per_episode_last_100",
+                 "episodes_to_1_5x_ompl", "wall_s_to_1_5x_ompl", "switch_back", "wall_time_s_median",
+                 "steps_per_s_median"]
+
+
+class ExperimentError(ValueError):
+    """A config that cannot be run: one line naming the file."""
+
+
+# -- config ----------------------------------------------------------------------------
+
+def load_config(path: str | Path, *, seeds: list[int] | None = None, episodes: int | None = None,
+                max_steps: int | None = None, eval_every: int | None = None,
+                only: list[str] | None = None) -> dict[str, Any]:
+    """The config with every run complete (defaults and command-line overrides applied)."""
+    import yaml
+
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ExperimentError(f"{path}: file not found") from None
+    except yaml.YAMLError as exc:
+        raise ExperimentError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(raw, dict) or not isinstance(raw.get("runs"), list) or not raw["runs"]:
+        raise ExperimentError(f"{path}: expected a mapping with a non-empty list 'runs'")
+    defaults = {**RUN_DEFAULTS, **(raw.get("defaults") or {})}
+    baseline = {**BASELINE_DEFAULTS, **(raw.get("baseline") or {})}
+    overrides = {k: v for k, v in {"seeds": seeds, "episodes": episodes, "max_steps": max_steps,
+                                   "eval_every": eval_every}.items() if v is not None}
+    runs: list[dict[str, Any]] = []
+    for i, entry in enumerate(raw["runs"]):
+        if not isinstance(entry, dict) or "name" not in entry or "world" not in entry:
+            raise ExperimentError(f"{path}: run {i + 1} needs a name and a world")
+        unknown = set(entry) - RUN_KEYS
+        unknown |= set(raw.get("defaults") or {}) - RUN_KEYS
+        if unknown:
+            raise ExperimentError(f"{path}: run {entry['name']!r}: unknown key(s) "
+                                  f"{', '.join(sorted(unknown))}")
+        run = {**defaults, **entry, **overrides}
+        run["seeds"] = [int(s) for s in (run["seeds"] if isinstance(run["seeds"], list) else [run["seeds"]])]
+        if run["training_agent"] not in ("paper", "planner", "route"):
+            raise ExperimentError(f"{path}: run {run['name']!r}: unknown training agent "
+                                  f"{run['training_agent']!r}")
+        if run["intermediate_agent"] not in ("paper", "tabu"):
+            raise ExperimentError(f"{path}: run {run['name']!r}: unknown intermediate agent "
+                                  f"{run['intermediate_agent']!r}")
+        runs.append(run)
+    names = [r["name"] for r in runs]
+    if len(set(names)) != len(names):
+        raise ExperimentError(f"{path}: run names must be unique")
+    for run in runs:
+        if run["init_from"] is not None and run["init_from"] not in names:
+            raise ExperimentError(f"{path}: run {run['name']!r}: init_from {run['init_from']!r} is not a run")
+    if only:
+        missing = set(only) - set(names)
+        if missing:
+            raise ExperimentError(f"{path}: no run(s) named {', '.join(sorted(missing))}")
+        keep = set(only)
+        by_name = {r["name"]: r for r in runs}
+        for name in list(keep):  # a run's init_from comes along
+            while by_name[name]["init_from"]:
+                name = by_name[name]["init_from"]
+                keep.add(name)
+        runs = [r for r in runs if r["name"] in keep]
+    return {"name": raw.get("name", path.stem), "description": raw.get("description", ""), "path": str(path),
+            "baseline": baseline, "runs": runs}
+
+
+# -- the OMPL yardstick ----------------------------------------------------------------
+
+def plan_world(world: str, planner: str, time_budget: float, seed: int, out: str) -> dict[str, Any]:
+    """Plan once and cache (length, path) in out; a cached plan of the same request is reused."""
+    out_path = Path(out)
+    request = {"world": world, "planner": planner, "time_budget": time_budget, "seed": seed}
+    if out_path.exists():
+        cached = json.loads(out_path.read_text())
+        if cached.get("request") == request:
+            return cached
+    from piano_sim.world import load
+
+    from .baseline import plan
+
+    result = plan(load(world), planner=planner, time_budget=time_budget, seed=seed)
+    data = {"request": request, "solved": result.solved,
+            "length": result.length if result.solved else None, "planner": result.planner,
+            "planning_time_s": round(result.planning_time, 3), "path": result.path.tolist()}
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(data) + "\n")
+    return data
+
+
+# -- one job -----------------------------------------------------------------------------
+
+def job_config(job: dict[str, Any]):
+    """The RunConfig of a job, built as `piano train` builds it (cli.run_config)."""
+    from intermediate_agent.params import IntermediateParams
+    from learning_agents.params import LearnerParams
+    from training_agent.params import TrainingParams
+
+    from .trainer import RunConfig
+
+    penalty = -1.0 / job["max_steps"]  # the paper: r = -1 / (max step number)
+    training = TrainingParams(blocked_penalty=penalty)
+    intermediate = IntermediateParams()
+    if job["literal"]:
+        training = replace(training, blocked_target_update=False)
+        intermediate = replace(intermediate, deadlock_rule=False)
+    agent = job["training_agent"]
+    return RunConfig(episodes=job["episodes"], eval_episodes=job["eval_episodes"], max_steps=job["max_steps"],
+                     seed=job["seed"], training_agent="paper" if agent == "route" else agent,
+                     intermediate_agent=job["intermediate_agent"], learner=LearnerParams(penalty=penalty),
+                     training=training, intermediate=intermediate)
+
+
+def make_run(scenario, job: dict[str, Any]):
+    """An InProcessRun for the job; the route-given training agent replaces the built one."""
+    from .trainer import InProcessRun
+
+    config = job_config(job)
+    run = InProcessRun(scenario, config)
+    if job["training_agent"] == "route":
+        from .route_agent import RouteTrainingAgent
+
+        if not job.get("route"):
+            raise ExperimentError(f"{job['name']}: the route agent needs a planned route")
+        run.agents.training = RouteTrainingAgent(np.array(job["route"]), (scenario.goal.x, scenario.goal.y),
+                                                 spacing=config.training.cell_size,
+                                                 reach=config.training.cell_size)
+        config.training_agent = "route"
+    return run
+
+
+def greedy_episode(run, episode: int):
+    """A frozen greedy episode on a copy of the run: the run itself (its tables, generators and
+    simulator) is left exactly as it was."""
+    twin = copy.deepcopy(run)
+    return twin.run_episode(episode, learning=False, keep_path=True)
+
+
+def run_job(job: dict[str, Any]) -> dict[str, Any]:
+    """Train one (run, seed), with frozen greedy evaluations every eval_every episodes, then the
+    final evaluation; write the run folder; return the summary (JSON-able)."""
+    from piano_sim.world import load
+
+    from .pictures import _switch_back
+    from .trainer import summarise, write_outputs
+
+    out = Path(job["output"])
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = load(job["world"])
+    run = make_run(scenario, job)
+    config = run.config
+    init_meta = run.agents.load(job["init"], parts="corners") if job.get("init") else None
+    results = []
+    greedy: list[dict[str, Any]] = []
+    train_wall = 0.0
+    every = int(job.get("eval_every") or 0)
+    for episode in range(config.episodes):
+        keep = episode % max(1, config.path_every) == 0 or episode == config.episodes - 1
+        t0 = time.perf_counter()
+        result = run.run_episode(episode, learning=True, keep_path=keep)
+        train_wall += time.perf_counter() - t0
+        results.append(result)
+        done = episode + 1
+        if every and done % every == 0 and done < config.episodes:
+            g = greedy_episode(run, config.episodes)
+            greedy.append({"after_episodes": done, "reached": int(g.reached), "steps": g.steps,
+                           "path_length": round(g.path_length, 3), "train_wall_s": round(train_wall, 3)})
+    train_steps = run.total_steps
+    for k in range(config.eval_episodes):
+        results.append(run.run_episode(config.episodes + k, learning=False, keep_path=True))
+    evals = [r for r in results if r.phase == "eval"]
+    if evals:
+        greedy.append({"after_episodes": config.episodes, "reached": int(evals[0].reached),
+                       "steps": evals[0].steps, "path_length": round(evals[0].path_length, 3),
+                       "train_wall_s": round(train_wall, 3)})
+    summary = {"scenario": scenario.name, "scenario_path": scenario.path, "seed": config.seed,
+               "mode": "in-process", "training_agent": config.training_agent,
+               "intermediate_agent": config.intermediate_agent,
+               **summarise(results, train_wall, train_steps), "config": config.to_dict(),
+               "init": job.get("init"), "init_scenario": (init_meta or {}).get("scenario")}
+    ompl = job.get("ompl_length")
+    near = next((g for g in greedy if g["reached"] and ompl and g["path_length"] <= NEAR_OMPL * ompl), None)
+    shown = evals[0].path if evals else None
+    summary["experiment"] = {
+        "job": {k: v for k, v in job.items() if k not in ("route", "output")},
+        "ompl_length": ompl,
+        "eval_ratio_to_ompl": (round(evals[0].path_length / ompl, 3)
+                               if evals and evals[0].reached and ompl else None),
+        "episodes_to_1_5x_ompl": near["after_episodes"] if near else None,
+        "wall_s_to_1_5x_ompl": near["train_wall_s"] if near else None,
+        "switch_back": bool(shown is not None and evals[0].reached and _switch_back(shown) is not None),
+        "greedy": greedy,
+    }
+    write_outputs(out, run, results, summary, None)
+    with open(out / "greedy.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["after_episodes", "reached", "steps", "path_length",
+                                               "train_wall_s"])
+        writer.writeheader()
+        writer.writerows(greedy)
+    if job.get("pictures", True):
+        from .pictures import run_pictures
+
+        run_pictures(out, scenario)
+    return json.loads((out / "summary.json").read_text())
+
+
+# -- the experiment ----------------------------------------------------------------------
+
+def _jobs(config: dict[str, Any], out: Path) -> list[dict[str, Any]]:
+    jobs = []
+    by_name = {r["name"]: r for r in config["runs"]}
+    for run in config["runs"]:
+        for seed in run["seeds"]:
+            job = {k: run[k] for k in RUN_KEYS if k not in ("seeds",)}
+            job["seed"] = seed
+            job["output"] = str(out / run["name"] / f"seed{seed}")
+            if run["init_from"]:
+                source = by_name[run["init_from"]]
+                s = seed if seed in source["seeds"] else source["seeds"][0]
+                job["depends"] = f"{source['name']}/seed{s}"
+                job["init"] = str(out / source["name"] / f"seed{s}" / "tables.npz")
+            jobs.append(job)
+    return jobs
+
+
+def _done(job: dict[str, Any]) -> bool:
+    path = Path(job["output"]) / "summary.json"
+    if not path.exists():
+        return False
+    try:
+        old = json.loads(path.read_text()).get("experiment", {}).get("job")
+    except json.JSONDecodeError:
+        return False
+    mine = {k: v for k, v in job.items() if k not in ("route", "output")}
+    return old == json.loads(json.dumps(mine))
+
+
+def run_experiment(config: dict[str, Any], out: str | Path, *, jobs: int = 1,
+                   log=print) -> list[dict[str, Any]]:
+    """Plan the yardsticks, run every job (jobs at a time, each in a spawned process), write
+    results.csv and results.md in out; return the table's rows."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    base = config["baseline"]
+    worlds = sorted({r["world"] for r in config["runs"]})
+    todo = _jobs(config, out)
+    pending_plans = {w: str(out / "baseline" / f"{w}.json") for w in worlds}
+    plans: dict[str, dict[str, Any]] = {}
+    finished: set[str] = set()
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx, max_tasks_per_child=1) as pool:
+        running: dict[Any, tuple[str, Any]] = {}
+        for world, path in pending_plans.items():
+            running[pool.submit(plan_world, world, base["planner"], float(base["time_budget"]),
+                                int(base["seed"]), path)] = ("plan", world)
+        while running or todo:
+            for job in list(todo):
+                key = f"{job['name']}/seed{job['seed']}"
+                if job.get("depends") and job["depends"] not in finished:
+                    continue
+                if job["world"] not in plans:
+                    continue  # the yardstick's length (and the route agent's route) first
+                plan = plans[job["world"]]
+                job["ompl_length"] = plan["length"]
+                if job["training_agent"] == "route":
+                    job["route"] = plan["path"]
+                todo.remove(job)
+                if _done(job):
+                    log(f"{key}: done earlier, kept ({job['output']})")
+                    finished.add(key)
+                    continue
+                running[pool.submit(run_job, job)] = ("job", key)
+            if not running:
+                if todo:
+                    waiting = sorted({j["depends"] for j in todo if j.get("depends")})
+                    raise ExperimentError("jobs wait for runs that cannot finish: " + ", ".join(waiting))
+                break
+            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
+            for future in done:
+                kind, key = running.pop(future)
+                value = future.result()  # a failed job stops the experiment with its error
+                if kind == "plan":
+                    plans[key] = value
+                    log(f"baseline {key}: {value['planner']} length "
+                        f"{value['length'] if value['length'] is None else round(value['length'], 1)} "
+                        f"({value['planning_time_s']} s)")
+                else:
+                    finished.add(key)
+                    x = value["experiment"]
+                    log(f"{key}: first success {value['first_success_episode']}, eval reached "
+                        f"{value['eval_reached']}/{value['eval_episodes']}, ratio {x['eval_ratio_to_ompl']}, "
+                        f"{value['wall_time_s']:.0f} s [{time.perf_counter() - started:.0f} s]")
+    rows = table_rows(config, out, plans)
+    write_table(config, out, rows, time.perf_counter() - started)
+    comparison_pictures(config, out)
+    return rows
+
+
+def _median(values: list[float]) -> float | None:
+    return statistics.median(values) if values else None
+
+
+def _fmt(value: Any, digits: int = 1) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}" if math.isfinite(value) else str(value)
+    return str(value)
+
+
+def table_rows(config: dict[str, Any], out: Path, plans: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    rows = []
+    for run in config["runs"]:
+        if not run["in_table"]:
+            continue
+        summaries = [json.loads((out / run["name"] / f"seed{s}" / "summary.json").read_text())
+                     for s in run["seeds"]]
+        n = len(summaries)
+        firsts = [s["first_success_episode"] for s in summaries if s["first_success_episode"] is not None]
+        reached = [s for s in summaries if s["eval_reached"] > 0]
+        lengths = [s["eval_path_length"][0] for s in reached]
+        ompl = plans.get(run["world"], {}).get("length")
+        med_len = _median(lengths)
+        near = [s["experiment"]["episodes_to_1_5x_ompl"] for s in summaries
+                if s["experiment"]["episodes_to_1_5x_ompl"] is not None]
+        near_wall = [s["experiment"]["wall_s_to_1_5x_ompl"] for s in summaries
+                     if s["experiment"]["wall_s_to_1_5x_ompl"] is not None]
+        first_range = f"{min(firsts)}-{max(firsts)}" if firsts else "-"
+        if firsts and len(firsts) < n:
+            first_range += f" ({n - len(firsts)} never)"
+        rows.append({
+            "run": run["name"], "world": run["world"], "training_agent": run["training_agent"],
+            "intermediate_agent": run["intermediate_agent"],
+            "rules": "as written" if run["literal"] else "refined", "init_from": run["init_from"] or "-",
+            "episodes": run["episodes"], "max_steps": run["max_steps"], "seeds": n,
+            "eval_reached": f"{len(reached)}/{n}",
+            "first_success_median": _fmt(_median(firsts), 0) if firsts else "never",
+            "first_success_range": first_range,
+            "train_successes_median": _fmt(_median([s["successes"] for s in summaries]), 0),
+            "successes_last_100_median": _fmt(_median([s["successes_last_100"] for s in summaries]), 0),
+            "eval_path_length_median": _fmt(med_len, 0),
+            "ompl_length": _fmt(ompl, 1),
+            "ratio_to_ompl": _fmt(med_len / ompl, 2) if med_len and ompl else "-",
+            "collisions_per_episode_last_100": _fmt(_median(
+                [s["collisions_per_episode_last_100"] for s in summaries
+                 if s["collisions_per_episode_last_100"] is not None]), 0),
+            "episodes_to_1_5x_ompl": (f"{_fmt(_median(near), 0)} ({len(near)}/{n})" if near
+                                      else f"never (0/{n})"),
+            "wall_s_to_1_5x_ompl": _fmt(_median(near_wall), 1),
+            "switch_back": f"{sum(s['experiment']['switch_back'] for s in summaries)}/{n}",
+            "wall_time_s_median": _fmt(_median([s["wall_time_s"] for s in summaries]), 0),
+            "steps_per_s_median": _fmt(_median([s["steps_per_s"] or 0.0 for s in summaries]), 0),
+        })
+    return rows
+
+
+MD_HEADERS = {"run": "run", "world": "world", "training_agent": "training",
+              "intermediate_agent": "intermediate", "rules": "rules", "init_from": "init corners",
+              "episodes": "episodes", "max_steps": "max steps", "seeds": "seeds",
+              "eval_reached": "eval reached",
+              "first_success_median": "first success (median)",
+              "first_success_range": "first success (range)", "train_successes_median": "train successes",
+              "successes_last_100_median": "successes last 100",
+              "eval_path_length_median": "eval path (median)", "ompl_length": "OMPL",
+              "ratio_to_ompl": "ratio", "collisions_per_episode_last_100": "collisions/ep last 100",
+              "episodes_to_1_5x_ompl": "episodes to <=1.5x OMPL", "wall_s_to_1_5x_ompl": "wall s to <=1.5x",
+              "switch_back": "switch-back", "wall_time_s_median": "wall s", "steps_per_s_median": "steps/s"}
+
+
+def markdown_table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:
+    columns = columns or TABLE_COLUMNS
+    lines = ["| " + " | ".join(MD_HEADERS[c] for c in columns) + " |",
+             "|" + "|".join("---" for _ in columns) + "|"]
+    lines += ["| " + " | ".join(str(r[c]) for c in columns) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def machine() -> str:
+    try:
+        load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    except OSError:
+        load = "?"
+    return (f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"load average {load}")
+
+
+def write_table(config: dict[str, Any], out: Path, rows: list[dict[str, Any]], wall: float) -> None:
+    with open(out / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=TABLE_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    base = config["baseline"]
+    command = "piano experiment " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["experiment"] else ""
+    text = [f"# {config['name']}", "", config["description"].strip(), "",
+            f"- command: `{command or 'run_experiment(' + config['path'] + ')'}`",
+            f"- date: {time.strftime('%Y-%m-%d %H:%M')}; machine: {machine()}; "
+            f"experiment wall time {wall:.0f} s",
+            f"- yardstick: OMPL {base['planner']}, {base['time_budget']} s, seed {base['seed']} (cached in "
+            f"{out / 'baseline'})", "", markdown_table(rows), ""]
+    (out / "results.md").write_text("\n".join(text))
+
+
+# -- pictures of the experiment ----------------------------------------------------------
+
+def comparison_pictures(config: dict[str, Any], out: Path) -> list[Path]:
+    """Per world: the steps per training episode of every run on that world (each seed faint,
+    the median bold; log scale), and the frozen greedy path length / OMPL over training."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .pictures import read_metrics
+
+    pictures = out / "pictures"
+    pictures.mkdir(exist_ok=True)
+    written = []
+    worlds: dict[str, list[dict[str, Any]]] = {}
+    for run in config["runs"]:
+        if run["in_table"]:
+            worlds.setdefault(run["world"], []).append(run)
+    colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
+    for world, runs in worlds.items():
+        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 7), dpi=110, sharex=True,
+                                       gridspec_kw={"height_ratios": [3, 2]})
+        ompl = None
+        for colour, run in zip(colours * 3, runs, strict=False):
+            label = f"{run['name']} ({run['training_agent']} + {run['intermediate_agent']})"
+            curves = []
+            for seed in run["seeds"]:
+                folder = out / run["name"] / f"seed{seed}"
+                rows = [r for r in read_metrics(folder / "metrics.csv") if r["phase"] == "train"]
+                steps = np.array([int(r["steps"]) for r in rows])
+                curves.append(steps)
+                ax1.plot(np.arange(1, len(steps) + 1), steps, color=colour, alpha=0.25, linewidth=0.6)
+                summary = json.loads((folder / "summary.json").read_text())
+                ompl = summary["experiment"]["ompl_length"] or ompl
+                greedy = summary["experiment"]["greedy"]
+                if ompl:
+                    xs = [g["after_episodes"] for g in greedy if g["reached"]]
+                    ys = [g["path_length"] / ompl for g in greedy if g["reached"]]
+                    ax2.plot(xs, ys, color=colour, alpha=0.6, marker="o", markersize=3, linewidth=0.8,
+                             label=label if seed == run["seeds"][0] else None)
+                    fails = [g["after_episodes"] for g in greedy if not g["reached"]]
+                    ax2.plot(fails, [0.9] * len(fails), color=colour, marker="x", linestyle="none",
+                             markersize=4)
+            length = min(len(c) for c in curves)
+            median = np.median(np.stack([c[:length] for c in curves]), axis=0)
+            ax1.plot(np.arange(1, length + 1), median, color=colour, linewidth=1.8,
+                     label=f"{label}, median of {len(curves)} seeds")
+        ax1.set_yscale("log")
+        ax1.set_ylabel("steps per training episode")
+        ax1.set_title(f"{world}: learning curves (faint: each seed; max steps = no success)", fontsize=10)
+        ax1.legend(fontsize=8, loc="upper right")
+        ax2.axhline(NEAR_OMPL, color="grey", linestyle="--", linewidth=0.8)
+        ax2.axhline(1.0, color="grey", linestyle=":", linewidth=0.8)
+        ax2.set_yscale("log")
+        ax2.set_ylabel("greedy path / OMPL")
+        ax2.set_xlabel("training episodes")
+        ax2.set_title("frozen greedy evaluation (x at the bottom: did not reach the goal; dashed: 1.5x)",
+                      fontsize=9)
+        ax2.legend(fontsize=7, loc="upper right")
+        fig.tight_layout()
+        path = pictures / f"{world}_curves.png"
+        fig.savefig(path)
+        plt.close(fig)
+        written.append(path)
+    return written

@@ -1,0 +1,69 @@
+"""`piano experiment CONFIG`: run an experiment config (bringup/config/experiments/*.yaml) over its
+seeds, against the OMPL yardstick, and write results.csv and results.md (piano_bringup.experiment).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from .cli import UserError, _count, _positive_int
+
+# The shipped configs live in bringup/experiments/ of the checkout (bringup/config/experiments/ once
+# bringup/setup.py installs sub-folders of config/: its glob('config/*') fails on a folder).
+CONFIG_DIRS = ("experiments", "config/experiments")
+
+
+def resolve_config(name: str) -> Path:
+    """A path, or the name of a shipped config (paper, robustness, short_routes, smoke)."""
+    path = Path(name)
+    if path.exists() or path.suffix in (".yaml", ".yml"):
+        return path
+    roots = [Path(__file__).resolve().parents[1], Path.cwd() / "bringup"]
+    if os.environ.get("PIANO_ROOT"):
+        roots.insert(0, Path(os.environ["PIANO_ROOT"]) / "bringup")
+    for root in roots:
+        for folder in CONFIG_DIRS:
+            candidate = root / folder / f"{name}.yaml"
+            if candidate.exists():
+                return candidate
+    return path
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from .experiment import ExperimentError, load_config, run_experiment
+
+    path = resolve_config(args.config)
+    try:
+        config = load_config(path, seeds=args.seeds, episodes=args.episodes, max_steps=args.max_steps,
+                             eval_every=args.eval_every, only=args.runs)
+    except ExperimentError as exc:
+        raise UserError(str(exc)) from None
+    output = args.output or Path("runs") / "experiments" / config["name"]
+    jobs = sum(len(r["seeds"]) for r in config["runs"])
+    print(f"{config['name']}: {len(config['runs'])} runs, {jobs} jobs, {args.jobs} at a time -> {output}/",
+          flush=True)
+    try:
+        run_experiment(config, output, jobs=args.jobs, log=lambda line: print(line, flush=True))
+    except ExperimentError as exc:
+        raise UserError(str(exc)) from None
+    print((output / "results.md").read_text())
+    print(f"wrote {output}/results.csv, results.md, pictures/")
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("experiment", help="run an experiment config over seeds, write a results table")
+    parser.add_argument("config", help="experiment YAML, or a shipped config name (paper, robustness, "
+                                       "short_routes, smoke)")
+    parser.add_argument("--jobs", "-j", type=_positive_int, default=1,
+                        help="training processes at a time (default 1)")
+    parser.add_argument("--output", "-o", type=Path, help="output folder (default runs/experiments/<name>)")
+    parser.add_argument("--seeds", type=_count, nargs="+", help="override every run's seeds")
+    parser.add_argument("--episodes", type=_count, help="override every run's training episodes")
+    parser.add_argument("--max-steps", type=_positive_int, help="override every run's max steps")
+    parser.add_argument("--eval-every", type=_count,
+                        help="override: frozen greedy evaluation every N episodes")
+    parser.add_argument("--runs", nargs="+", help="only these runs of the config (and what they start from)")
+    parser.set_defaults(func=cmd_experiment)
