@@ -134,6 +134,10 @@ def _check_supported(config: RunConfig) -> None:
                             blocked_target_update=not literal),
         "intermediate": replace(IntermediateParams(), deadlock_rule=config.intermediate.deadlock_rule),
     }
+    intermediate_agent = getattr(config, "intermediate_agent", "paper")
+    if intermediate_agent != "paper":
+        raise GraphError(f"the node graph cannot run intermediate agent {intermediate_agent!r} yet: the "
+                         "intermediate node has no such parameter (docs/interfaces.md)")
     for name, value in expressible.items():
         if getattr(config, name) != value:
             raise GraphError(f"the node graph cannot run this configuration: {name} parameters "
