@@ -1,6 +1,6 @@
 """The intermediate agent as a node: from the four proposals and the direction, the command.
 
-A thin adapter of intermediate_agent.selector.IntermediateAgent to docs/interfaces.md: when it
+A thin adapter of the intermediate agents (intermediate_agent.registry) to docs/interfaces.md: when it
 has the four corners' proposals, the training agent's direction and the step record of t_k, it
 chooses the joint action and publishes /piano/command (the four corners' actions, their push
 angles and force), stamped t_k. It learns of the outcome from the next record (moved).
@@ -23,7 +23,7 @@ from piano_sim.physics import joint_action_table
 from piano_sim.world import ObjectSpec, WorldError, load
 
 from .params import IntermediateParams
-from .selector import IntermediateAgent
+from .registry import INTERMEDIATE_AGENTS, make_intermediate_agent
 
 BIG = 2**31 - 1
 
@@ -39,7 +39,12 @@ class IntermediateNode(Node):
                     "(as piano train --literal).")
         scenario = d(self, "scenario", "", "Scenario whose object (size) defines the joint actions; empty = "
                      "the paper's 40 x 20 rectangle.")
-        codec.refuse_changes(self, ["seed", "force", "literal", "scenario"])
+        mode = d(self, "mode", "paper", f"Intermediate agent: {', '.join(INTERMEDIATE_AGENTS)} "
+                 "(as piano train --intermediate-agent).")
+        if mode not in INTERMEDIATE_AGENTS:
+            raise codec.ParameterError(f"parameter mode = {mode!r} refused: must be one of "
+                                       f"{', '.join(INTERMEDIATE_AGENTS)}")
+        codec.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode"])
         spec = ObjectSpec()
         if scenario:
             try:
@@ -51,7 +56,7 @@ class IntermediateNode(Node):
             params = replace(params, deadlock_rule=False)
         table = joint_action_table(spec)
         self.corner_actions = table.corner_actions
-        self.agent = IntermediateAgent.for_table(table, params, self.seed)
+        self.agent = make_intermediate_agent(mode, table, params, self.seed)
         self.rejects = codec.Rejects()
 
         qos = codec.STEP_QOS
@@ -118,6 +123,7 @@ class IntermediateNode(Node):
             self.prev_joint = None
             if r.final:
                 continue
+            agent.set_pose(r.x, r.y, r.theta)
             joint = agent.choose(self.proposals.pop(ns), self.directions.pop(ns), r.theta)
             del self.heard[ns]
             self.prev_joint = joint
