@@ -269,7 +269,8 @@ def test_intermediate_node_command_equals_the_agent():
 
 
 # -- all of them composed, against piano train ------------------------------------------------------
-def run_graph(scenario, episodes, eval_episodes, max_steps, seed):
+def run_graph(scenario, episodes, eval_episodes, max_steps, seed, training_mode="paper",
+              intermediate_mode="paper"):
     from intermediate_agent.intermediate_node import IntermediateNode
     from learning_agents.corner_node import CornerNode
     from piano_sim.sim_node import SimNode
@@ -281,8 +282,9 @@ def run_graph(scenario, episodes, eval_episodes, max_steps, seed):
                                           p("eval_episodes", value=eval_episodes), *run]),
              *[CornerNode(parameter_overrides=[p("corner", value=i), p("max_steps", value=max_steps)])
                for i in range(4)],
-             TrainingNode(parameter_overrides=run),
-             IntermediateNode(parameter_overrides=[p("seed", value=seed)])]
+             TrainingNode(parameter_overrides=[*run, p("mode", value=training_mode)]),
+             IntermediateNode(parameter_overrides=[p("seed", value=seed),
+                                                   p("mode", value=intermediate_mode)])]
     h = Harness(*nodes)
     steps = h.listen(JointState, names.STEP_TOPIC)
     commands = h.listen(JointState, names.COMMAND_TOPIC)
@@ -298,12 +300,13 @@ def run_graph(scenario, episodes, eval_episodes, max_steps, seed):
     records = [codec.decode_step(m) for m in steps]
     joints = [codec.decode_command(m)[1] for m in commands]
     q = [n.learner.q.copy() for n in nodes[1:5]]
-    v = nodes[5].agent.v.copy()
+    v = {k: t.copy() for k, t in nodes[5].agent.tables().items()}
     h.close()
     return records, joints, q, v, wall
 
 
-def test_composed_graph_equals_piano_train():
+@pytest.mark.parametrize("training_mode, intermediate_mode", [("paper", "paper"), ("planner", "tabu")])
+def test_composed_graph_equals_piano_train(training_mode, intermediate_mode):
     from learning_agents.params import LearnerParams
     from piano_bringup.trainer import InProcessRun, RunConfig
     from piano_sim.physics import decode_joint_action
@@ -311,9 +314,11 @@ def test_composed_graph_equals_piano_train():
     from training_agent.params import TrainingParams
 
     episodes, evals, max_steps, seed = 3, 1, 150, 1
-    records, joints, q, v, wall = run_graph("open", episodes, evals, max_steps, seed)
+    records, joints, q, v, wall = run_graph("open", episodes, evals, max_steps, seed, training_mode,
+                                            intermediate_mode)
     penalty = -1.0 / max_steps
     config = RunConfig(episodes=episodes, eval_episodes=evals, max_steps=max_steps, seed=seed,
+                       training_agent=training_mode, intermediate_agent=intermediate_mode,
                        learner=LearnerParams(penalty=penalty),
                        training=TrainingParams(blocked_penalty=penalty))
     run = InProcessRun(load("open"), config)
@@ -326,7 +331,10 @@ def test_composed_graph_equals_piano_train():
     assert [decode_joint_action(t[5]) for t in trace] == joints
     for mine, theirs in zip(q, run.agents.q_tables(), strict=True):
         np.testing.assert_array_equal(mine, theirs)
-    np.testing.assert_array_equal(v, run.agents.training.v)
+    theirs = run.agents.training.tables()
+    assert set(v) == set(theirs)
+    for name, table in v.items():
+        np.testing.assert_array_equal(table, theirs[name])
     print(f"composed graph: {len(trace)} steps in {wall:.2f} s = {len(trace) / wall:.0f} steps/s")
 
 

@@ -100,7 +100,7 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
                 "cell_size": float(config.training.cell_size), "literal": literal,
                 "tables_in": training_in, "tables_out": str(training_out)}
     intermediate = {"seed": config.seed, "literal": not config.intermediate.deadlock_rule,
-                    "scenario": scenario_path}
+                    "scenario": scenario_path, "mode": config.intermediate_agent}
     nodes = [NodeSpec(names.SIM_NODE, SIM.package, SIM.executable, sim)]
     kinds = {names.SIM_NODE: SIM}
     for i in range(4):
@@ -134,10 +134,6 @@ def _check_supported(config: RunConfig) -> None:
                             blocked_target_update=not literal),
         "intermediate": replace(IntermediateParams(), deadlock_rule=config.intermediate.deadlock_rule),
     }
-    intermediate_agent = getattr(config, "intermediate_agent", "paper")
-    if intermediate_agent != "paper":
-        raise GraphError(f"the node graph cannot run intermediate agent {intermediate_agent!r} yet: the "
-                         "intermediate node has no such parameter (docs/interfaces.md)")
     for name, value in expressible.items():
         if getattr(config, name) != value:
             raise GraphError(f"the node graph cannot run this configuration: {name} parameters "
