@@ -203,6 +203,17 @@ def test_negate_inverts_the_colours(tmp_path):
     assert np.array_equal(negated.occupied, ~plain.occupied)
 
 
+def test_colour_image_uses_the_mean_of_the_channels_as_map_server(tmp_path):
+    # (255, 255, 0): mean 170 -> p = 0.333, between the thresholds -> unknown -> obstacle;
+    # a weighted luminance (226) would give p = 0.11 -> free.
+    rgb = np.full((4, 4, 3), 254, dtype=np.uint8)
+    rgb[1, 1] = (255, 255, 0)
+    Image.fromarray(rgb, mode="RGB").save(tmp_path / "map.png")
+    world = load_map(write_map(tmp_path, image="map.png"))
+    assert world.occupied.sum() == 1 and world.occupied[2, 1]
+    assert world.occupancy_values()[2, 1] == -1
+
+
 def test_thresholds_make_grey_unknown_and_unknown_is_an_obstacle(tmp_path):
     # p = (255 - v) / 255: 250 -> 0.02 free, 128 -> 0.50 between (unknown), 40 -> 0.84 occupied
     pixels = np.array([[250, 128, 40]], dtype=np.uint8)
@@ -295,7 +306,7 @@ def test_start_that_is_not_a_mapping(tmp_path):
 
 @pytest.mark.parametrize("field, value", [("image", None), ("resolution", None), ("origin", None),
                                           ("resolution", "one"), ("origin", [0, 0]), ("negate", 2),
-                                          ("mode", "colour")])
+                                          ("negate", True), ("mode", "colour")])
 def test_bad_map_field(tmp_path, field, value):
     write_image(tmp_path / "map.pgm", boxed_pixels())
     path = write_map(tmp_path, **{field: value}) if value is not None else None

@@ -195,7 +195,7 @@ def load_map(path: str | Path) -> OccupancyMap:
     if origin[2] != 0:
         raise WorldError(path, "origin", f"a rotated map (yaw {origin[2]}) is not supported; use yaw 0")
     negate = data.get("negate", 0)
-    if negate not in (0, 1) or isinstance(negate, float):
+    if negate not in (0, 1) or isinstance(negate, float | bool):
         raise WorldError(path, "negate", f"expected 0 or 1, got {negate!r}")
     occupied_thresh = _number(path, data, "occupied_thresh", default=0.65)
     free_thresh = _number(path, data, "free_thresh", default=0.25)
@@ -222,12 +222,14 @@ def _read_image(map_path: Path, image_path: Path) -> tuple[np.ndarray, np.ndarra
             image.load()
             has_alpha = image.mode in ("LA", "RGBA", "PA") or "transparency" in image.info
             if has_alpha:
-                rgba = image.convert("LA")
-                both = np.asarray(rgba)
-                return both[..., 0].astype(np.float64), both[..., 1].astype(np.float64)
+                rgba = np.asarray(image.convert("RGBA")).astype(np.float64)
+                return rgba[..., :3].mean(axis=2), rgba[..., 3]
             if image.mode in ("I", "I;16", "F"):
                 grey = np.asarray(image).astype(np.float64)
                 return grey * (255.0 / max(1.0, float(grey.max()))), None
+            if image.mode in ("RGB", "RGBX", "CMYK", "YCbCr", "P"):
+                # map_server averages the colour channels (not a weighted luminance)
+                return np.asarray(image.convert("RGB")).astype(np.float64).mean(axis=2), None
             return np.asarray(image.convert("L")).astype(np.float64), None
     except FileNotFoundError:
         raise WorldError(map_path, "image", f"image file {image_path} not found") from None
@@ -308,7 +310,7 @@ def validate_scenario(scenario: Scenario) -> None:
     world = scenario.map
     path = scenario.path
     spec = scenario.object
-    if spec.width >= min(world.width, world.height):
+    if spec.width >= min(world.width, world.height) or spec.length >= max(world.width, world.height):
         raise WorldError(path, "object", f"the object ({spec.length} x {spec.width}) is larger than the "
                          f"map ({world.width:g} x {world.height:g})")
     start = scenario.start
