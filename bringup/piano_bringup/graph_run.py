@@ -20,7 +20,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -389,10 +388,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                "graph": {"ros_domain_id": int(env["ROS_DOMAIN_ID"]),
                          "discovery_range": env["ROS_AUTOMATIC_DISCOVERY_RANGE"],
                          "startup_s": round(startup_s, 3), "step_period": options.step_period}}
-    shim = SimpleNamespace(scenario=scenario, config=config,
-                           agents=SimpleNamespace(q_tables=lambda: q_tables,
-                                                  training=SimpleNamespace(tables=lambda: training)))
-    write_outputs(out, shim, follower.results, summary, trace_rows)
+    write_outputs(out, scenario, config, q_tables, training, follower.results, summary, trace_rows)
     summary["results"] = follower.results
     return summary
 

@@ -273,22 +273,25 @@ def train(scenario: Scenario, config: RunConfig, output: str | Path | None = Non
                **summarise(results, wall, run.total_steps), "config": config.to_dict(),
                "init": str(init) if init else None, "init_scenario": (init_meta or {}).get("scenario")}
     if out:
-        write_outputs(out, run, results, summary, trace_rows if trace else None)
+        write_outputs(out, scenario, config, run.agents.q_tables(), run.agents.training.tables(), results,
+                      summary, trace_rows if trace else None)
     summary["results"] = results
     return summary
 
 
-def write_outputs(out: Path, run: InProcessRun, results: list[EpisodeResult], summary: dict[str, Any],
-                  trace_rows: list[tuple] | None) -> None:
+def write_outputs(out: Path, scenario: Scenario, config: RunConfig, q_tables: list[np.ndarray],
+                  training_tables: dict[str, np.ndarray], results: list[EpisodeResult],
+                  summary: dict[str, Any], trace_rows: list[tuple] | None) -> None:
+    """A run's files: metrics.csv, summary.json, tables.npz, paths.npz (and trace.csv)."""
     with open(out / "metrics.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
         writer.writeheader()
         for r in results:
             writer.writerow(r.row())
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
-    save_tables(out / "tables.npz", run.agents.q_tables(), run.agents.training.tables(),
-                {"scenario": run.scenario.name, "seed": run.config.seed,
-                 "training_agent": run.config.training_agent, "config": run.config.to_dict()})
+    save_tables(out / "tables.npz", q_tables, training_tables,
+                {"scenario": scenario.name, "seed": config.seed, "training_agent": config.training_agent,
+                 "intermediate_agent": config.intermediate_agent, "config": config.to_dict()})
     kept = {f"{r.phase}_{r.episode}": r.path for r in results if r.path is not None}
     kept.update({f"{r.phase}_{r.episode}_actions": r.actions for r in results if r.actions is not None})
     np.savez_compressed(out / "paths.npz", **kept)
