@@ -53,7 +53,8 @@ TABLE_COLUMNS = ["run", "world", "training_agent", "intermediate_agent", "rules"
                  "max_steps", "seeds", "eval_reached", "first_success_median", "first_success_range",
                  "train_successes_median", "successes_last_100_median", "eval_path_length_median",
                  "ompl_length", "ratio_to_ompl", "collisions_per_episode_last_100",
-                 "episodes_to_1_5x_ompl", "wall_s_to_1_5x_ompl", "switch_back", "wall_time_s_median",
+                 "greedy_evals_reached", "episodes_to_1_5x_ompl", "wall_s_to_1_5x_ompl", "switch_back",
+                 "wall_time_s_median",
                  "steps_per_s_median"]
 
 
@@ -247,7 +248,8 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
         "switch_back": bool(shown is not None and evals[0].reached and _switch_back(shown) is not None),
         "greedy": greedy,
     }
-    write_outputs(out, run, results, summary, None)
+    write_outputs(out, run.scenario, run.config, run.agents.q_tables(), run.agents.training.tables(), results,
+                  summary, None)
     with open(out / "greedy.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["after_episodes", "reached", "steps", "path_length",
                                                "train_wall_s"])
@@ -378,6 +380,7 @@ def table_rows(config: dict[str, Any], out: Path, plans: dict[str, dict[str, Any
         lengths = [s["eval_path_length"][0] for s in reached]
         ompl = plans.get(run["world"], {}).get("length")
         med_len = _median(lengths)
+        greedy = [g for s in summaries for g in s["experiment"]["greedy"]]
         near = [s["experiment"]["episodes_to_1_5x_ompl"] for s in summaries
                 if s["experiment"]["episodes_to_1_5x_ompl"] is not None]
         near_wall = [s["experiment"]["wall_s_to_1_5x_ompl"] for s in summaries
@@ -404,6 +407,7 @@ def table_rows(config: dict[str, Any], out: Path, plans: dict[str, dict[str, Any
             "episodes_to_1_5x_ompl": (f"{_fmt(_median(near), 0)} ({len(near)}/{n})" if near
                                       else f"never (0/{n})"),
             "wall_s_to_1_5x_ompl": _fmt(_median(near_wall), 1),
+            "greedy_evals_reached": f"{sum(g['reached'] for g in greedy)}/{len(greedy)}",
             "switch_back": f"{sum(s['experiment']['switch_back'] for s in summaries)}/{n}",
             "wall_time_s_median": _fmt(_median([s["wall_time_s"] for s in summaries]), 0),
             "steps_per_s_median": _fmt(_median([s["steps_per_s"] or 0.0 for s in summaries]), 0),
@@ -420,6 +424,7 @@ MD_HEADERS = {"run": "run", "world": "world", "training_agent": "training",
               "successes_last_100_median": "successes last 100",
               "eval_path_length_median": "eval path (median)", "ompl_length": "OMPL",
               "ratio_to_ompl": "ratio", "collisions_per_episode_last_100": "collisions/ep last 100",
+              "greedy_evals_reached": "greedy evals reached",
               "episodes_to_1_5x_ompl": "episodes to <=1.5x OMPL", "wall_s_to_1_5x_ompl": "wall s to <=1.5x",
               "switch_back": "switch-back", "wall_time_s_median": "wall s", "steps_per_s_median": "steps/s"}
 
@@ -508,7 +513,7 @@ def comparison_pictures(config: dict[str, Any], out: Path) -> list[Path]:
         ax1.set_yscale("log")
         ax1.set_ylabel("steps per training episode")
         ax1.set_title(f"{world}: learning curves (faint: each seed; max steps = no success)", fontsize=10)
-        ax1.legend(fontsize=8, loc="upper right")
+        ax1.legend(fontsize=8, loc="best")
         ax2.axhline(NEAR_OMPL, color="grey", linestyle="--", linewidth=0.8)
         ax2.axhline(1.0, color="grey", linestyle=":", linewidth=0.8)
         ax2.set_yscale("log")
@@ -516,7 +521,8 @@ def comparison_pictures(config: dict[str, Any], out: Path) -> list[Path]:
         ax2.set_xlabel("training episodes")
         ax2.set_title("frozen greedy evaluation (x at the bottom: did not reach the goal; dashed: 1.5x)",
                       fontsize=9)
-        ax2.legend(fontsize=7, loc="upper right")
+        ax2.set_ylim(0.85, max(3.0, ax2.get_ylim()[1]))
+        ax2.legend(fontsize=7, loc="best")
         fig.tight_layout()
         path = pictures / f"{world}_curves.png"
         fig.savefig(path)
