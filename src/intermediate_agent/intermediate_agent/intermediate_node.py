@@ -18,7 +18,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from piano_interfaces import codec, names
+from piano_interfaces import codec, health, names
 from piano_sim.physics import joint_action_table
 from piano_sim.world import ObjectSpec, WorldError, load
 
@@ -41,10 +41,13 @@ class IntermediateNode(Node):
                      "the paper's 40 x 20 rectangle.")
         mode = d(self, "mode", "paper", f"Intermediate agent: {', '.join(INTERMEDIATE_AGENTS)} "
                  "(as piano train --intermediate-agent).")
+        self.proposal_timeout = d(self, "proposal_timeout", 2.0, "Wall seconds to wait for a corner's "
+                                  "proposal before deciding without it (docs/faults.md).",
+                                  float_range=(0.01, 3600.0))
         if mode not in INTERMEDIATE_AGENTS:
             raise codec.ParameterError(f"parameter mode = {mode!r} refused: must be one of "
                                        f"{', '.join(INTERMEDIATE_AGENTS)}")
-        codec.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode"])
+        codec.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout"])
         spec = ObjectSpec()
         if scenario:
             try:
@@ -71,6 +74,13 @@ class IntermediateNode(Node):
         self.directions: dict[int, float] = {}
         self.records: list[codec.StepRecord] = []
         self.prev_joint: int | None = None
+        # Faults (docs/faults.md): a corner silent for proposal_timeout is decided without, until it speaks.
+        self.health = health.Health(self, self.rejects)
+        self.steady = health.steady_clock()
+        self.silent: set[int] = set()
+        self.last_decided = -1  # stamp of the last record answered (or passed): older messages are stale
+        self.waiting_since: int | None = None  # steady ns since the head record waits for proposals
+        self.create_timer(0.05, self._check_timeout, clock=self.steady)
 
     # -- inputs ----------------------------------------------------------------------------------
     def _proposal_callback(self, corner: int):
@@ -82,9 +92,14 @@ class IntermediateNode(Node):
                 ns, values = codec.decode_proposal(msg)
             except codec.CodecError as exc:
                 return self._reject(topic, str(exc))
+            if corner in self.silent:
+                self.silent.discard(corner)
+                self._report_silent()
+            if ns <= self.last_decided:
+                return self._reject(topic, f"stamp {ns * 1e-9:.9f} s is of an observation already decided")
             rows = self.proposals.get(ns)
             if rows is None:
-                rows = self.proposals[ns] = np.empty((4, 4))
+                rows = self.proposals[ns] = np.zeros((4, 4))
             rows[corner] = values
             self.heard[ns] = self.heard.get(ns, 0) | bit
             self._advance()
@@ -96,6 +111,9 @@ class IntermediateNode(Node):
             ns, _, _, yaw = codec.decode_pose(msg)
         except codec.CodecError as exc:
             return self._reject(names.DIRECTION_TOPIC, str(exc))
+        if ns <= self.last_decided:
+            return self._reject(names.DIRECTION_TOPIC, f"stamp {ns * 1e-9:.9f} s is of an observation "
+                                "already decided")
         self.directions[ns] = yaw
         self._advance()
 
@@ -113,9 +131,19 @@ class IntermediateNode(Node):
         while self.records:
             r = self.records[0]
             ns = r.stamp
-            if not r.final and (self.heard.get(ns, 0) != 0b1111 or ns not in self.directions):
+            if ns <= self.last_decided:
+                self.records.pop(0)
+                self._reject(names.STEP_TOPIC, f"stamp {ns * 1e-9:.9f} s is not after the last record's")
+                continue
+            live = 0b1111 & ~sum(1 << c for c in self.silent)
+            if not r.final and ((self.heard.get(ns, 0) & live) != live or ns not in self.directions):
+                if self.waiting_since is None:
+                    self.waiting_since = self.steady.now().nanoseconds
                 return
+            self.waiting_since = None
             self.records.pop(0)
+            self.last_decided = ns
+            self._forget_before(ns)
             if r.step == 0:
                 agent.begin_episode()
             elif self.prev_joint is not None:
@@ -124,10 +152,52 @@ class IntermediateNode(Node):
             if r.final:
                 continue
             agent.set_pose(r.x, r.y, r.theta)
-            joint = agent.choose(self.proposals.pop(ns), self.directions.pop(ns), r.theta)
-            del self.heard[ns]
+            # A silent corner's row is all zeros: every action of its equal, its push chosen by the others.
+            rows = self.proposals.pop(ns, None)
+            if rows is None:
+                rows = np.zeros((4, 4))
+            heard = self.heard.pop(ns, 0)
+            for c in range(4):
+                if not heard & (1 << c):
+                    rows[c] = 0.0
+            joint = agent.choose(rows, self.directions.pop(ns), r.theta)
             self.prev_joint = joint
             self.command_pub.publish(self._command.fill(ns, self.corner_actions[joint].tolist()))
+
+    def _forget_before(self, ns: int) -> None:
+        for table in (self.proposals, self.heard, self.directions):
+            for stamp in [t for t in table if t < ns]:
+                del table[stamp]
+
+    def _check_timeout(self) -> None:
+        """Wall-clock timer: the head record waited proposal_timeout s with the direction in: decide."""
+        if self.waiting_since is None or not self.records:
+            return
+        waited = (self.steady.now().nanoseconds - self.waiting_since) * 1e-9
+        r = self.records[0]
+        if waited < self.proposal_timeout or r.stamp not in self.directions:
+            return
+        heard = self.heard.get(r.stamp, 0)
+        missing = [c for c in range(4) if not heard & (1 << c) and c not in self.silent]
+        if not missing:
+            return
+        self.silent.update(missing)
+        self.get_logger().warning(f"no proposal from {', '.join(names.corner_node(c) for c in missing)} for "
+                                  f"{waited:.1f} s (observation at {r.stamp * 1e-9:.9f} s): deciding without "
+                                  "it until it speaks again")
+        self._report_silent(r.stamp)
+        self._advance()
+
+    def _report_silent(self, stamp: int | None = None) -> None:
+        if self.silent:
+            who = ", ".join(names.corner_node(c) for c in sorted(self.silent))
+            values = {"silent": who, "proposal_timeout_s": f"{self.proposal_timeout:g}"}
+            if stamp is not None:
+                values["since_stamp_ns"] = str(stamp)
+            self.health.set("proposals", health.ERROR, f"silent corner(s): {who}; decided with all-equal "
+                            "Q-values for them", values)
+        else:
+            self.health.set("proposals", health.OK, "all four corners propose", {"silent": ""})
 
     def _reject(self, topic: str, reason: str) -> None:
         count = self.rejects.add(topic)

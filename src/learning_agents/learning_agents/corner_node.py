@@ -17,7 +17,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, LaserScan
 
-from piano_interfaces import codec, names
+from piano_interfaces import codec, health, names
 
 from .params import LearnerParams
 from .qlearning import CornerLearner
@@ -38,32 +38,47 @@ class CornerNode(Node):
                            "initial values.")
         self.tables_out = d(self, "tables_out", "", "Where to save the Q table (.npy) on the done record "
                             "and at shutdown; empty = do not save.")
-        codec.refuse_changes(self, ["corner", "max_steps", "tables_in", "tables_out"])
+        self.checkpoint_every = d(self, "checkpoint_every", 10, "Save the Q table to tables_out every this "
+                                  "many episodes (0 = only on the done record and at shutdown).",
+                                  int_range=(0, BIG))
+        self.bit_timeout = d(self, "bit_timeout", 1.0, "Wall seconds to wait for a peer's bit before "
+                             "taking it as 0 (docs/faults.md; below the intermediate's proposal_timeout).",
+                             float_range=(0.01, 3600.0))
+        codec.refuse_changes(self, ["corner", "max_steps", "tables_in", "tables_out", "checkpoint_every",
+                                    "bit_timeout"])
         self.learner = CornerLearner(self.corner, LearnerParams(penalty=-1.0 / max_steps))
         if self.tables_in:
             _load_q(self.learner, self.tables_in)
         self.rejects = codec.Rejects()
         self.peers = [j for j in range(4) if j != self.corner]
+        self.peer_mask = sum(1 << j for j in self.peers)
 
         qos = codec.STEP_QOS
         self.bit_pub = self.create_publisher(JointState, names.bit_topic(self.corner), qos)
         self.proposal_pub = self.create_publisher(JointState, names.proposal_topic(self.corner), qos)
         self.create_subscription(LaserScan, names.scan_topic(self.corner), self._on_scan, qos)
         for j in self.peers:
-            self.create_subscription(JointState, names.bit_topic(j), self._on_bit, qos)
+            self.create_subscription(JointState, names.bit_topic(j), self._bit_callback(j), qos)
         self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
         self.create_subscription(JointState, names.COMMAND_TOPIC, self._on_command, qos)
         self._bit = codec.bit_writer(self.corner)
         self._proposal = codec.proposal_writer(self.corner)
 
         self.levels: dict[int, np.ndarray] = {}  # stamp -> own levels
-        self.heard: dict[int, int] = {}  # stamp -> number of peers' bits heard
+        self.heard: dict[int, int] = {}  # stamp -> bit mask of the peers heard
         self.peer_or: dict[int, int] = {}  # stamp -> OR of peers' bits heard
         self.actions: dict[int, int] = {}  # stamp -> own executed action
         self.records: list[codec.StepRecord] = []  # pending, in arrival (= stamp) order
         self.prev: codec.StepRecord | None = None
         self.prev_state = -1
         self.saved = False
+        # Faults (docs/faults.md): a peer silent for bit_timeout counts as bit 0 until it speaks again.
+        self.health = health.Health(self, self.rejects)
+        self.steady = health.steady_clock()
+        self.silent: set[int] = set()
+        self.last_done = -1  # stamp of the last record handled: older messages are stale
+        self.waiting_since: int | None = None
+        self.create_timer(0.05, self._check_timeout, clock=self.steady)
 
     # -- inputs ----------------------------------------------------------------------------------
     def _on_scan(self, msg: LaserScan) -> None:
@@ -71,19 +86,32 @@ class CornerNode(Node):
             ns, ranges = codec.decode_scan(msg)
         except codec.CodecError as exc:
             return self._reject(names.scan_topic(self.corner), str(exc))
+        if ns <= self.last_done:
+            return self._reject(names.scan_topic(self.corner),
+                                f"stamp {ns * 1e-9:.9f} s is of an observation already handled")
         levels = self.learner.levels(ranges)
         self.levels[ns] = levels
         self.bit_pub.publish(self._bit.fill(ns, (float(self.learner.own_bit(levels)),)))
         self._advance()
 
-    def _on_bit(self, msg: JointState) -> None:
-        try:
-            ns, bit = codec.decode_bit(msg)
-        except codec.CodecError as exc:
-            return self._reject("peer bit", str(exc))
-        self.heard[ns] = self.heard.get(ns, 0) + 1
-        self.peer_or[ns] = self.peer_or.get(ns, 0) | bit
-        self._advance()
+    def _bit_callback(self, peer: int):
+        topic = names.bit_topic(peer)
+
+        def callback(msg: JointState) -> None:
+            try:
+                ns, bit = codec.decode_bit(msg)
+            except codec.CodecError as exc:
+                return self._reject(topic, str(exc))
+            if peer in self.silent:
+                self.silent.discard(peer)
+                self._report_silent()
+            if ns <= self.last_done:
+                return self._reject(topic, f"stamp {ns * 1e-9:.9f} s is of an observation already handled")
+            self.heard[ns] = self.heard.get(ns, 0) | (1 << peer)
+            self.peer_or[ns] = self.peer_or.get(ns, 0) | bit
+            self._advance()
+
+        return callback
 
     def _on_step(self, msg: JointState) -> None:
         try:
@@ -106,16 +134,30 @@ class CornerNode(Node):
         while self.records:
             record = self.records[0]
             ns = record.stamp
-            if ns not in self.levels or self.heard.get(ns, 0) < 3:
+            if ns <= self.last_done:
+                self.records.pop(0)
+                self._reject(names.STEP_TOPIC, f"stamp {ns * 1e-9:.9f} s is not after the last record's")
+                continue
+            if ns not in self.levels:
+                if any(t > ns for t in self.levels):  # its scan was lost (joined late): skip the record
+                    self.records.pop(0)
+                    self.prev = None  # no learning across the gap
+                    continue
                 return
+            live = self.peer_mask & ~sum(1 << c for c in self.silent)
             prev = self.prev
             learn = record.step > 0 and prev is not None and prev.learning
-            if learn and prev.stamp not in self.actions:
+            if (self.heard.get(ns, 0) & live) != live or (learn and prev.stamp not in self.actions):
+                if self.waiting_since is None:
+                    self.waiting_since = self.steady.now().nanoseconds
                 return
+            self.waiting_since = None
             self.records.pop(0)
+            self.last_done = ns
             learner = self.learner
-            state = learner.state(self.levels.pop(ns), self.peer_or.pop(ns))
-            del self.heard[ns]
+            state = learner.state(self.levels.pop(ns), self.peer_or.pop(ns, 0))
+            self.heard.pop(ns, None)
+            self._forget_before(ns)
             if learn:
                 learner.update(self.prev_state, self.actions[prev.stamp], state, collided=record.collided,
                                moved=record.moved)
@@ -126,8 +168,44 @@ class CornerNode(Node):
                 self.proposal_pub.publish(self._proposal.fill(ns, learner.q[state]))
             if record.done:
                 self.save()
+            elif record.final and self.checkpoint_every and (record.episode + 1) % self.checkpoint_every == 0:
+                self.save(checkpoint=record.episode)
 
-    def save(self) -> None:
+    def _forget_before(self, ns: int) -> None:
+        for table in (self.levels, self.heard, self.peer_or):
+            for stamp in [t for t in table if t < ns]:
+                del table[stamp]
+        prev = self.prev.stamp if self.prev is not None else ns
+        for stamp in [t for t in self.actions if t < prev]:
+            del self.actions[stamp]
+
+    def _check_timeout(self) -> None:
+        """Wall-clock timer: the head record waited bit_timeout s for peers' bits: count them as 0."""
+        if self.waiting_since is None or not self.records:
+            return
+        waited = (self.steady.now().nanoseconds - self.waiting_since) * 1e-9
+        r = self.records[0]
+        if waited < self.bit_timeout or r.stamp not in self.levels:
+            return
+        heard = self.heard.get(r.stamp, 0)
+        missing = [c for c in self.peers if not heard & (1 << c) and c not in self.silent]
+        if not missing:
+            return
+        self.silent.update(missing)
+        self.get_logger().warning(f"no bit from {', '.join(names.corner_node(c) for c in missing)} for "
+                                  f"{waited:.1f} s: counted as 0 until it speaks again")
+        self._report_silent()
+        self._advance()
+
+    def _report_silent(self) -> None:
+        who = ", ".join(names.corner_node(c) for c in sorted(self.silent))
+        if who:
+            self.health.set("bits", health.WARN, f"silent peer(s): {who}; their bits count as 0",
+                            {"silent": who, "bit_timeout_s": f"{self.bit_timeout:g}"})
+        else:
+            self.health.set("bits", health.OK, "all three peers' bits heard", {"silent": ""})
+
+    def save(self, checkpoint: int | None = None) -> None:
         if not self.tables_out:
             return
         path = Path(self.tables_out)
@@ -135,6 +213,10 @@ class CornerNode(Node):
         tmp = path.with_name(path.name + ".tmp.npy")
         np.save(tmp, self.learner.q)
         tmp.replace(path)
+        if checkpoint is not None:
+            self.get_logger().info(f"checkpoint of corner {self.corner}'s Q table after episode "
+                                   f"{checkpoint}: {path}", throttle_duration_sec=30.0)
+            return
         if not self.saved:
             self.get_logger().info(f"saved the Q table of corner {self.corner} to {path}")
         self.saved = True

@@ -20,7 +20,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, LaserScan
 from std_srvs.srv import Trigger
 
-from piano_interfaces import codec, names
+from piano_interfaces import codec, health, names
 
 from .env import PianoEnv
 from .params import SimParams
@@ -61,6 +61,7 @@ class SimNode(Node):
         self.env = PianoEnv(self.scenario, SimParams(step_length=step_length, max_steps=max_steps))
         self.period = codec.period_ns(step_period)
         self.rejects = codec.Rejects()
+        self.health = health.Health(self, self.rejects)  # drop counts on /diagnostics (docs/faults.md)
 
         qos = codec.STEP_QOS
         self.map_pub = self.create_publisher(OccupancyGrid, names.MAP_TOPIC, codec.MAP_QOS)

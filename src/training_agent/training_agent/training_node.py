@@ -7,6 +7,8 @@ there and, unless the record ends the episode, publishes /piano/direction (centr
 
 from __future__ import annotations
 
+import array
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -19,7 +21,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from piano_interfaces import codec, names
+from piano_interfaces import codec, health, names
 
 from .params import TrainingParams
 from .registry import TRAINING_AGENTS, make_training_agent
@@ -55,9 +57,11 @@ class TrainingNode(Node):
                                     "tables_out"])
         self.agent = None  # made when the map (the grid's extent) arrives
         self.rejects = codec.Rejects()
+        self.health = health.Health(self, self.rejects)  # drop counts on /diagnostics (docs/faults.md)
         self.exit_code = 0
         qos = codec.STEP_QOS
         self.direction_pub = self.create_publisher(PoseStamped, names.DIRECTION_TOPIC, qos)
+        self.value_pub = self.create_publisher(OccupancyGrid, names.VALUE_TOPIC, codec.MAP_QOS)
         self.create_subscription(OccupancyGrid, names.MAP_TOPIC, self._on_map, codec.MAP_QOS)
         self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
         self._direction = codec.PoseWriter()
@@ -83,6 +87,7 @@ class TrainingNode(Node):
                 self.context.try_shutdown()
                 return
         self.agent = agent
+        self.grid = grid
         for record in self.pending:
             self._handle(record)
         self.pending.clear()
@@ -107,10 +112,28 @@ class TrainingNode(Node):
         self.prev = r
         if r.final:
             agent.end_episode(r.reached)
+            if r.terminated or r.truncated:
+                self.publish_value(r.stamp)
             if r.done:
                 self.save()
             return
         self.direction_pub.publish(self._direction.fill(r.stamp, r.x, r.y, agent.direction(r.x, r.y)))
+
+    def publish_value(self, stamp: int) -> None:
+        """/piano/value: what the agent has learned, as an OccupancyGrid on its own grid (0..100)."""
+        cells = value_cells(self.agent.tables())
+        if cells is None:
+            return
+        msg = OccupancyGrid()
+        msg.header.frame_id = names.MAP_FRAME
+        codec.set_stamp(msg.header.stamp, stamp)
+        codec.set_stamp(msg.info.map_load_time, stamp)
+        msg.info.resolution = float(self.grid.cell_size)
+        msg.info.height, msg.info.width = (int(n) for n in cells.shape)
+        msg.info.origin.position.x, msg.info.origin.position.y = self.grid.origin_x, self.grid.origin_y
+        msg.info.origin.orientation.w = 1.0
+        msg.data = array.array("b", np.ascontiguousarray(cells, dtype=np.int8).tobytes())
+        self.value_pub.publish(msg)
 
     def save(self) -> None:
         if not self.tables_out or self.agent is None:
@@ -128,6 +151,19 @@ class TrainingNode(Node):
         count = self.rejects.add(topic)
         self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
                                   throttle_duration_sec=5.0)
+
+
+def value_cells(tables: dict[str, np.ndarray], floor: float = 1e-12) -> np.ndarray | None:
+    """Cells 0..100 (rows from the lowest y): log10 V scaled from `floor` to max V for the paper's
+    agent; for the planner -1 never visited, 40 visited, 100 goal; None for other agents."""
+    if "v" in tables:
+        logv = np.log10(np.clip(tables["v"], floor, None))
+        lo, hi = math.log10(floor), float(logv.max())
+        return np.rint(100.0 * (logv - lo) / max(hi - lo, 1e-9)).astype(np.int8)
+    if "visited" in tables and "goal" in tables:
+        cells = np.where(tables["visited"], 40, -1)
+        return np.where(tables["goal"], 100, cells).astype(np.int8)
+    return None
 
 
 def _read_tables(path: str) -> dict[str, np.ndarray]:
