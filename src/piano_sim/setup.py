@@ -25,6 +25,7 @@ setup(
     entry_points={
         'console_scripts': [
             'sim_node = piano_sim.sim_node:main',
+            'viz_node = piano_sim.viz_node:main',
         ],
     },
 )

@@ -20,6 +20,13 @@ START_SERVICE = "/piano/start"  # std_srvs/Trigger: the simulator starts the run
 # Published by the agents
 DIRECTION_TOPIC = "/piano/direction"  # geometry_msgs/PoseStamped: centre + indicated heading
 COMMAND_TOPIC = "/piano/command"  # sensor_msgs/JointState: the four corners' actions
+VALUE_TOPIC = "/piano/value"  # nav_msgs/OccupancyGrid, transient local: the training agent's values, 0..100
+
+# Published by the viz node (piano_sim viz_node), for Foxglove; frame map, sim-time stamps
+RAYS_TOPIC = "/piano/viz/rays"  # visualization_msgs/MarkerArray: the 20 sensor rays, coloured by level
+GOAL_TOPIC = "/piano/viz/goal"  # visualization_msgs/Marker, transient local: the goal square
+PATH_TOPIC = "/piano/viz/path"  # nav_msgs/Path: the centre's path so far in this episode
+EPISODE_STATS_TOPIC = "/piano/episode_stats"  # sensor_msgs/JointState record, EPISODE_STATS_FIELDS
 
 
 def scan_topic(corner: int) -> str:
@@ -47,11 +54,15 @@ STEP_FIELDS = ("episode", "step", "x", "y", "theta", "collided", "moved", "reach
 BIT_FIELDS = ("obstacle_near",)
 PROPOSAL_FIELDS = ("push_0", "push_1", "push_2", "push_3")  # pi/4, 3pi/4, -3pi/4, -pi/4 in the body frame
 COMMAND_FIELDS = ("corner0", "corner1", "corner2", "corner3")
+# One record per finished episode on EPISODE_STATS_TOPIC (values in `position`).
+EPISODE_STATS_FIELDS = ("episode", "steps", "collisions", "reached", "path_length", "learning")
 
 # Node names (each node's default; bringup may namespace or rename them)
 SIM_NODE = "piano_sim"
 TRAINING_NODE = "training_agent"
 INTERMEDIATE_NODE = "intermediate_agent"
+VIZ_NODE = "piano_viz"
+RECORDER_NODE = "piano_recorder"
 
 
 def corner_node(corner: int) -> str:

@@ -1,0 +1,256 @@
+"""The viz node: what a person wants to see in Foxglove, made from the contract's topics.
+
+    viz_node --ros-args -p scenario:=mouse -p use_sim_time:=true
+
+It only listens to the graph (docs/interfaces.md) and publishes, in frame map, stamped with the
+sim time of the observation it shows:
+
+* /piano/viz/rays (visualization_msgs/MarkerArray): one LINE_LIST marker per corner, the five
+  rays from the corner to the hit point (or to range_max), each ray coloured by its level
+  (0 = touching: red ... 5 = nothing within range: green);
+* /piano/viz/goal (visualization_msgs/Marker, transient local): the goal square, once (needs the
+  `scenario` parameter; without it nothing is published there);
+* /piano/viz/path (nav_msgs/Path): the centre's path so far in this episode, reset at each
+  episode's first record; published every `path_period` records and on the episode's last one;
+  a point is added when the centre moved at least `path_spacing`, and past `path_max_points`
+  every other point is dropped (so a message stays small on 5,000-step episodes);
+* /piano/episode_stats (sensor_msgs/JointState record, names.EPISODE_STATS_FIELDS): one per
+  finished episode, for plots.
+
+The training agent's direction needs no marker: /piano/direction is a PoseStamped at the
+object's centre, which Foxglove's 3D panel draws as an arrow.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import rclpy
+from builtin_interfaces.msg import Duration
+from geometry_msgs.msg import Point, PolygonStamped, PoseStamped
+from nav_msgs.msg import Path
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, LaserScan
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from piano_interfaces import codec, names
+from piano_interfaces.encoding import RAY_OFFSETS, SENSOR_LEVELS, quantise
+
+CORNER_OFFSETS = (math.pi / 4, 3 * math.pi / 4, -3 * math.pi / 4, -math.pi / 4)  # outward diagonals
+BIG = 2**31 - 1
+
+
+def level_colour(level: int, levels: int = SENSOR_LEVELS) -> ColorRGBA:
+    """Red (touching) through yellow to green (nothing within range)."""
+    t = min(1.0, max(0.0, level / max(1, levels - 1)))
+    return ColorRGBA(r=float(min(1.0, 2.0 * (1.0 - t))), g=float(min(1.0, 2.0 * t)), b=0.1, a=1.0)
+
+
+def ray_segments(corners, theta: float, ranges, range_max: float):
+    """[(start, end, level)] of the 20 rays: corner i at corners[i], ray j at heading theta +
+    CORNER_OFFSETS[i] + RAY_OFFSETS[j], ending at its range (range_max when nothing is hit)."""
+    segments = []
+    for i, (cx, cy) in enumerate(corners):
+        levels = quantise(ranges[i], range_max)
+        for j, offset in enumerate(RAY_OFFSETS):
+            r = float(ranges[i][j])
+            length = r if math.isfinite(r) else range_max
+            angle = theta + CORNER_OFFSETS[i] + float(offset)
+            segments.append(((cx, cy), (cx + length * math.cos(angle), cy + length * math.sin(angle)),
+                             int(levels[j])))
+    return segments
+
+
+class VizNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(kwargs.pop("node_name", names.VIZ_NODE), **kwargs)
+        d = codec.declare
+        scenario = d(self, "scenario", "", "Scenario YAML path or shipped world name, for the goal square "
+                     "(empty: no goal marker).")
+        self.path_period = d(self, "path_period", 10, "Publish the path every this many step records "
+                             "(and at each episode's end).", int_range=(1, BIG))
+        self.path_spacing = d(self, "path_spacing", 1.0, "Add a path point when the centre moved at least "
+                              "this far (world units).", float_range=(0.0, 1e6))
+        self.path_max_points = d(self, "path_max_points", 1000, "Past this many points, every other "
+                                 "point of the path is dropped.", int_range=(2, BIG))
+        codec.refuse_changes(self, ["scenario", "path_period", "path_spacing", "path_max_points"])
+        self.rejects = codec.Rejects()
+        qos = codec.STEP_QOS
+        self.rays_pub = self.create_publisher(MarkerArray, names.RAYS_TOPIC, qos)
+        self.path_pub = self.create_publisher(Path, names.PATH_TOPIC, qos)
+        self.stats_pub = self.create_publisher(JointState, names.EPISODE_STATS_TOPIC, codec.STEP_QOS)
+        self.goal_pub = self.create_publisher(Marker, names.GOAL_TOPIC, codec.MAP_QOS)
+        for i in range(4):
+            self.create_subscription(LaserScan, names.scan_topic(i), self._scan_callback(i), qos)
+        self.create_subscription(PoseStamped, names.POSE_TOPIC, self._on_pose, qos)
+        self.create_subscription(PolygonStamped, names.FOOTPRINT_TOPIC, self._on_footprint, qos)
+        self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
+
+        # stamp -> what has arrived of that observation: corner i -> (ranges, range_max), "theta", "corners"
+        # (topics arrive in any order, and the next observation's may overtake this one's)
+        self._partial: dict[int, dict] = {}
+        self._last_rays = -1
+        self._rays = self._make_rays()
+        self._stats = codec.VectorWriter(names.EPISODE_STATS_FIELDS, names.MAP_FRAME)
+        self._path = Path()
+        self._path.header.frame_id = names.MAP_FRAME
+        self._episode = -1
+        self._since_publish = 0
+        self.published_rays = 0
+        if scenario:
+            from .world import WorldError, load
+
+            try:
+                world = load(scenario)
+            except WorldError as exc:
+                raise codec.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
+            self.goal_pub.publish(self._goal_marker(world.goal))
+
+    # -- rays ----------------------------------------------------------------------------------
+    def _make_rays(self) -> MarkerArray:
+        markers = MarkerArray()
+        for i in range(4):
+            m = Marker()
+            m.header.frame_id = names.MAP_FRAME
+            m.ns, m.id, m.type, m.action = "rays", i, Marker.LINE_LIST, Marker.ADD
+            m.pose.orientation.w = 1.0
+            m.scale.x = 0.8
+            m.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
+            m.frame_locked = False
+            m.lifetime = Duration()
+            m.points = [Point() for _ in range(2 * len(RAY_OFFSETS))]
+            m.colors = [ColorRGBA() for _ in range(2 * len(RAY_OFFSETS))]
+            markers.markers.append(m)
+        return markers
+
+    def _scan_callback(self, corner: int):
+        def on_scan(msg: LaserScan) -> None:
+            try:
+                stamp, ranges = codec.decode_scan(msg)
+            except codec.CodecError as exc:
+                return self._reject(names.scan_topic(corner), str(exc))
+            self._add(stamp, corner, (ranges, float(msg.range_max)))
+        return on_scan
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        try:
+            stamp, _, _, theta = codec.decode_pose(msg)
+        except codec.CodecError as exc:
+            return self._reject(names.POSE_TOPIC, str(exc))
+        self._add(stamp, "theta", theta)
+
+    def _on_footprint(self, msg: PolygonStamped) -> None:
+        points = msg.polygon.points
+        if len(points) != 4:
+            return self._reject(names.FOOTPRINT_TOPIC, f"{len(points)} points, expected 4")
+        self._add(codec.stamp_ns(msg.header.stamp), "corners", [(p.x, p.y) for p in points])
+
+    def _add(self, stamp: int, key, value) -> None:
+        """Publish the rays once the four scans, the pose and the footprint of `stamp` are in."""
+        if stamp == 0 and self._last_rays > 0:  # a new run (a viz node started alone outlives runs)
+            self._last_rays, self._partial = -1, {}
+        if stamp <= self._last_rays:
+            return
+        parts = self._partial.setdefault(stamp, {})
+        parts[key] = value
+        if len(parts) < 6:
+            if len(self._partial) > 64:
+                del self._partial[min(self._partial)]
+            return
+        for old in [k for k in self._partial if k <= stamp]:
+            del self._partial[old]
+        self._last_rays = stamp
+        scans = [parts[i] for i in range(4)]
+        segments = ray_segments(parts["corners"], parts["theta"], [s[0] for s in scans], scans[0][1])
+        per_corner = len(RAY_OFFSETS)
+        for i, marker in enumerate(self._rays.markers):
+            codec.set_stamp(marker.header.stamp, stamp)
+            for j in range(per_corner):
+                (x0, y0), (x1, y1), level = segments[i * per_corner + j]
+                a, b = marker.points[2 * j], marker.points[2 * j + 1]
+                a.x, a.y, b.x, b.y = float(x0), float(y0), float(x1), float(y1)
+                colour = level_colour(level)
+                marker.colors[2 * j] = colour
+                marker.colors[2 * j + 1] = colour
+        self.rays_pub.publish(self._rays)
+        self.published_rays += 1
+
+    # -- path and episode statistics -------------------------------------------------------------
+    def _on_step(self, msg: JointState) -> None:
+        try:
+            r = codec.decode_step(msg)
+        except codec.CodecError as exc:
+            return self._reject(names.STEP_TOPIC, str(exc))
+        if r.episode != self._episode or r.step == 0:
+            self._episode = r.episode
+            self._path.poses = []
+            self._since_publish = self.path_period  # publish the first point at once
+        poses = self._path.poses
+        if not poses or math.hypot(r.x - poses[-1].pose.position.x,
+                                   r.y - poses[-1].pose.position.y) >= self.path_spacing or r.final:
+            pose = PoseStamped()
+            pose.header.frame_id = names.MAP_FRAME
+            codec.set_stamp(pose.header.stamp, r.stamp)
+            pose.pose.position.x, pose.pose.position.y = float(r.x), float(r.y)
+            q = pose.pose.orientation
+            q.x, q.y, q.z, q.w = codec.yaw_to_quaternion(r.theta)
+            poses.append(pose)
+            if len(poses) > self.path_max_points:
+                self._path.poses = poses = poses[::2] if len(poses) % 2 else [*poses[:-1:2], poses[-1]]
+        self._since_publish += 1
+        final_episode = r.terminated or r.truncated
+        if self._since_publish >= self.path_period or final_episode:
+            codec.set_stamp(self._path.header.stamp, r.stamp)
+            self.path_pub.publish(self._path)
+            self._since_publish = 0
+        if final_episode:
+            values = [r.episode, r.step, r.collisions, float(r.reached), r.path_length, float(r.learning)]
+            self.stats_pub.publish(self._stats.fill(r.stamp, values))
+
+    def _goal_marker(self, goal) -> Marker:
+        m = Marker()
+        m.header.frame_id = names.MAP_FRAME
+        m.ns, m.id, m.type, m.action = "goal", 0, Marker.LINE_STRIP, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = 2.0
+        m.color = ColorRGBA(r=1.0, g=0.1, b=0.1, a=1.0)
+        h = float(goal.half_size)
+        corners = [(-h, -h), (h, -h), (h, h), (-h, h), (-h, -h)]
+        m.points = [Point(x=float(goal.x) + dx, y=float(goal.y) + dy) for dx, dy in corners]
+        return m
+
+    def _reject(self, topic: str, reason: str) -> None:
+        count = self.rejects.add(topic)
+        self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
+                                  throttle_duration_sec=5.0)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = VizNode()
+        executor = codec.make_executor()
+        executor.add_node(node)
+        codec.spin(executor)
+    except codec.ParameterError as exc:
+        rclpy.logging.get_logger(names.VIZ_NODE).fatal(str(exc))
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
