@@ -22,12 +22,17 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_check_compatible
 
 from .bag import BagError, BagWriter, DiskFullError
+from .episode_filter import EpisodeFilter
 from .qos import dump_profiles
 from .schema import leading_stamp, split_type_name
 from .stamp import cdr_leading_stamp_ns
 
 NODE_NAME = "piano_recorder"
 SUBSCRIPTION_DEPTH = 1000
+EPISODE_TOPIC = "/piano/step"  # the step records, whose first value is the episode
+# Recorded whole whatever record_every says: per-episode statistics, latched and slow topics.
+KEEP_TOPICS = ["/piano/map", "/piano/episode_stats", "/piano/value", "/piano/viz/goal", "/rosout",
+               "/diagnostics"]
 
 
 def message_class(type_name: str):
@@ -71,6 +76,13 @@ class RecorderNode(Node):
         self.declare_parameter("flush_period", 1.0, describe(
             "seconds between forced chunk ends, bounding what a SIGKILL can lose (0 = chunk size only)",
             ParameterType.PARAMETER_DOUBLE, read_only=True))
+        self.declare_parameter("record_every", 1, describe(
+            "record the step-rate topics of every N-th episode only (episode % N == 0, episode from "
+            f"{EPISODE_TOPIC}); keep_topics are always recorded whole (1 = everything)",
+            ParameterType.PARAMETER_INTEGER, read_only=True))
+        self.declare_parameter("keep_topics", KEEP_TOPICS, describe(
+            "topics recorded whole even with record_every > 1", ParameterType.PARAMETER_STRING_ARRAY,
+            read_only=True))
         self.add_on_set_parameters_callback(lambda _: SetParametersResult(successful=False))
 
         get = self.get_parameter
@@ -82,12 +94,17 @@ class RecorderNode(Node):
         max_bag_size = int(get("max_bag_size").value)
         max_bag_duration = float(get("max_bag_duration").value)
         flush_period = float(get("flush_period").value)
+        record_every = int(get("record_every").value)
         if not output:
             raise ValueError("parameter 'output' (the bag folder) is required")
         if discovery_period <= 0:
             raise ValueError("parameter 'discovery_period' must be > 0")
         if max_bag_size < 0 or max_bag_duration < 0 or flush_period < 0:
             raise ValueError("max_bag_size, max_bag_duration and flush_period must be >= 0")
+        if record_every < 1:
+            raise ValueError("parameter 'record_every' must be >= 1")
+        self.episode_filter = (EpisodeFilter(record_every, [t for t in get("keep_topics").value if t])
+                       if record_every > 1 else None)
 
         self.bag = BagWriter(output, max_bag_size=max_bag_size,
                              max_bag_duration_ns=int(max_bag_duration * 1e9))
@@ -138,16 +155,35 @@ class RecorderNode(Node):
                 return
             received = clock.now().nanoseconds
             published = cdr_leading_stamp_ns(data) if stamped else None
-            try:
-                self.bag.write(topic, data, received, received if published is None else published)
-            except BagError as err:
-                self._stop(str(err), disk_full=isinstance(err, DiskFullError))
+            if self.episode_filter is None:
+                self._write(topic, data, received, published)
+                return
+            message = (topic, data, received, published)
+            if topic == EPISODE_TOPIC and published is not None:
+                episode = _record_episode(data)
+                if episode is not None:
+                    return self._write_all(self.episode_filter.on_record(message, published, episode))
+            self._write_all(self.episode_filter.offer(message, published))
 
         return on_message
+
+    def _write(self, topic: str, data: bytes, received: int, published: int | None) -> None:
+        try:
+            self.bag.write(topic, data, received, received if published is None else published)
+        except BagError as err:
+            self._stop(str(err), disk_full=isinstance(err, DiskFullError))
+
+    def _write_all(self, messages) -> None:
+        for message in messages:
+            if self.failed:
+                return
+            self._write(*message)
 
     def flush(self) -> None:
         if self.failed:
             return
+        if self.episode_filter is not None:  # step-rate messages whose record never came
+            self._write_all(self.episode_filter.expire(self.get_clock().now().nanoseconds, 2_000_000_000))
         try:
             self.bag.flush()
         except BagError as err:
@@ -164,11 +200,25 @@ class RecorderNode(Node):
 
     def close(self) -> None:
         """Finish the bag (idempotent)."""
+        if self.episode_filter is not None and not self.failed:
+            self._write_all(self.episode_filter.expire(0, -1))
         try:
             self.bag.close()
         except BagError as err:
             self.get_logger().error(str(err))
             self.failed = self.failed or str(err)
+
+
+def _record_episode(data: bytes) -> int | None:
+    """The episode of a serialized /piano/step record (position[0]), None if it is not one."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    try:
+        msg = deserialize_message(data, JointState)
+        return int(msg.position[0]) if len(msg.position) else None
+    except Exception:  # noqa: BLE001 - a malformed record: decided like an unstamped message
+        return None
 
 
 def wait_until_recording(node: Node, topics: Iterable[str], timeout: float,
