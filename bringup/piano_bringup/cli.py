@@ -176,7 +176,7 @@ def _extra_commands() -> list[Callable[[argparse._SubParsersAction], None]]:
     """Subcommands contributed by other modules (run, plan, plot, ...), when they exist."""
     adders = []
     for module_name in ("piano_bringup.run_cli", "piano_bringup.plan_cli", "piano_bringup.plot_cli",
-                        "piano_bringup.experiment_cli"):
+                        "piano_bringup.experiment_cli", "piano_bringup.bag_cli"):
         try:
             module = __import__(module_name, fromlist=["add_commands"])
         except ModuleNotFoundError as exc:

@@ -28,6 +28,7 @@ from piano_interfaces import names
 
 from .composed import compose, make_executor
 from .launcher import Launcher, LaunchError, NodeSpec, ros_environment
+from .recording import Recording
 from .tables import TablesError, load_tables
 from .trainer import EpisodeResult, RunConfig, summarise, write_outputs
 
@@ -54,6 +55,8 @@ CORNER = NodeKind("learning_agents", "corner_node", "learning_agents.corner_node
 TRAINING = NodeKind("training_agent", "training_node", "training_agent.training_node", "TrainingNode")
 INTERMEDIATE = NodeKind("intermediate_agent", "intermediate_node", "intermediate_agent.intermediate_node",
                         "IntermediateNode")
+VIZ = NodeKind("piano_sim", "viz_node", "piano_sim.viz_node", "VizNode")
+RECORDER = NodeKind("piano_recorder", "recorder_node", "piano_recorder.recorder_node", "RecorderNode")
 
 
 @dataclass
@@ -304,6 +307,10 @@ class GraphOptions:
     grace: float = 3.0  # s between SIGINT and SIGTERM when stopping nodes
     settle: float = 3.0  # s the graph must stay whole before the first step (see wait_for_graph)
     announce: Callable[[str], None] | None = None  # one-line news (graph up, done)
+    record: str | Path | None = None  # bag folder: record the run (recorder + viz node); None: do not
+    record_every: int = 1  # step-rate topics of every N-th episode only (per-episode topics always)
+    record_replace: bool = False  # an old bag in `record` is replaced (the default <output>/bag)
+    record_drain: float = 1.0  # s the recorder gets, once the others stopped, to take what is in flight
 
 
 def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Path | None = None,
@@ -321,6 +328,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                           step_period=options.step_period)
     except TablesError as exc:
         raise GraphError(str(exc)) from None
+    recording = Recording.prepare(options, plan, scenario)  # None: not recorded
     env = ros_environment()
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
         os.environ[key] = env[key]  # this process's own node joins the same domain
@@ -335,6 +343,9 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
     bar = None
     try:
         executor = make_executor(context)
+        if recording is not None:  # first, so that it records from the first message on
+            recording.start(composed=options.composed, context=context, executor=executor, out=out, env=env,
+                            grace=options.grace)
         if options.composed:
             composed_nodes = compose(plan, context)
             for node in composed_nodes:
@@ -345,9 +356,13 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         bringup = _BringupNode(context, config, options, scenario.name)
         executor.add_node(bringup.node)
         check = launch.check if launch else (lambda: None)
+        if recording is not None:
+            check = _both(check, recording.check)
         started_up = time.perf_counter()
         bringup.wait_for_graph(executor, plan, check)
         bringup.wait_spinning(executor, plan, check)
+        if recording is not None:
+            recording.wait(bringup.node, executor, check, options.startup_timeout)
         startup_s = time.perf_counter() - started_up
         if options.announce:
             where = "composed in one process" if options.composed else f"{len(plan.nodes)} processes"
@@ -374,6 +389,8 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                 node.destroy_node()
             except Exception:  # noqa: BLE001 - tearing down: keep going
                 pass
+        if recording is not None:
+            recording.stop()  # last of all, so that the bag holds everything
         if bringup is not None:
             bringup.node.destroy_node()
         if executor is not None:
@@ -387,10 +404,18 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                "init_scenario": (plan.init_meta or {}).get("scenario"),
                "graph": {"ros_domain_id": int(env["ROS_DOMAIN_ID"]),
                          "discovery_range": env["ROS_AUTOMATIC_DISCOVERY_RANGE"],
-                         "startup_s": round(startup_s, 3), "step_period": options.step_period}}
+                         "startup_s": round(startup_s, 3), "step_period": options.step_period},
+               "bag": str(recording.folder) if recording is not None else None}
     write_outputs(out, scenario, config, q_tables, training, follower.results, summary, trace_rows)
     summary["results"] = follower.results
     return summary
+
+
+def _both(first: Callable[[], None], second: Callable[[], None]) -> Callable[[], None]:
+    def check() -> None:
+        first()
+        second()
+    return check
 
 
 def _gather_tables(plan: GraphPlan, executor, check, timeout: float):

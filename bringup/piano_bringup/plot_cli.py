@@ -12,6 +12,11 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from .pictures import run_pictures
 
     run_dir: Path = args.run
+    from .bag_cli import is_bag, plot_bag
+
+    if is_bag(run_dir):  # a recorded bag: its trajectories
+        print(plot_bag(run_dir, args.scenario))
+        return 0
     missing = [name for name in ("summary.json", "metrics.csv", "paths.npz", "tables.npz")
                if not (run_dir / name).exists()]
     if missing:
@@ -23,5 +28,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     plot = sub.add_parser("plot", help="draw the pictures of a run folder")
-    plot.add_argument("run", type=Path, help="a run's output folder (of piano train or piano run)")
+    plot.add_argument("run", type=Path, help="a run's output folder (of piano train or piano run), or a "
+                      "bag folder (piano run --record): then the recorded trajectories")
+    plot.add_argument("--scenario", help="a bag's scenario, when no run folder around it tells")
     plot.set_defaults(func=cmd_plot)

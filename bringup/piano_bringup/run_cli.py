@@ -32,6 +32,16 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread so that every `finally` (stopping the nodes) runs."""
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -56,6 +66,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                      help="sim time of one step in seconds (default 0.01)")
     run.add_argument("--trace", action="store_true",
                      help="also write trace.csv: every step's pose and joint action")
+    record = run.add_mutually_exclusive_group()
+    record.add_argument("--record", metavar="DIR", type=Path, default=None,
+                        help="record the run to the rosbag2 MCAP bag folder DIR (default: <output>/bag; "
+                        "docs/recording.md)")
+    record.add_argument("--no-record", action="store_true", help="do not record the run")
+    run.add_argument("--record-every", type=_positive_int, default=1, metavar="N",
+                     help="record the step-rate topics of every N-th episode only; the per-episode "
+                     "statistics of every episode are kept (default 1: everything)")
     run.add_argument("--config", help="a YAML file of option defaults (keys = long option names), or the "
                      "name of one in bringup/config (e.g. main); options given on the command line win")
     run.set_defaults(func=cmd_run, parser=run)
@@ -73,7 +91,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     output = args.output or Path("runs") / scenario.name
     options = GraphOptions(composed=args.composed, startup_timeout=args.startup_timeout,
                            step_timeout=args.step_timeout, progress=not args.no_progress, trace=args.trace,
-                           step_period=args.step_period or DEFAULT_STEP_PERIOD, announce=_announce)
+                           step_period=args.step_period or DEFAULT_STEP_PERIOD, announce=_announce,
+                           record=None if args.no_record else (args.record or Path(output) / "bag"),
+                           record_every=args.record_every, record_replace=args.record is None)
     previous = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, _on_sigterm)
     try:

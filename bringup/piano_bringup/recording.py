@@ -1,0 +1,149 @@
+"""Recording a run of the graph (`piano run --record DIR`, on by default into <output>/bag).
+
+The recorder (piano_recorder's RecorderNode) runs as its own process (in --composed mode: in the
+bringup's process, on its executor), started before every other node; the viz node
+(piano_sim's viz_node) joins the graph's nodes. Before /piano/start the bringup waits until the
+recorder has a compatible subscription to every topic of the graph (`wait_until_recording`),
+then lets the matching settle, so that no message of the run is missing. At the end, and on
+Ctrl-C, SIGTERM or a node dying, the recorder is stopped last, after the others, once it had
+`record_drain` s to take what was still in flight: SIGINT makes it finish the bag (summary,
+metadata.yaml).
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+from piano_interfaces import names
+
+from .launcher import Launcher, NodeSpec
+
+
+def graph_topics() -> list[str]:
+    """Every topic the nodes of a recorded run publish (the recorder must match each one)."""
+    topics = [names.CLOCK_TOPIC, names.MAP_TOPIC, names.POSE_TOPIC, names.STEP_TOPIC, names.FOOTPRINT_TOPIC,
+              names.DIRECTION_TOPIC, names.COMMAND_TOPIC, names.VALUE_TOPIC, names.RAYS_TOPIC,
+              names.GOAL_TOPIC, names.PATH_TOPIC, names.EPISODE_STATS_TOPIC]
+    for i in range(4):
+        topics += [names.scan_topic(i), names.bit_topic(i), names.proposal_topic(i)]
+    return topics
+
+
+def _looks_like_bag(folder: Path) -> bool:
+    return all(p.is_file() and (p.suffix == ".mcap" or p.name.startswith("metadata.yaml") or
+                                p.name.endswith(".tmp")) for p in folder.iterdir())
+
+
+class Recording:
+    """The recorder of one run; `prepare` returns None when the run is not recorded."""
+
+    def __init__(self, folder: Path, record_every: int, drain: float):
+        self.folder = folder
+        self.record_every = record_every
+        self.drain = drain
+        self.launch: Launcher | None = None
+        self.node = None  # composed: the RecorderNode object
+        self.executor = None
+
+    @classmethod
+    def prepare(cls, options, plan, scenario):
+        """Check the bag folder and add the viz node to the plan (before anything starts)."""
+        from .graph_run import RECORDER, VIZ, GraphError
+
+        if options.record is None:
+            return None
+        if options.record_every < 1:
+            raise GraphError(f"--record-every must be >= 1, got {options.record_every}")
+        folder = Path(options.record)
+        if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+            if options.record_replace and folder.is_dir() and _looks_like_bag(folder):
+                shutil.rmtree(folder)  # the previous run's bag in this output folder
+            else:
+                raise GraphError(f"--record {folder}: exists and is not an empty folder (give another "
+                                 "one, or remove it)")
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
+                       {"scenario": str(scenario.path), "use_sim_time": True})
+        plan.nodes.append(viz)
+        plan.kinds[names.VIZ_NODE] = VIZ
+        plan.kinds[names.RECORDER_NODE] = RECORDER
+        return cls(folder, options.record_every, options.record_drain)
+
+    def parameters(self) -> dict:
+        return {"output": str(self.folder), "record_every": int(self.record_every), "flush_period": 1.0}
+
+    def start(self, *, composed: bool, context, executor, out: Path, env, grace: float) -> None:
+        """The recorder, before any other node (so that it sees the latched map as it is published)."""
+        from .graph_run import RECORDER, GraphError
+
+        if composed:
+            from rclpy.parameter import Parameter
+
+            from .composed import node_class
+
+            cls = node_class(RECORDER.module, RECORDER.cls)
+            try:
+                self.node = cls(context=context, parameter_overrides=[
+                    Parameter(k, value=v) for k, v in self.parameters().items()])
+            except Exception as exc:  # noqa: BLE001 - a bad folder, a bad parameter: one line
+                raise GraphError(f"node {names.RECORDER_NODE} refused to start: {exc}") from None
+            self.executor = executor
+            executor.add_node(self.node)
+        else:
+            spec = NodeSpec(names.RECORDER_NODE, RECORDER.package, RECORDER.executable, self.parameters())
+            self.launch = Launcher([spec], out, env=env, grace=grace,
+                                   params_file=out / "recorder_params.yaml")
+            self.launch.start()
+
+    def check(self) -> None:
+        from .graph_run import GraphError
+
+        if self.launch is not None:
+            self.launch.check()
+        if self.node is not None and self.node.failed:
+            raise GraphError(f"recorder: {self.node.failed}")
+
+    def wait(self, node, executor, check, timeout: float, settle: float = 1.0) -> float:
+        """Until the recorder matches every publisher of the graph (then `settle` s); returns the seconds."""
+        from piano_recorder.recorder_node import wait_until_recording
+
+        from .graph_run import GraphError
+
+        started = time.monotonic()
+        topics = graph_topics()
+        while not wait_until_recording(node, topics, timeout=0.12, recorder_name=names.RECORDER_NODE):
+            check()
+            if time.monotonic() - started > timeout:
+                missing = [t for t in topics if not any(
+                    s.node_name == names.RECORDER_NODE for s in node.get_subscriptions_info_by_topic(t))]
+                raise GraphError(f"the recorder did not subscribe within {timeout:g} s to "
+                                 f"{', '.join(missing[:4]) or 'every topic (QoS)'}")
+            executor.spin_once(timeout_sec=0.05)
+        until = time.monotonic() + settle
+        while time.monotonic() < until:
+            check()
+            executor.spin_once(timeout_sec=0.05)
+        return time.monotonic() - started
+
+    def stop(self) -> None:
+        """Last of all: the recorder takes what is in flight, then finishes the bag."""
+        if self.node is not None:
+            until = time.monotonic() + self.drain
+            try:
+                while time.monotonic() < until:
+                    self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - the context may be shut down already: close anyway
+                pass
+            self.node.close()
+            try:
+                self.node.destroy_node()
+            except Exception:  # noqa: BLE001 - tearing down
+                pass
+            self.node = None
+        if self.launch is not None:
+            if self.launch.running():
+                time.sleep(self.drain)
+            self.launch.stop()
+            self.launch = None
