@@ -74,6 +74,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--record-every", type=_positive_int, default=1, metavar="N",
                      help="record the step-rate topics of every N-th episode only; the per-episode "
                      "statistics of every episode are kept (default 1: everything)")
+    run.add_argument("--respawn", action="store_true",
+                     help="restart a corner learner that dies, from its last checkpoint (docs/faults.md)")
+    run.add_argument("--external", metavar="NODE",
+                     help="do not start NODE (sim, corner0..corner3, training, intermediate): wait for an "
+                     "outside process that speaks the contract (docs/interfaces.md, Driving a real robot)")
+    run.add_argument("--resume", metavar="DIR", type=Path,
+                     help="continue an earlier run folder from the tables its nodes saved, running the "
+                     "training episodes it had not done yet")
     run.add_argument("--config", help="a YAML file of option defaults (keys = long option names), or the "
                      "name of one in bringup/config (e.g. main); options given on the command line win")
     run.set_defaults(func=cmd_run, parser=run)
@@ -89,11 +97,27 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.init is not None and not Path(args.init).exists():
         raise UserError(f"--init: {args.init}: file not found")
     output = args.output or Path("runs") / scenario.name
+    from .faults import FaultError, external_node, resume_tables
+
+    try:
+        external = external_node(args.external)
+        if args.resume is not None:
+            if args.init is not None:
+                raise FaultError("--resume and --init exclude each other")
+            from dataclasses import replace
+
+            args.init, args.init_parts, done, notes = resume_tables(args.resume, Path(output), scenario.name)
+            config = replace(config, episodes=max(0, config.episodes - done))
+            _announce(f"resuming {args.resume} after {done} episodes: {config.episodes} training episodes "
+                      f"to go{''.join('; ' + n for n in notes)}")
+    except FaultError as exc:
+        raise UserError(str(exc)) from None
     options = GraphOptions(composed=args.composed, startup_timeout=args.startup_timeout,
                            step_timeout=args.step_timeout, progress=not args.no_progress, trace=args.trace,
                            step_period=args.step_period or DEFAULT_STEP_PERIOD, announce=_announce,
                            record=None if args.no_record else (args.record or Path(output) / "bag"),
-                           record_every=args.record_every, record_replace=args.record is None)
+                           record_every=args.record_every, record_replace=args.record is None,
+                           respawn=args.respawn, external=external)
     previous = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, _on_sigterm)
     try:
@@ -113,6 +137,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .cli import _summary_line
 
     print(_summary_line(summary, output).replace(" steps/s;", f" steps/s ({summary['mode']});"))
+    if not args.no_pictures:
+        from .pictures import run_pictures
+
+        run_pictures(output, scenario)
     return 0
 
 
