@@ -26,6 +26,7 @@ import numpy as np
 
 from piano_interfaces import names
 
+from . import faults
 from .composed import compose, make_executor
 from .launcher import Launcher, LaunchError, NodeSpec, ros_environment
 from .recording import Recording
@@ -307,6 +308,8 @@ class GraphOptions:
     grace: float = 3.0  # s between SIGINT and SIGTERM when stopping nodes
     settle: float = 3.0  # s the graph must stay whole before the first step (see wait_for_graph)
     announce: Callable[[str], None] | None = None  # one-line news (graph up, done)
+    respawn: bool = False  # a corner that dies is started again from its checkpoint (docs/faults.md)
+    external: str | None = None  # a node name not started: an outside process plays it (docs/faults.md)
     record: str | Path | None = None  # bag folder: record the run (recorder + viz node); None: do not
     record_every: int = 1  # step-rate topics of every N-th episode only (per-episode topics always)
     record_replace: bool = False  # an old bag in `record` is replaced (the default <output>/bag)
@@ -328,6 +331,8 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                           step_period=options.step_period)
     except TablesError as exc:
         raise GraphError(str(exc)) from None
+    plan.nodes = [spec for spec in plan.nodes if spec.name != options.external]
+    supervisor = None
     recording = Recording.prepare(options, plan, scenario)  # None: not recorded
     env = ros_environment()
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
@@ -355,7 +360,12 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
             launch.start()
         bringup = _BringupNode(context, config, options, scenario.name)
         executor.add_node(bringup.node)
-        check = launch.check if launch else (lambda: None)
+        if launch:
+            supervisor = faults.Supervisor(launch, respawn=options.respawn, announce=options.announce)
+        check = supervisor.check if supervisor else (lambda: None)
+        if options.external and options.announce:
+            options.announce(f"waiting up to {options.startup_timeout:g} s for the external "
+                             f"{options.external}")
         if recording is not None:
             check = _both(check, recording.check)
         started_up = time.perf_counter()
@@ -373,12 +383,18 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         bringup.start(executor, check)
         bringup.follow(executor, check)
         wall = time.perf_counter() - started
+        if recording is not None:
+            recording.catch_up(executor, bringup.follower.records)
         if launch:
             launch.expected_exit = True
-        q_tables, training = _gather_tables(plan, executor, check, options.tables_timeout)
+        gone = {options.external, *(supervisor.dead if supervisor else ())} - {None}
+        q_tables, training = _gather_tables(plan, executor, check, options.tables_timeout, gone)
         trace_rows = bringup.follower.finish()
     except LaunchError as exc:
-        raise GraphError(str(exc)) from None
+        done = len(bringup.follower.results) if bringup is not None else 0
+        faults.write_interrupted(out, str(exc), done, config)
+        raise GraphError(f"{exc}; the run stopped after {done} episodes, the other nodes saved their "
+                         f"tables in {out / 'nodes'} (continue with --resume {out})") from None
     finally:
         if bar is not None:
             bar.close()
@@ -405,7 +421,8 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                "graph": {"ros_domain_id": int(env["ROS_DOMAIN_ID"]),
                          "discovery_range": env["ROS_AUTOMATIC_DISCOVERY_RANGE"],
                          "startup_s": round(startup_s, 3), "step_period": options.step_period},
-               "bag": str(recording.folder) if recording is not None else None}
+               "bag": str(recording.folder) if recording is not None else None,
+               "faults": supervisor.events if supervisor else [], "external": options.external}
     write_outputs(out, scenario, config, q_tables, training, follower.results, summary, trace_rows)
     summary["results"] = follower.results
     return summary
@@ -418,15 +435,22 @@ def _both(first: Callable[[], None], second: Callable[[], None]) -> Callable[[],
     return check
 
 
-def _gather_tables(plan: GraphPlan, executor, check, timeout: float):
-    """The tables the nodes saved when the run ended (waiting for them up to `timeout` s)."""
+def _gather_tables(plan: GraphPlan, executor, check, timeout: float, gone: set[str] = frozenset()):
+    """The tables the nodes saved when the run ended (waiting for them up to `timeout` s).
+
+    A corner in `gone` (dead, or external) gives its last checkpoint, else its first table; an
+    external training agent gives none (docs/faults.md)."""
     deadline = time.monotonic() + timeout
-    paths = [*plan.corner_tables, plan.training_tables]
+    fallback = faults.gone_tables(plan, gone)
+    paths = [p for p in [*plan.corner_tables, plan.training_tables] if p not in fallback]
     while True:
         missing = [p for p in paths if not p.exists()]
         if not missing:
             try:
-                q_tables = [np.load(p, allow_pickle=False) for p in plan.corner_tables]
+                q_tables = [fallback[p] if p in fallback else np.load(p, allow_pickle=False)
+                            for p in plan.corner_tables]
+                if plan.training_tables in fallback:
+                    return q_tables, fallback[plan.training_tables]
                 with np.load(plan.training_tables, allow_pickle=False) as data:
                     training = {k: np.array(data[k]) for k in data.files}
                 return q_tables, training

@@ -343,6 +343,38 @@ class Launcher:
             child.log_file.close()
         return codes
 
+    def detach(self, name: str) -> None:
+        """Stop watching a node that died (the run goes on without it)."""
+        for child in list(self.children):
+            if child.spec.name == name and child.process.poll() is not None:
+                child.log_file.close()
+                self.children.remove(child)
+
+    def respawn(self, name: str, overrides: Mapping[str, Any] | None = None) -> None:
+        """Start a node that died again (same command; parameters with `overrides`), log appended."""
+        index = next(i for i, c in enumerate(self.children) if c.spec.name == name)
+        old = self.children[index]
+        if old.process.poll() is None:
+            raise LaunchError(f"node {name} is still running: not respawned")
+        old.log_file.close()
+        spec = NodeSpec(old.spec.name, old.spec.package, old.spec.executable,
+                        {**old.spec.parameters, **(overrides or {})}, old.spec.command)
+        params_file = self.output / f"params-{name}-respawn.yaml"
+        write_params_file(params_file, [spec], self.common)
+        command = [*(spec.command or resolve_executable(spec.package, spec.executable)), "--ros-args", "-r",
+                   f"__node:={name}", "--params-file", str(params_file)]
+        log_file = open(old.log, "ab")
+        log_file.write(b"\n--- respawned by the bringup ---\n")
+        log_file.flush()
+        try:
+            process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=log_file,
+                                       stderr=subprocess.STDOUT, env=self.env, start_new_session=True,
+                                       preexec_fn=_die_with_parent)
+        except OSError as exc:
+            log_file.close()
+            raise LaunchError(f"node {name}: cannot respawn {command[0]}: {exc}") from None
+        self.children[index] = _Child(spec, process, old.log, log_file)
+
     def __enter__(self) -> Launcher:
         self.start()
         return self

@@ -116,8 +116,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                            step_timeout=args.step_timeout, progress=not args.no_progress, trace=args.trace,
                            step_period=args.step_period or DEFAULT_STEP_PERIOD, announce=_announce,
                            record=None if args.no_record else (args.record or Path(output) / "bag"),
-                           record_every=args.record_every, record_replace=args.record is None,
-                           respawn=args.respawn, external=external)
+                           record_every=args.record_every, record_replace=args.record is None)
+    options.respawn, options.external = args.respawn, external  # docs/faults.md
     previous = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, _on_sigterm)
     try:

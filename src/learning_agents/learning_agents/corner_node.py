@@ -49,6 +49,7 @@ class CornerNode(Node):
         self.learner = CornerLearner(self.corner, LearnerParams(penalty=-1.0 / max_steps))
         if self.tables_in:
             _load_q(self.learner, self.tables_in)
+            self.get_logger().info(f"corner {self.corner} starts from the Q table {self.tables_in}")
         self.rejects = codec.Rejects()
         self.peers = [j for j in range(4) if j != self.corner]
         self.peer_mask = sum(1 << j for j in self.peers)
@@ -209,6 +210,8 @@ class CornerNode(Node):
         if not self.tables_out:
             return
         path = Path(self.tables_out)
+        if checkpoint is not None:  # periodic: beside tables_out, which holds only the final table
+            path = path.with_name(path.stem + ".checkpoint.npy")
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp.npy")
         np.save(tmp, self.learner.q)

@@ -1,0 +1,202 @@
+"""Faults of the node graph (docs/faults.md): a corner killed mid-run (with and without --respawn),
+the simulator killed (clean stop, non-zero exit, saved tables, --resume), the intermediate agent's
+timeout rule and its /diagnostics, the launcher's respawn.
+
+Tests that start the real nodes use the colcon install: run `. scripts/setup.sh` first.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_bringup import _alive, _children_of, _cmdline, _graph_env, _piano, _wait_for, needs_graph
+
+SHORT = ["open", "--max-steps", "30", "--eval-episodes", "1", "--seed", "0", "--no-progress", "--no-pictures"]
+
+
+def _start(tmp_path: Path, *extra: str, episodes: int = 60) -> tuple[subprocess.Popen, Path, Path]:
+    out = tmp_path / "run"
+    err = tmp_path / "stderr.txt"
+    command = _piano("run", *SHORT, "--episodes", str(episodes), "-o", str(out), *_no_record(), *extra)
+    with open(err, "w") as err_file:
+        process = subprocess.Popen(command, env=_graph_env(), stdout=subprocess.PIPE, stderr=err_file, text=True)
+    try:
+        _wait_for(lambda: "graph up" in err.read_text() or process.poll() is not None, 60, "the graph to come up")
+    except AssertionError:
+        process.kill()
+        raise
+    assert process.poll() is None, err.read_text()
+    return process, out, err
+
+
+def _no_record() -> list[str]:
+    """--no-record where `piano run` records by default (issue 5); nothing otherwise."""
+    from piano_bringup.cli import build_parser
+
+    try:
+        build_parser().parse_args(["run", "open", "--no-record"])
+    except SystemExit:
+        return []
+    return ["--no-record"]
+
+
+def _node_pid(process: subprocess.Popen, name: str) -> int:
+    return next(p for p in _children_of(process.pid) if f"__node:={name} " in _cmdline(p) + " ")
+
+
+def _finish(process: subprocess.Popen, err: Path, timeout: float = 60) -> tuple[int, str, str]:
+    try:
+        stdout, _ = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        raise AssertionError(err.read_text()[-3000:]) from None
+    return process.returncode, stdout, err.read_text()
+
+
+@needs_graph
+@pytest.mark.parametrize("respawn", [False, True], ids=["without_respawn", "with_respawn"])
+def test_killed_corner_run_completes(tmp_path, respawn):
+    process, out, err = _start(tmp_path, *(["--respawn"] if respawn else []))
+    checkpoint = out / "nodes" / "corner2_q.checkpoint.npy"
+    _wait_for(checkpoint.exists, 40, "corner2's first checkpoint (after 10 episodes)")
+    time.sleep(0.3)
+    victim = _node_pid(process, "corner2")
+    os.kill(victim, signal.SIGKILL)
+    code, stdout, text = _finish(process, err)
+    assert code == 0, text[-3000:]
+    assert "node corner2 died (killed by signal 9)" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 60 and summary["eval_episodes"] == 1  # the run finished: every episode
+    assert summary["faults"][0]["node"] == "corner2"
+    log = (out / "logs" / "intermediate_agent.log").read_text()
+    assert "no proposal from corner2" in log  # the bounded wait, then deciding without it
+    for peer in ("corner0", "corner1", "corner3"):
+        assert "no bit from corner2" in (out / "logs" / f"{peer}.log").read_text()
+    from piano_bringup.tables import load_tables
+
+    q_tables, _, _ = load_tables(out / "tables.npz")
+    if respawn:
+        assert "respawned corner2 from its checkpoint" in text
+        start = np.load(out / "nodes" / "corner2_q.respawn1.npy")
+        learned_before = start != 2.0
+        assert learned_before.any()  # the checkpoint held learning
+        assert (q_tables[2] != 2.0)[learned_before].all()  # the respawned node continued from it
+        assert (q_tables[2] != start).any()  # and learned further after rejoining
+        corner_log = (out / "logs" / "corner2.log").read_text()
+        assert "respawned by the bringup" in corner_log and "starts from the Q table" in corner_log
+        assert summary["faults"][0]["respawned"] == 1
+    else:
+        assert "the run goes on without it" in text
+        np.testing.assert_array_equal(q_tables[2], np.load(checkpoint))  # its last checkpoint
+    assert [p for p in _children_of(process.pid) if _alive(p)] == []
+
+
+@needs_graph
+def test_killed_simulator_stops_cleanly_and_resumes(tmp_path):
+    process, out, err = _start(tmp_path, episodes=400)
+    _wait_for(lambda: (out / "nodes" / "corner0_q.checkpoint.npy").exists(), 40, "a first checkpoint")
+    children = _children_of(process.pid)
+    os.kill(_node_pid(process, "piano_sim"), signal.SIGKILL)
+    code, _, text = _finish(process, err, timeout=30)
+    assert code == 1, text[-3000:]
+    last = text.strip().splitlines()[-1]
+    assert "node piano_sim died (killed by signal 9)" in last and "--resume" in last
+    assert [p for p in children if _alive(p)] == []
+    record = json.loads((out / "interrupted.json").read_text())
+    assert record["episodes_done"] >= 10 and "piano_sim" in record["error"]
+    for i in range(4):  # the survivors saved their tables on SIGINT
+        assert (out / "nodes" / f"corner{i}_q.npy").exists()
+    assert (out / "nodes" / "training_tables.npz").exists()
+    saved = np.load(out / "nodes" / "corner1_q.npy")
+
+    resumed = tmp_path / "resumed"
+    command = _piano("run", *SHORT, "--episodes", str(record["episodes_done"] + 5), "--resume", str(out),
+                     "-o", str(resumed), *_no_record())
+    done = subprocess.run(command, env=_graph_env(), capture_output=True, text=True, timeout=90)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert f"after {record['episodes_done']} episodes: 5 training episodes to go" in done.stderr
+    summary = json.loads((resumed / "summary.json").read_text())
+    assert summary["episodes"] == 5
+    from piano_bringup.tables import load_tables
+
+    start, _, meta = load_tables(resumed / "resume_tables.npz")
+    np.testing.assert_array_equal(start[1], saved)
+    assert meta["episodes_before"] == record["episodes_done"]
+    q_tables, _, _ = load_tables(resumed / "tables.npz")
+    assert (q_tables[1] != 2.0)[saved != 2.0].all()
+
+
+def test_resume_of_a_folder_that_is_not_a_run(tmp_path):
+    from piano_bringup.cli import main
+
+    (tmp_path / "empty").mkdir()
+    assert main(["run", "open", "--resume", str(tmp_path / "empty"), "-o", str(tmp_path / "o")]) == 2
+    assert main(["run", "open", "--resume", str(tmp_path / "nothing"), "-o", str(tmp_path / "o")]) == 2
+
+
+# -- the rule, in one process --------------------------------------------------------------------
+
+@pytest.fixture
+def ros_context():
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+def test_intermediate_decides_without_a_silent_corner(ros_context):
+    """Three proposals and the direction, no fourth: after proposal_timeout, a command with the rule."""
+    from rclpy.parameter import Parameter
+
+    from intermediate_agent.intermediate_node import IntermediateNode
+    from piano_interfaces import codec
+
+    node = IntermediateNode(context=ros_context, parameter_overrides=[Parameter("proposal_timeout", value=0.2)])
+    sent = []
+    node.command_pub.publish = lambda msg: sent.append(codec.decode_command(msg))
+    statuses = []
+    node.health.pub.publish = lambda msg: statuses.extend(msg.status)
+    try:
+        record = codec.StepRecordWriter().fill(0, 0, 0, 100.0, 100.0, 0.0, False, False, False, False, False,
+                                               True, False, 0.0, 0)
+        node._on_step(record)
+        for c in (0, 1, 3):
+            node._proposal_callback(c)(codec.proposal_writer(c).fill(0, [2.0, 2.0, 2.5, 2.0]))
+        node._on_direction(codec.PoseWriter().fill(0, 100.0, 100.0, 0.0))
+        assert sent == []  # waits for corner2
+        time.sleep(0.25)
+        node._check_timeout()
+        assert len(sent) == 1 and sent[0][0] == 0
+        assert node.silent == {2}
+        silent = [s for s in statuses if s.name.endswith(": proposals")]
+        assert silent and silent[-1].level == codec_level("ERROR") and "corner2" in silent[-1].message
+        # The next observation is decided at once, without waiting for the silent corner again.
+        node._on_step(codec.StepRecordWriter().fill(10, 0, 1, 100.0, 100.0, 0.0, False, True, False, False,
+                                                    False, True, False, 4.0, 0))
+        for c in (0, 1, 3):
+            node._proposal_callback(c)(codec.proposal_writer(c).fill(10, [2.0, 2.0, 2.0, 2.0]))
+        node._on_direction(codec.PoseWriter().fill(10, 100.0, 100.0, 0.0))
+        assert len(sent) == 2 and sent[1][0] == 10
+        # It speaks again: waited for from then on.
+        node._on_step(codec.StepRecordWriter().fill(20, 0, 2, 100.0, 100.0, 0.0, False, True, False, False,
+                                                    False, True, False, 8.0, 0))
+        node._proposal_callback(2)(codec.proposal_writer(2).fill(20, [2.0, 2.0, 2.0, 2.0]))
+        assert node.silent == set()
+        assert statuses[-1].name.endswith(": proposals") and statuses[-1].level == codec_level("OK")
+    finally:
+        node.destroy_node()
+
+
+def codec_level(name: str) -> bytes:
+    from piano_interfaces import health
+
+    return getattr(health, name)
