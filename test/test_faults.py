@@ -26,9 +26,11 @@ def _start(tmp_path: Path, *extra: str, episodes: int = 60) -> tuple[subprocess.
     err = tmp_path / "stderr.txt"
     command = _piano("run", *SHORT, "--episodes", str(episodes), "-o", str(out), *_no_record(), *extra)
     with open(err, "w") as err_file:
-        process = subprocess.Popen(command, env=_graph_env(), stdout=subprocess.PIPE, stderr=err_file, text=True)
+        process = subprocess.Popen(command, env=_graph_env(), stdout=subprocess.PIPE, stderr=err_file,
+                                   text=True)
     try:
-        _wait_for(lambda: "graph up" in err.read_text() or process.poll() is not None, 60, "the graph to come up")
+        _wait_for(lambda: "graph up" in err.read_text() or process.poll() is not None, 60,
+                  "the graph to come up")
     except AssertionError:
         process.kill()
         raise
@@ -160,7 +162,8 @@ def test_intermediate_decides_without_a_silent_corner(ros_context):
     from intermediate_agent.intermediate_node import IntermediateNode
     from piano_interfaces import codec
 
-    node = IntermediateNode(context=ros_context, parameter_overrides=[Parameter("proposal_timeout", value=0.2)])
+    node = IntermediateNode(context=ros_context,
+                            parameter_overrides=[Parameter("proposal_timeout", value=0.2)])
     sent = []
     node.command_pub.publish = lambda msg: sent.append(codec.decode_command(msg))
     statuses = []
