@@ -384,7 +384,8 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         bringup.follow(executor, check)
         wall = time.perf_counter() - started
         if recording is not None:
-            recording.catch_up(executor, bringup.follower.records)
+            recording.catch_up(bringup.node, executor, bringup.follower.records,
+                               len(bringup.follower.results))
         if launch:
             launch.expected_exit = True
         gone = {options.external, *(supervisor.dead if supervisor else ())} - {None}

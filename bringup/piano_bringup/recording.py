@@ -46,6 +46,8 @@ class Recording:
         self.launch: Launcher | None = None
         self.node = None  # composed: the RecorderNode object
         self.executor = None
+        self.rays_seen = 0  # /piano/viz/rays messages the bringup saw (raw, not deserialized)
+        self._rays_sub = None
 
     @classmethod
     def prepare(cls, options, plan, scenario):
@@ -107,13 +109,20 @@ class Recording:
 
     def wait(self, node, executor, check, timeout: float, settle: float = 1.0) -> float:
         """Until the recorder matches every publisher of the graph (then `settle` s); returns the seconds."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from visualization_msgs.msg import MarkerArray
+
         from piano_recorder.recorder_node import wait_until_recording
 
         from .graph_run import GraphError
 
         started = time.monotonic()
         topics = graph_topics()
-        while not wait_until_recording(node, topics, timeout=0.12, recorder_name=names.RECORDER_NODE):
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self._rays_sub = node.create_subscription(MarkerArray, names.RAYS_TOPIC, self._on_rays, qos, raw=True)
+        while not wait_until_recording(node, topics, timeout=0.12, recorder_name=names.RECORDER_NODE) \
+                or self._rays_sub.get_publisher_count() < 1:
             check()
             if time.monotonic() - started > timeout:
                 missing = [t for t in topics if not any(
@@ -126,6 +135,50 @@ class Recording:
             check()
             executor.spin_once(timeout_sec=0.05)
         return time.monotonic() - started
+
+    def _on_rays(self, _data: bytes) -> None:
+        self.rays_seen += 1
+
+    def catch_up(self, node, executor, records: int, episodes: int, timeout: float = 30.0) -> None:
+        """After the run: until the recorder has taken every message of the run (`records` of each
+        observation-rate topic, `records - episodes` of the answers) and the viz node's rays of every
+        observation; neither is in lockstep, both may lag on a busy machine. At most `timeout` s."""
+        import json
+
+        from std_srvs.srv import Trigger
+
+        expected = {t: records for t in (names.CLOCK_TOPIC, names.STEP_TOPIC, names.POSE_TOPIC,
+                                         names.FOOTPRINT_TOPIC, names.RAYS_TOPIC)}
+        answers = [names.COMMAND_TOPIC, names.DIRECTION_TOPIC]
+        for i in range(4):
+            expected[names.scan_topic(i)] = expected[names.bit_topic(i)] = records
+            answers.append(names.proposal_topic(i))
+        expected.update({t: records - episodes for t in answers})
+
+        def complete(taken: dict) -> bool:
+            return all(taken.get(t, 0) >= n for t, n in expected.items())
+
+        deadline = time.monotonic() + timeout
+        if self.node is not None:  # composed: spinning the executor is what lets it take them
+            while not complete(self.node.received) and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            return
+        client = node.create_client(Trigger, f"/{names.RECORDER_NODE}/status")
+        try:
+            while time.monotonic() < deadline:
+                future = client.call_async(Trigger.Request()) if client.service_is_ready() else None
+                until = time.monotonic() + 2.0
+                while future is not None and not future.done() and time.monotonic() < until:
+                    executor.spin_once(timeout_sec=0.05)
+                if future is not None and future.done() and future.result() is not None:
+                    result = future.result()
+                    if not result.success or complete(json.loads(result.message)):
+                        return
+                else:
+                    executor.spin_once(timeout_sec=0.05)
+                time.sleep(0.1)
+        finally:
+            node.destroy_client(client)
 
     def stop(self) -> None:
         """Last of all: the recorder takes what is in flight, then finishes the bag."""

@@ -27,7 +27,10 @@ from . import names
 from .encoding import RAYS_PER_CORNER, SENSOR_RANGE
 
 # -- QoS ---------------------------------------------------------------------------------------
-STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+# Depth 100, not 10: the lockstep nodes never have more than one message in flight, but the recorder
+# and the viz node are not held in lockstep; on a busy machine (load 10 on 2 cores) a reliable writer
+# keeping only 10 samples lost records for a starved recorder (docs/recording.md).
+STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

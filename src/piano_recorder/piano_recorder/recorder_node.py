@@ -110,6 +110,12 @@ class RecorderNode(Node):
                              max_bag_duration_ns=int(max_bag_duration * 1e9))
         self.failed: str | None = None
         self._recorded: dict[str, object] = {}
+        self.received: dict[str, int] = {}  # messages taken per topic (before record_every's filter)
+        from std_srvs.srv import Trigger
+
+        # ~/status: message = JSON of `received`, so that a bringup can stop the recorder once it has
+        # taken every message of the run (and not just after a guessed delay)
+        self.create_service(Trigger, "~/status", self._on_status)
         self.create_timer(discovery_period, self.discover)
         if flush_period > 0:
             self.create_timer(flush_period, self.flush)
@@ -155,6 +161,7 @@ class RecorderNode(Node):
                 return
             received = clock.now().nanoseconds
             published = cdr_leading_stamp_ns(data) if stamped else None
+            self.received[topic] = self.received.get(topic, 0) + 1
             if self.episode_filter is None:
                 self._write(topic, data, received, published)
                 return
@@ -166,6 +173,13 @@ class RecorderNode(Node):
             self._write_all(self.episode_filter.offer(message, published))
 
         return on_message
+
+    def _on_status(self, _request, response):
+        import json
+
+        response.success = self.failed is None
+        response.message = json.dumps(self.received) if self.failed is None else self.failed
+        return response
 
     def _write(self, topic: str, data: bytes, received: int, published: int | None) -> None:
         try:

@@ -32,6 +32,7 @@ from geometry_msgs.msg import Point, PolygonStamped, PoseStamped
 from nav_msgs.msg import Path
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, LaserScan
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
@@ -64,6 +65,9 @@ def ray_segments(corners, theta: float, ranges, range_max: float):
     return segments
 
 
+LEVEL_COLOURS = [level_colour(level) for level in range(SENSOR_LEVELS)]
+
+
 class VizNode(Node):
     def __init__(self, **kwargs):
         super().__init__(kwargs.pop("node_name", names.VIZ_NODE), **kwargs)
@@ -78,9 +82,12 @@ class VizNode(Node):
                                  "point of the path is dropped.", int_range=(2, BIG))
         codec.refuse_changes(self, ["scenario", "path_period", "path_spacing", "path_max_points"])
         self.rejects = codec.Rejects()
-        qos = codec.STEP_QOS
-        self.rays_pub = self.create_publisher(MarkerArray, names.RAYS_TOPIC, qos)
-        self.path_pub = self.create_publisher(Path, names.PATH_TOPIC, qos)
+        # Not in lockstep: the viz node may fall behind the graph for a while (a busy machine); deep
+        # reader queues (compatible with the step publishers) keep it from losing observations.
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self.rays_pub = self.create_publisher(MarkerArray, names.RAYS_TOPIC, codec.STEP_QOS)
+        self.path_pub = self.create_publisher(Path, names.PATH_TOPIC, codec.STEP_QOS)
         self.stats_pub = self.create_publisher(JointState, names.EPISODE_STATS_TOPIC, codec.STEP_QOS)
         self.goal_pub = self.create_publisher(Marker, names.GOAL_TOPIC, codec.MAP_QOS)
         for i in range(4):
@@ -172,7 +179,7 @@ class VizNode(Node):
                 (x0, y0), (x1, y1), level = segments[i * per_corner + j]
                 a, b = marker.points[2 * j], marker.points[2 * j + 1]
                 a.x, a.y, b.x, b.y = float(x0), float(y0), float(x1), float(y1)
-                colour = level_colour(level)
+                colour = LEVEL_COLOURS[level]
                 marker.colors[2 * j] = colour
                 marker.colors[2 * j + 1] = colour
         self.rays_pub.publish(self._rays)
