@@ -103,6 +103,7 @@ class Agents:
 
     def set_learning(self, on: bool) -> None:
         self.training.learning = on
+        self.intermediate.learning = on
 
     def q_tables(self) -> list[np.ndarray]:
         return [learner.q for learner in self.learners]

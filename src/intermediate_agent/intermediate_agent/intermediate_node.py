@@ -145,6 +145,7 @@ class IntermediateNode(Node):
             self.last_decided = ns
             self._forget_before(ns)
             if r.step == 0:
+                agent.learning = r.learning
                 agent.begin_episode()
             elif self.prev_joint is not None:
                 agent.observe(self.prev_joint, r.moved)

@@ -88,6 +88,7 @@ _ROWS = np.arange(N_CORNERS, dtype=np.int64)
 
 class IntermediateAgent:
     name = "paper"
+    learning = True  # set per episode by the trainer / node: False in frozen evaluation
 
     def __init__(self, corner_actions: np.ndarray, translation_angle: np.ndarray, moves: np.ndarray,
                  params: IntermediateParams = IntermediateParams(), seed: int = 0):

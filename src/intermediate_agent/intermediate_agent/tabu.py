@@ -7,7 +7,10 @@ door, with frozen tables in evaluation). This agent remembers, for the current e
 which joint actions it has taken at each pose (binned to pose_bin units and heading_bin
 radians) and does not take them again there while an untried candidate remains (the same
 escalation as the paper's deadlock rule). Nothing is learned across episodes: the memory is
-working memory, cleared by begin_episode.
+working memory, cleared by begin_episode. By default the memory is used only in episodes
+without learning (frozen evaluation): while learning, the corners' Q-values and the training
+agent's model change after every failure and break cycles themselves, and measured on `mouse`
+the memory then hindered training (0 of 60 episodes reached the goal with it, 26 without).
 """
 
 from __future__ import annotations
@@ -23,8 +26,9 @@ class TabuIntermediateAgent(IntermediateAgent):
 
     def __init__(self, corner_actions: np.ndarray, translation_angle: np.ndarray, moves: np.ndarray,
                  params: IntermediateParams = IntermediateParams(), seed: int = 0, *,
-                 pose_bin: float = 1.0, heading_bin: float = 0.02):
+                 pose_bin: float = 1.0, heading_bin: float = 0.02, while_learning: bool = False):
         super().__init__(corner_actions, translation_angle, moves, params, seed)
+        self.while_learning = while_learning
         self.pose_bin = pose_bin
         self.heading_bin = heading_bin
         self._done: dict[tuple[int, int, int], np.ndarray] = {}
@@ -39,6 +43,8 @@ class TabuIntermediateAgent(IntermediateAgent):
         self._key = (int(x // self.pose_bin), int(y // self.pose_bin), int(theta // self.heading_bin))
 
     def choose_from_tables(self, tables, rows, direction: float, theta: float) -> int:
+        if self.learning and not self.while_learning:
+            return super().choose_from_tables(tables, rows, direction, theta)
         done_here = self._done.get(self._key) if self._key is not None else None
         if done_here is None or not self.params.deadlock_rule:
             return super().choose_from_tables(tables, rows, direction, theta)
@@ -50,7 +56,7 @@ class TabuIntermediateAgent(IntermediateAgent):
             self.tried = tried
 
     def observe(self, joint: int, moved: bool) -> None:
-        if self._key is not None:
+        if self._key is not None and (self.while_learning or not self.learning):
             done = self._done.get(self._key)
             if done is None:
                 done = self._done[self._key] = np.zeros(len(self.moves), dtype=bool)
