@@ -10,9 +10,8 @@ from pathlib import Path
 
 from .cli import UserError, _count, _positive_int
 
-# The shipped configs live in bringup/experiments/ of the checkout (bringup/config/experiments/ once
-# bringup/setup.py installs sub-folders of config/: its glob('config/*') fails on a folder).
-CONFIG_DIRS = ("experiments", "config/experiments")
+# The shipped configs: bringup/experiments/ of the checkout, installed to share/piano_bringup/experiments.
+CONFIG_DIRS = ("experiments",)
 
 
 def resolve_config(name: str) -> Path:
@@ -23,6 +22,12 @@ def resolve_config(name: str) -> Path:
     roots = [Path(__file__).resolve().parents[1], Path.cwd() / "bringup"]
     if os.environ.get("PIANO_ROOT"):
         roots.insert(0, Path(os.environ["PIANO_ROOT"]) / "bringup")
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        roots.append(Path(get_package_share_directory("piano_bringup")))
+    except Exception:  # noqa: BLE001 - no ament index (source tree): the checkout's folder serves
+        pass
     for root in roots:
         for folder in CONFIG_DIRS:
             candidate = root / folder / f"{name}.yaml"
