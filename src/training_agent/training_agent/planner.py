@@ -111,14 +111,15 @@ class PlannerTrainingAgent:
         if self.learning and not self.visited[row, col]:
             self._visit(row, col)
         exploring = not self.goal.any()
-        # Exploring next to unvisited cells needs no global plan: step into the cheapest of them.
-        local = exploring and self._has_unvisited_neighbour(row, col)
+        # Exploring next to an unvisited cell that has not refused us yet needs no global plan:
+        # step into the cheapest such cell. Cells that keep refusing (walls) go to the global plan.
+        local = exploring and self._has_open_unvisited_neighbour(row, col)
         if self._stale and not local:
             self.replan()
         best_k, best_value, ties = -1, math.inf, []
         for k, (dc, dr) in enumerate(NEIGHBOURS):
             r, c = row + int(dr), col + int(dc)
-            if not self.grid.inside(r, c) or (local and self.visited[r, c]):
+            if not self.grid.inside(r, c) or (local and (self.visited[r, c] or not self._open(row, col, k))):
                 continue
             length = STEP_LENGTHS[k] * self.grid.cell_size
             cost = length * (1.0 + self.failures[row, col, k] / self.planner.failure_scale)
@@ -134,10 +135,14 @@ class PlannerTrainingAgent:
         tx, ty = self.grid.centre(row + int(dr), col + int(dc))
         return math.atan2(ty - y, tx - x)
 
-    def _has_unvisited_neighbour(self, row: int, col: int) -> bool:
-        for dc, dr in NEIGHBOURS:
+    def _open(self, row: int, col: int, k: int) -> bool:
+        """The move has failed fewer than failure_scale times (its cost is under twice its length)."""
+        return self.failures[row, col, k] < self.planner.failure_scale
+
+    def _has_open_unvisited_neighbour(self, row: int, col: int) -> bool:
+        for k, (dc, dr) in enumerate(NEIGHBOURS):
             r, c = row + int(dr), col + int(dc)
-            if self.grid.inside(r, c) and not self.visited[r, c]:
+            if self.grid.inside(r, c) and not self.visited[r, c] and self._open(row, col, k):
                 return True
         return False
 
