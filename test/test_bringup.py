@@ -361,7 +361,12 @@ def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
 def test_signal_stops_every_node(tmp_path, sig, code):
     process, err = _start_long_run(tmp_path)
     children = _children_of(process.pid)
-    assert len(children) == 7, [_cmdline(p) for p in children]
+    if len(children) != 9:  # 7 nodes + the recorder and viz node of a recorded run
+        process.kill()
+        for child in children:
+            if _alive(child):
+                os.killpg(child, signal.SIGKILL)  # each node leads its own process group
+        raise AssertionError([_cmdline(p) for p in children])
     time.sleep(0.5)  # stepping
     started = time.monotonic()
     process.send_signal(sig)
@@ -376,12 +381,13 @@ def test_signal_stops_every_node(tmp_path, sig, code):
 def test_killed_node_is_named(tmp_path):
     process, err = _start_long_run(tmp_path)
     children = _children_of(process.pid)
-    victim = next(p for p in children if "__node:=corner2" in _cmdline(p))
+    # A vital node (a dead corner no longer stops the run: test_faults.py)
+    victim = next(p for p in children if "__node:=intermediate_agent" in _cmdline(p))
     time.sleep(0.5)
     os.kill(victim, signal.SIGKILL)
     assert process.wait(timeout=20) == 1, err.read_text()
     last = err.read_text().strip().splitlines()[-1]
-    assert "node corner2 died (killed by signal 9)" in last
+    assert "node intermediate_agent died (killed by signal 9)" in last
     assert [p for p in children if _alive(p)] == []
 
 
