@@ -337,7 +337,8 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
     if mode == "separate":
         logs = sorted(p.name for p in (out / "logs").iterdir())
         assert logs == sorted(f"{n}.log" for n in ["piano_sim", "corner0", "corner1", "corner2", "corner3",
-                                                   "training_agent", "intermediate_agent"])
+                                                   "training_agent", "intermediate_agent", "piano_recorder",
+                                                   "piano_viz"])
 
 
 def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
