@@ -12,9 +12,7 @@ import sys
 from dataclasses import replace
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -207,27 +205,7 @@ class IntermediateNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = IntermediateNode()
-        executor = codec.make_executor()
-        executor.add_node(node)
-        codec.spin(executor)
-    except codec.ParameterError as exc:
-        rclpy.logging.get_logger(names.INTERMEDIATE_NODE).fatal(str(exc))
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise  # a real error; when shut down by a signal during start-up, exit quietly
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return codec.run_node(IntermediateNode, names.INTERMEDIATE_NODE, args)
 
 
 if __name__ == "__main__":

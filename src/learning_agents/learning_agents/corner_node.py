@@ -12,8 +12,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, LaserScan
 
@@ -251,28 +249,7 @@ def _load_q(learner: CornerLearner, path: str) -> None:
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = CornerNode()
-        executor = codec.make_executor()
-        executor.add_node(node)
-        codec.spin(executor)
-    except codec.ParameterError as exc:
-        rclpy.logging.get_logger("corner_node").fatal(str(exc))
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise  # a real error; when shut down by a signal during start-up, exit quietly
-    finally:
-        if node is not None:
-            node.save()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return codec.run_node(CornerNode, "corner_node", args)
 
 
 if __name__ == "__main__":

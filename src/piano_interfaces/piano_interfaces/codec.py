@@ -439,3 +439,39 @@ def spin(executor, context=None) -> None:
 
     while rclpy.ok(context=context):
         executor.spin_once(timeout_sec=0.2)
+
+
+def run_node(factory, name: str, args=None) -> int:
+    """The body of every node executable's main(): init, build the node, spin, shut down.
+
+    A ParameterError is one fatal line and exit status 2; Ctrl-C and an external shutdown end
+    quietly. A node may offer `save()` (called before it is destroyed: tables are saved at
+    shutdown) and `exit_code` (the status it wants, e.g. after refusing a tables file).
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = make_executor()
+        executor.add_node(node)
+        spin(executor)
+    except ParameterError as exc:
+        rclpy.logging.get_logger(name).fatal(str(exc))
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise  # a real error; when shut down by a signal during start-up, exit quietly
+    finally:
+        if node is not None:
+            code = code or getattr(node, "exit_code", 0)
+            if hasattr(node, "save"):
+                node.save()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -26,11 +26,9 @@ from __future__ import annotations
 import math
 import sys
 
-import rclpy
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, PolygonStamped, PoseStamped
 from nav_msgs.msg import Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, LaserScan
@@ -236,27 +234,7 @@ class VizNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = VizNode()
-        executor = codec.make_executor()
-        executor.add_node(node)
-        codec.spin(executor)
-    except codec.ParameterError as exc:
-        rclpy.logging.get_logger(names.VIZ_NODE).fatal(str(exc))
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return codec.run_node(VizNode, names.VIZ_NODE, args)
 
 
 if __name__ == "__main__":

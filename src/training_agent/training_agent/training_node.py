@@ -14,10 +14,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -179,30 +177,7 @@ def _read_tables(path: str) -> dict[str, np.ndarray]:
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = TrainingNode()
-        executor = codec.make_executor()
-        executor.add_node(node)
-        codec.spin(executor)
-        code = node.exit_code
-    except codec.ParameterError as exc:
-        rclpy.logging.get_logger(names.TRAINING_NODE).fatal(str(exc))
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:
-        if rclpy.ok():
-            raise  # a real error; when shut down by a signal during start-up, exit quietly
-    finally:
-        if node is not None:
-            code = code or node.exit_code
-            node.save()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return codec.run_node(TrainingNode, names.TRAINING_NODE, args)
 
 
 if __name__ == "__main__":
