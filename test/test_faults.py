@@ -79,8 +79,9 @@ def test_killed_corner_run_completes(tmp_path, respawn):
     assert summary["faults"][0]["node"] == "corner2"
     log = (out / "logs" / "intermediate_agent.log").read_text()
     assert "no proposal from corner2" in log  # the bounded wait, then deciding without it
-    for peer in ("corner0", "corner1", "corner3"):
-        assert "no bit from corner2" in (out / "logs" / f"{peer}.log").read_text()
+    if not respawn:  # a respawned corner may speak again before its peers' bit_timeout runs out
+        for peer in ("corner0", "corner1", "corner3"):
+            assert "no bit from corner2" in (out / "logs" / f"{peer}.log").read_text()
     from piano_bringup.tables import load_tables
 
     q_tables, _, _ = load_tables(out / "tables.npz")
