@@ -7,6 +7,7 @@ Tests that start the real nodes use the colcon install: run `. scripts/setup.sh`
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -17,14 +18,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from test_bringup import _alive, _children_of, _cmdline, _graph_env, _piano, _wait_for, needs_graph
+from test_recording import _contiguous, _mcap_messages, _meta_counts, _records, _rosbags_messages, _stamp
 
 SHORT = ["open", "--max-steps", "30", "--eval-episodes", "1", "--seed", "0", "--no-progress", "--no-pictures"]
 
 
 def _start(tmp_path: Path, *extra: str, episodes: int = 60) -> tuple[subprocess.Popen, Path, Path]:
+    """A recorded run (bag in <out>/bag), up and stepping."""
     out = tmp_path / "run"
     err = tmp_path / "stderr.txt"
-    command = _piano("run", *SHORT, "--episodes", str(episodes), "-o", str(out), *_no_record(), *extra)
+    command = _piano("run", *SHORT, "--episodes", str(episodes), "-o", str(out), *extra)
     with open(err, "w") as err_file:
         process = subprocess.Popen(command, env=_graph_env(), stdout=subprocess.PIPE, stderr=err_file,
                                    text=True)
@@ -38,15 +41,24 @@ def _start(tmp_path: Path, *extra: str, episodes: int = 60) -> tuple[subprocess.
     return process, out, err
 
 
-def _no_record() -> list[str]:
-    """--no-record where `piano run` records by default (issue 5); nothing otherwise."""
-    from piano_bringup.cli import build_parser
+def _bag_is_whole(bag: Path) -> dict[str, list]:
+    """The bag's messages by topic, after checking that both readers agree with metadata.yaml and
+    that the simulator's step records have no gap (each follows the one before)."""
+    messages = _rosbags_messages(bag)
+    counts = _meta_counts(bag)
+    assert {t: len(m) for t, m in messages.items()} == counts
+    assert {t: len(m) for t, m in _mcap_messages(bag).items()} == counts
+    _contiguous(_records(messages))
+    stamps = sorted(_stamp(m) for m in messages["/piano/step"])
+    for topic in ("/piano/pose", "/piano/corner0/scan", "/piano/footprint"):  # one per step record
+        assert sorted(_stamp(m) for m in messages[topic]) == stamps, topic
+    return messages
 
-    try:
-        build_parser().parse_args(["run", "open", "--no-record"])
-    except SystemExit:
-        return []
-    return ["--no-record"]
+
+def _silent_corner_diagnostics(messages: dict[str, list], corner: str) -> list:
+    """The /diagnostics statuses of the intermediate agent that name a silent corner."""
+    return [s for array in messages.get("/diagnostics", []) for s in array.status
+            if s.name.endswith(": proposals") and corner in s.message and int(s.level) == 2]
 
 
 def _node_pid(process: subprocess.Popen, name: str) -> int:
@@ -71,7 +83,7 @@ def test_killed_corner_run_completes(tmp_path, respawn):
     time.sleep(0.3)
     victim = _node_pid(process, "corner2")
     os.kill(victim, signal.SIGKILL)
-    code, stdout, text = _finish(process, err)
+    code, stdout, text = _finish(process, err, timeout=120)  # a respawn stalls the lockstep for a few s
     assert code == 0, text[-3000:]
     assert "node corner2 died (killed by signal 9)" in text
     summary = json.loads((out / "summary.json").read_text())
@@ -79,6 +91,10 @@ def test_killed_corner_run_completes(tmp_path, respawn):
     assert summary["faults"][0]["node"] == "corner2"
     log = (out / "logs" / "intermediate_agent.log").read_text()
     assert "no proposal from corner2" in log  # the bounded wait, then deciding without it
+    messages = _bag_is_whole(out / "bag")  # no gap in the simulator's topics across the kill
+    assert _silent_corner_diagnostics(messages, "corner2"), "no ERROR naming corner2 on /diagnostics"
+    with open(out / "metrics.csv", newline="") as f:  # every observation of every episode is in the bag
+        assert len(_records(messages)) == sum(int(r["steps"]) + 1 for r in csv.DictReader(f))
     if not respawn:  # a respawned corner may speak again before its peers' bit_timeout runs out
         for peer in ("corner0", "corner1", "corner3"):
             assert "no bit from corner2" in (out / "logs" / f"{peer}.log").read_text()
@@ -114,6 +130,9 @@ def test_killed_simulator_stops_cleanly_and_resumes(tmp_path):
     assert [p for p in children if _alive(p)] == []
     record = json.loads((out / "interrupted.json").read_text())
     assert record["episodes_done"] >= 10 and "piano_sim" in record["error"]
+    assert (out / "bag" / "metadata.yaml").exists()  # the recorder finished the bag on SIGINT
+    messages = _bag_is_whole(out / "bag")
+    assert max(e for e, _ in _records(messages)) >= record["episodes_done"] - 1
     for i in range(4):  # the survivors saved their tables on SIGINT
         assert (out / "nodes" / f"corner{i}_q.npy").exists()
     assert (out / "nodes" / "training_tables.npz").exists()
@@ -121,7 +140,7 @@ def test_killed_simulator_stops_cleanly_and_resumes(tmp_path):
 
     resumed = tmp_path / "resumed"
     command = _piano("run", *SHORT, "--episodes", str(record["episodes_done"] + 5), "--resume", str(out),
-                     "-o", str(resumed), *_no_record())
+                     "-o", str(resumed), "--no-record")
     done = subprocess.run(command, env=_graph_env(), capture_output=True, text=True, timeout=90)
     assert done.returncode == 0, done.stderr[-3000:]
     assert f"after {record['episodes_done']} episodes: 5 training episodes to go" in done.stderr
