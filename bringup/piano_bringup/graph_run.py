@@ -349,8 +349,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
     try:
         executor = make_executor(context)
         if recording is not None:  # first, so that it records from the first message on
-            recording.start(composed=options.composed, context=context, executor=executor, out=out, env=env,
-                            grace=options.grace)
+            recording.start(out=out, env=env, grace=options.grace)
         if options.composed:
             composed_nodes = compose(plan, context)
             for node in composed_nodes:

@@ -1,8 +1,10 @@
 """Recording a run of the graph (`piano run --record DIR`, on by default into <output>/bag).
 
-The recorder (piano_recorder's RecorderNode) runs as its own process (in --composed mode: in the
-bringup's process, on its executor), started before every other node; the viz node
-(piano_sim's viz_node) joins the graph's nodes. Before /piano/start the bringup waits until the
+The recorder (piano_recorder's RecorderNode) runs as its own process, started before every other
+node; the viz node (piano_sim's viz_node) joins the graph's nodes as a process of its own. With
+--composed both still run as their own processes (with the recorder's launcher): on the composed
+executor they took its one thread and the graph ran at less than half speed (docs/BENCHMARKS.md).
+Before /piano/start the bringup waits until the
 recorder has a compatible subscription to every topic of the graph (`wait_until_recording`),
 then lets the matching settle, so that no message of the run is missing. At the end, and on
 Ctrl-C, SIGTERM or a node dying, the recorder is stopped last, after the others, once it had
@@ -44,10 +46,7 @@ class Recording:
         self.record_every = record_every
         self.drain = drain
         self.launch: Launcher | None = None
-        self.node = None  # composed: the RecorderNode object
-        self.executor = None
-        self.rays_seen = 0  # /piano/viz/rays messages the bringup saw (raw, not deserialized)
-        self._rays_sub = None
+        self.side_nodes: list[NodeSpec] = []  # composed: the viz node, launched with the recorder
 
     @classmethod
     def prepare(cls, options, plan, scenario):
@@ -68,61 +67,40 @@ class Recording:
         folder.parent.mkdir(parents=True, exist_ok=True)
         viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
                        {"scenario": str(scenario.path), "use_sim_time": True})
-        plan.nodes.append(viz)
         plan.kinds[names.VIZ_NODE] = VIZ
         plan.kinds[names.RECORDER_NODE] = RECORDER
-        return cls(folder, options.record_every, options.record_drain)
+        recording = cls(folder, options.record_every, options.record_drain)
+        if options.composed:
+            recording.side_nodes.append(viz)
+        else:
+            plan.nodes.append(viz)
+        return recording
 
     def parameters(self) -> dict:
         return {"output": str(self.folder), "record_every": int(self.record_every), "flush_period": 1.0}
 
-    def start(self, *, composed: bool, context, executor, out: Path, env, grace: float) -> None:
+    def start(self, *, out: Path, env, grace: float) -> None:
         """The recorder, before any other node (so that it sees the latched map as it is published)."""
-        from .graph_run import RECORDER, GraphError
+        from .graph_run import RECORDER
 
-        if composed:
-            from rclpy.parameter import Parameter
-
-            from .composed import node_class
-
-            cls = node_class(RECORDER.module, RECORDER.cls)
-            try:
-                self.node = cls(context=context, parameter_overrides=[
-                    Parameter(k, value=v) for k, v in self.parameters().items()])
-            except Exception as exc:  # noqa: BLE001 - a bad folder, a bad parameter: one line
-                raise GraphError(f"node {names.RECORDER_NODE} refused to start: {exc}") from None
-            self.executor = executor
-            executor.add_node(self.node)
-        else:
-            spec = NodeSpec(names.RECORDER_NODE, RECORDER.package, RECORDER.executable, self.parameters())
-            self.launch = Launcher([spec], out, env=env, grace=grace,
-                                   params_file=out / "recorder_params.yaml")
-            self.launch.start()
+        spec = NodeSpec(names.RECORDER_NODE, RECORDER.package, RECORDER.executable, self.parameters())
+        self.launch = Launcher([spec, *self.side_nodes], out, env=env, grace=grace,
+                               params_file=out / "recorder_params.yaml")
+        self.launch.start()
 
     def check(self) -> None:
-        from .graph_run import GraphError
-
         if self.launch is not None:
             self.launch.check()
-        if self.node is not None and self.node.failed:
-            raise GraphError(f"recorder: {self.node.failed}")
 
     def wait(self, node, executor, check, timeout: float, settle: float = 1.0) -> float:
         """Until the recorder matches every publisher of the graph (then `settle` s); returns the seconds."""
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from visualization_msgs.msg import MarkerArray
-
         from piano_recorder.recorder_node import wait_until_recording
 
         from .graph_run import GraphError
 
         started = time.monotonic()
         topics = graph_topics()
-        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-        self._rays_sub = node.create_subscription(MarkerArray, names.RAYS_TOPIC, self._on_rays, qos, raw=True)
-        while not wait_until_recording(node, topics, timeout=0.12, recorder_name=names.RECORDER_NODE) \
-                or self._rays_sub.get_publisher_count() < 1:
+        while not wait_until_recording(node, topics, timeout=0.12, recorder_name=names.RECORDER_NODE):
             check()
             if time.monotonic() - started > timeout:
                 missing = [t for t in topics if not any(
@@ -136,13 +114,11 @@ class Recording:
             executor.spin_once(timeout_sec=0.05)
         return time.monotonic() - started
 
-    def _on_rays(self, _data: bytes) -> None:
-        self.rays_seen += 1
-
     def catch_up(self, node, executor, records: int, episodes: int, timeout: float = 30.0) -> None:
         """After the run: until the recorder has taken every message of the run (`records` of each
-        observation-rate topic, `records - episodes` of the answers) and the viz node's rays of every
-        observation; neither is in lockstep, both may lag on a busy machine. At most `timeout` s."""
+        observation-rate topic, `records - episodes` of the answers), the viz node's rays of every
+        observation among them; neither is in lockstep, both may lag on a busy machine. At most
+        `timeout` s."""
         import json
 
         from std_srvs.srv import Trigger
@@ -159,10 +135,6 @@ class Recording:
             return all(taken.get(t, 0) >= n for t, n in expected.items())
 
         deadline = time.monotonic() + timeout
-        if self.node is not None:  # composed: spinning the executor is what lets it take them
-            while not complete(self.node.received) and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
-            return
         client = node.create_client(Trigger, f"/{names.RECORDER_NODE}/status")
         try:
             while time.monotonic() < deadline:
@@ -181,20 +153,7 @@ class Recording:
             node.destroy_client(client)
 
     def stop(self) -> None:
-        """Last of all: the recorder takes what is in flight, then finishes the bag."""
-        if self.node is not None:
-            until = time.monotonic() + self.drain
-            try:
-                while time.monotonic() < until:
-                    self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - the context may be shut down already: close anyway
-                pass
-            self.node.close()
-            try:
-                self.node.destroy_node()
-            except Exception:  # noqa: BLE001 - tearing down
-                pass
-            self.node = None
+        """Last of all: the recorder takes what is in flight, then finishes the bag (SIGINT)."""
         if self.launch is not None:
             if self.launch.running():
                 time.sleep(self.drain)

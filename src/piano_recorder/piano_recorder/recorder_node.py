@@ -16,10 +16,12 @@ from collections.abc import Iterable
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_check_compatible
+
+from piano_interfaces import codec
 
 from .bag import BagError, BagWriter, DiskFullError
 from .episode_filter import EpisodeFilter
@@ -155,11 +157,14 @@ class RecorderNode(Node):
 
     def _callback(self, topic: str, stamped: bool):
         clock = self.get_clock()
+        # receive time: the system clock, as ROS time is without use_sim_time (and 10x cheaper)
+        now = time.time_ns if not self.get_parameter("use_sim_time").value else (
+            lambda: clock.now().nanoseconds)
 
         def on_message(data: bytes) -> None:
             if self.failed:
                 return
-            received = clock.now().nanoseconds
+            received = now()
             published = cdr_leading_stamp_ns(data) if stamped else None
             self.received[topic] = self.received.get(topic, 0) + 1
             if self.episode_filter is None:
@@ -276,9 +281,11 @@ def main(args: list[str] | None = None) -> int:
     status = 0
     try:
         node = RecorderNode()
-        executor = SingleThreadedExecutor()
+        # EventsExecutor: the SingleThreadedExecutor rebuilt a wait set of every subscription for
+        # each message, 2/3 of the recorder's time with ~24 messages per step (docs/BENCHMARKS.md).
+        executor = codec.make_executor()
         executor.add_node(node)
-        executor.spin()
+        codec.spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, BagError) as err:

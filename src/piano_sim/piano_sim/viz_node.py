@@ -72,11 +72,11 @@ class VizNode(Node):
         d = codec.declare
         scenario = d(self, "scenario", "", "Scenario YAML path or shipped world name, for the goal square "
                      "(empty: no goal marker).")
-        self.path_period = d(self, "path_period", 10, "Publish the path every this many step records "
+        self.path_period = d(self, "path_period", 50, "Publish the path every this many step records "
                              "(and at each episode's end).", int_range=(1, BIG))
         self.path_spacing = d(self, "path_spacing", 1.0, "Add a path point when the centre moved at least "
                               "this far (world units).", float_range=(0.0, 1e6))
-        self.path_max_points = d(self, "path_max_points", 1000, "Past this many points, every other "
+        self.path_max_points = d(self, "path_max_points", 300, "Past this many points, every other "
                                  "point of the path is dropped.", int_range=(2, BIG))
         codec.refuse_changes(self, ["scenario", "path_period", "path_spacing", "path_max_points"])
         self.rejects = codec.Rejects()
@@ -88,14 +88,27 @@ class VizNode(Node):
         self.path_pub = self.create_publisher(Path, names.PATH_TOPIC, codec.STEP_QOS)
         self.stats_pub = self.create_publisher(JointState, names.EPISODE_STATS_TOPIC, codec.STEP_QOS)
         self.goal_pub = self.create_publisher(Marker, names.GOAL_TOPIC, codec.MAP_QOS)
+        # The object's body-frame corners, from the scenario: then the record's pose gives the corners
+        # and the footprint topic is not needed (one delivery less per step); without, it is read.
+        self._body_corners: list[tuple[float, float]] | None = None
+        world = None
+        if scenario:
+            from .physics import corner_positions
+            from .world import WorldError, load
+
+            try:
+                world = load(scenario)
+            except WorldError as exc:
+                raise codec.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
+            self._body_corners = [(float(bx), float(by)) for bx, by in corner_positions(world.object)]
         for i in range(4):
             self.create_subscription(LaserScan, names.scan_topic(i), self._scan_callback(i), qos)
-        self.create_subscription(PoseStamped, names.POSE_TOPIC, self._on_pose, qos)
-        self.create_subscription(PolygonStamped, names.FOOTPRINT_TOPIC, self._on_footprint, qos)
+        if self._body_corners is None:
+            self.create_subscription(PolygonStamped, names.FOOTPRINT_TOPIC, self._on_footprint, qos)
         self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
 
-        # stamp -> what has arrived of that observation: corner i -> (ranges, range_max), "theta", "corners"
-        # (topics arrive in any order, and the next observation's may overtake this one's)
+        # stamp -> what has arrived of that observation: corner i -> (ranges, range_max), "theta" and
+        # "corners" (topics arrive in any order, and the next observation's may overtake this one's)
         self._partial: dict[int, dict] = {}
         self._last_rays = -1
         self._rays = self._make_rays()
@@ -105,13 +118,7 @@ class VizNode(Node):
         self._episode = -1
         self._since_publish = 0
         self.published_rays = 0
-        if scenario:
-            from .world import WorldError, load
-
-            try:
-                world = load(scenario)
-            except WorldError as exc:
-                raise codec.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
+        if world is not None:
             self.goal_pub.publish(self._goal_marker(world.goal))
 
     # -- rays ----------------------------------------------------------------------------------
@@ -140,21 +147,22 @@ class VizNode(Node):
             self._add(stamp, corner, (ranges, float(msg.range_max)))
         return on_scan
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        try:
-            stamp, _, _, theta = codec.decode_pose(msg)
-        except codec.CodecError as exc:
-            return self._reject(names.POSE_TOPIC, str(exc))
-        self._add(stamp, "theta", theta)
-
     def _on_footprint(self, msg: PolygonStamped) -> None:
         points = msg.polygon.points
         if len(points) != 4:
             return self._reject(names.FOOTPRINT_TOPIC, f"{len(points)} points, expected 4")
         self._add(codec.stamp_ns(msg.header.stamp), "corners", [(p.x, p.y) for p in points])
 
+    def _add_pose(self, stamp: int, x: float, y: float, theta: float) -> None:
+        """The heading of the rays (the record has the pose), and the corners when the shape is known."""
+        if self._body_corners is not None:
+            c, s = math.cos(theta), math.sin(theta)
+            self._add(stamp, "corners", [(x + c * bx - s * by, y + s * bx + c * by)
+                                         for bx, by in self._body_corners])
+        self._add(stamp, "theta", theta)
+
     def _add(self, stamp: int, key, value) -> None:
-        """Publish the rays once the four scans, the pose and the footprint of `stamp` are in."""
+        """Publish the rays once the four scans, the record and the footprint of `stamp` are in."""
         if stamp == 0 and self._last_rays > 0:  # a new run (a viz node started alone outlives runs)
             self._last_rays, self._partial = -1, {}
         if stamp <= self._last_rays:
@@ -189,6 +197,7 @@ class VizNode(Node):
             r = codec.decode_step(msg)
         except codec.CodecError as exc:
             return self._reject(names.STEP_TOPIC, str(exc))
+        self._add_pose(r.stamp, r.x, r.y, r.theta)
         if r.episode != self._episode or r.step == 0:
             self._episode = r.episode
             self._path.poses = []

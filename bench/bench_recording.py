@@ -1,0 +1,163 @@
+"""What recording costs the node graph: steps/s with and without the recorder (and the viz node it
+brings), as separate processes and composed, and the bag's bytes per step; --write updates the
+"Recording" section of docs/BENCHMARKS.md.
+
+    . scripts/setup.sh && .venv/bin/python bench/bench_recording.py --write
+
+Runs alternate (without, with, without, with, ...) so that a change in the machine's load hits
+both sides alike; the figure of each side is the median of its repetitions. Steps/s is the run's
+own (summary.json: from /piano/start to the last record, start-up apart). CPU seconds of every
+process (utime + stime from /proc, start-up included) are sampled until the run exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from benchlib import descendants, machine, piano, write_section
+
+SECTION = "Recording"
+LIMIT = 0.20  # the issue's budget: recording may slow the graph by at most 20%
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _label(pid: int) -> str:
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return "?"
+    for arg in argv:
+        if arg.startswith(b"__node:="):
+            return arg.split(b"=", 1)[1].decode()
+    return "bringup (piano)"
+
+
+def run_once(args: argparse.Namespace, composed: bool, record: bool, out: Path) -> dict:
+    shutil.rmtree(out, ignore_errors=True)
+    command = [piano(), "run", args.scenario, "--episodes", str(args.episodes), "--eval-episodes", "0",
+               "--max-steps", str(args.max_steps), "--seed", str(args.seed), "--no-progress", "--no-pictures",
+               "-o", str(out), *(["--composed"] if composed else []),
+               *(["--record-every", "1"] if record else ["--no-record"])]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    cpu: dict[str, float] = {}
+    while process.poll() is None:
+        for pid in [process.pid, *descendants(process.pid)]:
+            seconds = _cpu_seconds(pid)
+            if seconds is not None:
+                cpu[_label(pid)] = seconds
+        time.sleep(0.3)
+    stderr = process.stderr.read() if process.stderr else ""
+    if process.returncode != 0:
+        raise SystemExit(f"bench_recording: {' '.join(command)} failed ({process.returncode}): "
+                         f"{stderr[-500:]}")
+    summary = json.loads((out / "summary.json").read_text())
+    bag = out / "bag"
+    bag_bytes = sum(p.stat().st_size for p in bag.iterdir()) if record else 0
+    return {"steps_per_s": summary["steps_per_s"], "steps": summary["total_steps"], "bag_bytes": bag_bytes,
+            "cpu": cpu}
+
+
+def measure(args: argparse.Namespace, composed: bool, tmp: Path) -> dict:
+    runs: dict[bool, list[dict]] = {False: [], True: []}
+    for rep in range(args.repeats):
+        for record in (False, True):
+            result = run_once(args, composed, record, tmp / f"{'c' if composed else 's'}{rep}{int(record)}")
+            runs[record].append(result)
+            print(f"{'composed' if composed else 'separate'} {'with' if record else 'without'} recording: "
+                  f"{result['steps_per_s']:.1f} steps/s", file=sys.stderr)
+    without = statistics.median(r["steps_per_s"] for r in runs[False])
+    with_ = statistics.median(r["steps_per_s"] for r in runs[True])
+    recorded = runs[True][-1]
+    return {"mode": "composed" if composed else "separate", "without": without, "with": with_,
+            "slowdown": 1.0 - with_ / without, "runs": runs, "bag_bytes": recorded["bag_bytes"],
+            "bytes_per_step": recorded["bag_bytes"] / max(1, recorded["steps"] + args.episodes),
+            "cpu_with": recorded["cpu"], "cpu_without": runs[False][-1]["cpu"]}
+
+
+def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
+    defaults = build_parser().parse_args([])
+    flags = "".join(f" --{k.replace('_', '-')} {getattr(args, k)}"
+                    for k in ("scenario", "episodes", "max_steps", "repeats")
+                    if getattr(args, k) != getattr(defaults, k))
+    lines = [
+        f"## {SECTION}",
+        "",
+        "Written by `bench/bench_recording.py`. Command (repository root, after `. scripts/setup.sh`):",
+        "",
+        f"    .venv/bin/python bench/bench_recording.py --write{flags}",
+        "",
+        f"What is timed: `piano run {args.scenario} --episodes {args.episodes} --eval-episodes 0 --max-steps "
+        f"{args.max_steps}` with `--no-record` and with `--record-every 1` (the recorder and the viz node), "
+        f"alternating, {args.repeats} times each, as separate processes and `--composed` (where the "
+        "recorder and the viz node still run as their own processes). Steps/s: the run's own, the median "
+        f"of the repetitions. The issue's budget: at most {LIMIT:.0%} slower.",
+        "",
+        "| mode | without recording (steps/s) | with recording (steps/s) | slow-down | within 20% | "
+        "bag (bytes) | bytes per step |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        def each(record: bool, r: dict = r) -> str:
+            return ", ".join(f"{x['steps_per_s']:.0f}" for x in r["runs"][record])
+        lines.append(
+            f"| {r['mode']} | **{r['without']:.0f}** ({each(False)}) | **{r['with']:.0f}** ({each(True)}) | "
+            f"**-{r['slowdown']:.0%}** | {'yes' if r['slowdown'] <= LIMIT else 'no'} | {r['bag_bytes']:,} | "
+            f"{r['bytes_per_step']:,.0f} |")
+    lines += ["", "CPU seconds of each process in the last recorded run and the last one without (start-up "
+              "of about 1 to 2 s per process included):", "",
+              "| mode | process | with recording (s) | without (s) |", "|---|---|---|---|"]
+    for r in results:
+        for name in sorted(r["cpu_with"], key=lambda n: -r["cpu_with"][n]):
+            without = r["cpu_without"].get(name)
+            lines.append(f"| {r['mode']} | {name} | {r['cpu_with'][name]:.1f} | "
+                         f"{'-' if without is None else f'{without:.1f}'} |")
+    lines += ["", f"Machine: {where}. Date: {datetime.date.today().isoformat()}. "
+              f"Python {platform.python_version()}.", ""]
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="mouse")
+    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--max-steps", type=int, default=3000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=3, help="runs with and without recording, each")
+    parser.add_argument("--modes", nargs="+", default=["separate", "composed"],
+                        choices=["separate", "composed"])
+    parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    where = machine()
+    with tempfile.TemporaryDirectory(prefix="bench_recording_") as tmp:
+        results = [measure(args, mode == "composed", Path(tmp)) for mode in args.modes]
+    text = section(results, args, where)
+    print(text)
+    if args.write:
+        write_section(SECTION, text)
+    return 0 if all(r["slowdown"] <= LIMIT for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""The viz node (piano_sim viz_node): its rays start at the object's corners and end at the
+simulator's hit points, the same whether it reads the corners off /piano/footprint or computes them
+from the scenario and the record; its path is published every path_period records and at the end.
+
+Callbacks are driven directly with the messages the simulator would publish (no middleware)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from rclpy.parameter import Parameter  # noqa: E402
+
+from piano_interfaces import codec  # noqa: E402
+from piano_interfaces.encoding import RAY_OFFSETS  # noqa: E402
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def _viz(context, **params):
+    from piano_sim.viz_node import VizNode
+
+    node = VizNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    sent = {"rays": [], "path": [], "stats": []}
+    # copy what is published: the node reuses its message objects
+    node.rays_pub.publish = lambda m: sent["rays"].append(
+        [[(p.x, p.y) for p in mk.points] for mk in m.markers])
+    node.path_pub.publish = lambda m: sent["path"].append(len(m.poses))
+    node.stats_pub.publish = lambda m: sent["stats"].append(list(m.position))
+    return node, sent
+
+
+def _observations(steps: int):
+    """(stamp, observation, footprint, record fields) of the first steps of an episode on open."""
+    from piano_sim.env import PianoEnv
+    from piano_sim.world import load
+
+    env = PianoEnv(load("open"))
+    obs, _ = env.reset(seed=0)
+    out = []
+    for k in range(steps + 1):
+        final = k == steps
+        out.append((codec.observation_stamp_ns(k, codec.period_ns(0.01)), obs, env.footprint(), k, final))
+        if not final:
+            obs, *_ = env.step(k * 37 % 256)
+    return out
+
+
+def _feed(node, observations, *, footprint: bool) -> None:
+    writer, scans = codec.StepRecordWriter(), [codec.ScanWriter(i) for i in range(4)]
+    foot = codec.FootprintWriter()
+    for stamp, obs, corners, k, final in observations:
+        for i in range(4):
+            node._scan_callback(i)(scans[i].fill(stamp, obs.ranges[i]))
+        if footprint:
+            node._on_footprint(foot.fill(stamp, corners))
+        node._on_step(writer.fill(stamp, 0, k, obs.x, obs.y, obs.theta, False, True, False, False, final,
+                                  True, final, 0.0, 0))
+
+
+def test_rays_from_the_scenario_equal_rays_from_the_footprint(context):
+    observations = _observations(30)
+    with_scenario, sent = _viz(context, scenario="open")
+    without, sent_footprint = _viz(context)
+    try:
+        _feed(with_scenario, observations, footprint=False)
+        _feed(without, observations, footprint=True)
+        assert len(sent["rays"]) == len(sent_footprint["rays"]) == len(observations)  # one per observation
+        assert without.published_rays == 31
+        np.testing.assert_allclose(np.array(sent["rays"]), np.array(sent_footprint["rays"]), atol=1e-9)
+        # geometry: ray j of corner i starts at the corner and has the simulator's range (or range_max)
+        for rays, (_, obs, corners, _, _) in zip(sent["rays"], observations, strict=True):
+            for i, points in enumerate(rays):
+                for j in range(len(RAY_OFFSETS)):
+                    (x0, y0), (x1, y1) = points[2 * j], points[2 * j + 1]
+                    assert (x0, y0) == pytest.approx(tuple(corners[i]), abs=1e-9)
+                    r = float(obs.ranges[i][j])
+                    expected = r if math.isfinite(r) else 30.0
+                    assert math.hypot(x1 - x0, y1 - y0) == pytest.approx(expected, rel=1e-6)
+    finally:
+        with_scenario.destroy_node()
+        without.destroy_node()
+
+
+def test_no_rays_until_every_part_of_the_observation_is_in(context):
+    node, sent = _viz(context)  # no scenario: the corners come from /piano/footprint
+    try:
+        stamp, obs, corners, k, final = _observations(0)[0]
+        _feed(node, [(stamp, obs, corners, k, final)], footprint=False)
+        assert sent["rays"] == []  # the footprint is missing
+        node._on_footprint(codec.FootprintWriter().fill(stamp, corners))
+        assert len(sent["rays"]) == 1
+    finally:
+        node.destroy_node()
+
+
+def test_path_every_period_and_at_the_end(context):
+    node, sent = _viz(context, scenario="open", path_period=10)
+    try:
+        _feed(node, _observations(25), footprint=False)
+        # the first record at once, then every 10 records, then the episode's last one
+        assert len(sent["path"]) == 4
+        assert sent["path"][-1] >= 2 and sent["stats"] and sent["stats"][-1][1] == 25
+    finally:
+        node.destroy_node()
