@@ -18,23 +18,17 @@ import datetime
 import json
 import os
 import platform
-import re
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DOC = ROOT / "docs" / "BENCHMARKS.md"
-SECTION = "## Node graph"
+from benchlib import DOC, ROOT, descendants, machine, piano, write_section
+
+HEADING = "Node graph"
+SECTION = f"## {HEADING}"
 TARGETS = {"separate": 1000.0, "composed": 4000.0}
-
-
-def _piano() -> str:
-    from ament_index_python.packages import get_package_prefix
-
-    return str(Path(get_package_prefix("piano_bringup")) / "lib" / "piano_bringup" / "piano")
 
 
 def _status_kib(pid: int, key: str) -> int | None:
@@ -46,25 +40,6 @@ def _status_kib(pid: int, key: str) -> int | None:
     except OSError:
         return None
     return None
-
-
-def _descendants(pid: int) -> list[int]:
-    parents: dict[int, int] = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    stat = f.read()
-                parents[int(entry)] = int(stat[stat.rfind(")") + 2 :].split()[1])
-            except (OSError, ValueError):
-                continue
-    found, frontier = [], [pid]
-    while frontier:
-        p = frontier.pop()
-        kids = [c for c, parent in parents.items() if parent == p]
-        found += kids
-        frontier += kids
-    return found
 
 
 def _label(pid: int) -> str:
@@ -94,7 +69,7 @@ def run_mode(mode: str, args: argparse.Namespace, out: Path) -> dict:
         "-o",
         str(out),
     ]
-    command = [_piano(), "train", *common] if mode == "in-process" else [_piano(), "run", *common]
+    command = [piano(), "train", *common] if mode == "in-process" else [piano(), "run", *common]
     if mode == "composed":
         command.append("--composed")
     env = dict(os.environ)
@@ -103,7 +78,7 @@ def run_mode(mode: str, args: argparse.Namespace, out: Path) -> dict:
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peaks: dict[str, int] = {}
     while process.poll() is None:
-        for pid in [process.pid, *_descendants(process.pid)]:
+        for pid in [process.pid, *descendants(process.pid)]:
             hwm = _status_kib(pid, "VmHWM")
             if hwm is not None:
                 label = "bringup (piano)" if pid == process.pid else _label(pid)
@@ -165,19 +140,6 @@ def profile_composed(args: argparse.Namespace, out: Path, top: int = 25) -> str:
         f"{summary['steps_per_s']} steps/s under cProfile"
     )
     return text.getvalue()
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg()[0]
-    return f"{model}, {os.cpu_count()} cores; load avg {load:.2f} at the start"
 
 
 def section(results: list[dict], args: argparse.Namespace, where: str, notes: str) -> str:
@@ -243,16 +205,6 @@ def _flags(args: argparse.Namespace) -> str:
     return flags + (" --profile" if args.profile else "")
 
 
-def write_section(text: str) -> None:
-    doc = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(doc):
-        doc = pattern.sub(lambda m: text.rstrip() + "\n\n", doc, count=1)
-    else:
-        doc = doc.rstrip() + "\n\n" + text.rstrip() + "\n"
-    DOC.write_text(doc.rstrip() + "\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -294,8 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     notes = args.notes.read_text() if args.notes else ""
     text = section(results, args, where, notes)
     if args.write:
-        write_section(text)
-        print(f"wrote the {SECTION[3:]} section of {DOC.relative_to(ROOT)}")
+        write_section(HEADING, text)
+        print(f"wrote the {HEADING} section of {DOC.relative_to(ROOT)}")
     else:
         print(text)
     return 0

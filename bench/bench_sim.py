@@ -17,12 +17,11 @@ import io
 import os
 import platform
 import pstats
-import re
 import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from benchlib import DOC, ROOT, cpu_model, write_section
+
 for _pkg in [ROOT / "bringup", *sorted((ROOT / "src").iterdir())]:
     if (_pkg / "package.xml").exists() and str(_pkg) not in sys.path:
         sys.path.insert(0, str(_pkg))
@@ -35,13 +34,6 @@ from piano_sim.params import SimParams  # noqa: E402
 from piano_sim.world import Goal, OccupancyMap, Pose2D, Scenario, load  # noqa: E402
 
 TARGET = 20_000
-DOC = ROOT / "docs" / "BENCHMARKS.md"
-HEADER = """# Benchmarks
-
-Each section below is written by a script in `bench/`, which states the command that produced it;
-re-run that command (with `--write`) to refresh the section. Figures are from this project's
-development machine unless the section says otherwise.
-"""
 
 
 def maze_fallback(size: int = 800, seed: int = 0) -> Scenario:
@@ -78,28 +70,6 @@ def run(env: PianoEnv, actions: np.ndarray) -> tuple[float, int, int]:
             episodes += 1
             env.reset()
     return time.perf_counter() - start, collisions, episodes
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def write_section(text: str) -> None:
-    doc = DOC.read_text() if DOC.exists() else HEADER
-    section = "## Simulator\n\n" + text.strip() + "\n"
-    pattern = re.compile(r"^## Simulator\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(doc):
-        doc = pattern.sub(lambda _: section + "\n", doc, count=1).rstrip() + "\n"
-    else:
-        doc = doc.rstrip() + "\n\n" + section
-    DOC.parent.mkdir(parents=True, exist_ok=True)
-    DOC.write_text(doc)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -168,7 +138,7 @@ process pinned to one core.
 | date | {dt.date.today().isoformat()} |
 | versions | Python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__} |
 """
-        write_section(text)
+        write_section("Simulator", text)
         print(f"bench: wrote the Simulator section of {DOC.relative_to(ROOT)}")
     return 0
 

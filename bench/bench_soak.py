@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from benchlib import ROOT, descendants
 
 
 def rss_kib(pid: int) -> int | None:
@@ -36,20 +36,6 @@ def rss_kib(pid: int) -> int | None:
     except OSError:
         return None
     return None
-
-
-def children(pid: int) -> list[int]:
-    kids = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    stat = f.read()
-            except OSError:
-                continue
-            if int(stat[stat.rfind(")") + 2:].split()[1]) == pid:
-                kids.append(int(entry))
-    return kids
 
 
 def node_name(pid: int) -> str:
@@ -100,7 +86,7 @@ def main() -> int:
     series: dict[str, list[tuple[float, int]]] = {}
     pids: dict[int, str] = {process.pid: "piano run (bringup)"}
     while process.poll() is None:
-        for kid in children(process.pid):
+        for kid in descendants(process.pid, recursive=False):  # the bringup's node processes
             pids.setdefault(kid, node_name(kid))
         now = time.monotonic() - started
         for pid, name in pids.items():

@@ -18,13 +18,13 @@ import datetime as dt
 import os
 import platform
 import pstats
-import re
 import resource
 import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from benchlib import DOC, ROOT, cpu_model, write_section
+
 for _pkg in [ROOT / "bringup", *sorted((ROOT / "src").iterdir())]:
     if (_pkg / "package.xml").exists() and str(_pkg) not in sys.path:
         sys.path.insert(0, str(_pkg))
@@ -36,14 +36,7 @@ from piano_bringup.trainer import InProcessRun, RunConfig  # noqa: E402
 from piano_sim.world import load  # noqa: E402
 
 TARGET = 10_000
-DOC = ROOT / "docs" / "BENCHMARKS.md"
 SECTION = "Training in one process"
-HEADER = """# Benchmarks
-
-Each section below is written by a script in `bench/`, which states the command that produced it;
-re-run that command (with `--write`) to refresh the section. Figures are from this project's
-development machine unless the section says otherwise.
-"""
 
 
 def config(args: argparse.Namespace, episodes: int, max_steps: int) -> RunConfig:
@@ -144,29 +137,6 @@ def time_baseline(tree: Path, args: argparse.Namespace) -> tuple[float, int]:
                           capture_output=True, text=True, check=True)
     seconds, steps = done.stdout.split()
     return float(seconds), int(steps)
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def write_section(text: str) -> None:
-    """Replace (or append) only the '## Training in one process' section of docs/BENCHMARKS.md."""
-    doc = DOC.read_text() if DOC.exists() else HEADER
-    section = f"## {SECTION}\n\n" + text.strip() + "\n"
-    pattern = re.compile(rf"^## {re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(doc):
-        doc = pattern.sub(lambda _: section + "\n", doc, count=1).rstrip() + "\n"
-    else:
-        doc = doc.rstrip() + "\n\n" + section
-    DOC.parent.mkdir(parents=True, exist_ok=True)
-    DOC.write_text(doc)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -290,7 +260,7 @@ Top entries by own time:
 |---|---|---|
 {top_rows}
 """
-        write_section(text)
+        write_section(SECTION, text)  # only that section is touched
         print(f"bench: wrote the {SECTION} section of {DOC.relative_to(ROOT)}")
     return 0
 

@@ -1,0 +1,78 @@
+"""What the benchmarks share: the machine's description, the processes of a run, the `piano`
+executable, and rewriting one section of docs/BENCHMARKS.md. No rclpy."""
+
+from __future__ import annotations
+
+import os
+import platform
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "BENCHMARKS.md"
+HEADER = """# Benchmarks
+
+Each section below is written by a script in `bench/`, which states the command that produced it;
+re-run that command (with `--write`) to refresh the section. Figures are from this project's
+development machine unless the section says otherwise.
+"""
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def machine() -> str:
+    """CPU model, cores, and the load average now (benchmarks on a busy machine say so)."""
+    return f"{cpu_model()}, {os.cpu_count()} cores; load avg {os.getloadavg()[0]:.2f} at the start"
+
+
+def piano() -> str:
+    """The installed `piano` command (after `. scripts/setup.sh`)."""
+    from ament_index_python.packages import get_package_prefix
+
+    return str(Path(get_package_prefix("piano_bringup")) / "lib" / "piano_bringup" / "piano")
+
+
+def descendants(pid: int, recursive: bool = True) -> list[int]:
+    """Every process below `pid` (children, their children, ...), from /proc; only the direct
+    children with recursive=False."""
+    parents: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+                parents[int(entry)] = int(stat[stat.rfind(")") + 2:].split()[1])
+            except (OSError, ValueError):
+                continue
+    found, frontier = [], [pid]
+    while frontier:
+        parent = frontier.pop()
+        children = [p for p, pp in parents.items() if pp == parent]
+        found += children
+        if recursive:
+            frontier += children
+    return found
+
+
+def write_section(heading: str, text: str, doc: Path = DOC) -> None:
+    """Replace the `## heading` section of doc with text, or append it; text may start with the
+    `## heading` line or not. A missing doc is started with HEADER."""
+    title = f"## {heading}"
+    body = text.strip() + "\n"
+    if not body.startswith(title + "\n"):
+        body = f"{title}\n\n{body}"
+    current = doc.read_text() if doc.exists() else HEADER
+    pattern = re.compile(rf"^{re.escape(title)}\n.*?(?=^## |\Z)", re.S | re.M)
+    if pattern.search(current):
+        current = pattern.sub(lambda _: body + "\n", current, count=1)
+    else:
+        current = current.rstrip() + "\n\n" + body
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text(current.rstrip() + "\n")
