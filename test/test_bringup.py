@@ -341,12 +341,17 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
                                                    "piano_viz"])
 
 
-def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a shell does for a command started with &
+
+
+def _start_long_run(tmp_path: Path, *, background: bool = False) -> tuple[subprocess.Popen, Path]:
     err = tmp_path / "stderr.txt"
     command = _piano("run", "open", "--episodes", "200", "--max-steps", "5000", "--no-progress",
                      "-o", str(tmp_path / "run"))
     with open(err, "w") as err_file:
-        process = subprocess.Popen(command, env=_graph_env(), stdout=subprocess.DEVNULL, stderr=err_file)
+        process = subprocess.Popen(command, env=_graph_env(), stdout=subprocess.DEVNULL, stderr=err_file,
+                                   preexec_fn=_ignore_sigint if background else None)
     try:
         _wait_for(lambda: "graph up" in err.read_text() or process.poll() is not None, 60,
                   "the graph to come up")
@@ -358,9 +363,11 @@ def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
 
 
 @needs_graph
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_signal_stops_every_node(tmp_path, sig, code):
-    process, err = _start_long_run(tmp_path)
+@pytest.mark.parametrize("sig, code, background", [(signal.SIGINT, 130, False), (signal.SIGTERM, 143, False),
+                                                   (signal.SIGINT, 130, True)],
+                         ids=["SIGINT", "SIGTERM", "SIGINT-started-in-background"])
+def test_signal_stops_every_node(tmp_path, sig, code, background):
+    process, err = _start_long_run(tmp_path, background=background)
     children = _children_of(process.pid)
     if len(children) != 9:  # 7 nodes + the recorder and viz node of a recorded run
         process.kill()
@@ -376,6 +383,8 @@ def test_signal_stops_every_node(tmp_path, sig, code):
     assert [p for p in children if _alive(p)] == []
     assert [g for g in children if launcher.group_members(g)] == []  # nothing left in their groups
     assert "all nodes stopped" in err.read_text()
+    for i in range(4):  # they stopped on SIGINT, not on the SIGTERM/SIGKILL that follow it: tables saved
+        assert (tmp_path / "run" / "nodes" / f"corner{i}_q.npy").exists()
 
 
 @needs_graph

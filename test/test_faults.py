@@ -155,6 +155,27 @@ def test_killed_simulator_stops_cleanly_and_resumes(tmp_path):
     assert (q_tables[1] != 2.0)[saved != 2.0].all()
 
 
+@needs_graph
+@pytest.mark.parametrize("victim", ["training_agent", "intermediate_agent"])
+def test_killed_agent_stops_the_run_cleanly(tmp_path, victim):
+    """The training or the intermediate agent dying stops the run like the simulator's death."""
+    process, out, err = _start(tmp_path, episodes=400)
+    _wait_for(lambda: (out / "nodes" / "corner0_q.checkpoint.npy").exists(), 40, "a first checkpoint")
+    children = _children_of(process.pid)
+    os.kill(_node_pid(process, victim), signal.SIGKILL)
+    code, _, text = _finish(process, err, timeout=30)
+    assert code == 1, text[-3000:]
+    last = text.strip().splitlines()[-1]
+    assert f"node {victim} died (killed by signal 9)" in last and "--resume" in last
+    assert [p for p in children if _alive(p)] == []
+    record = json.loads((out / "interrupted.json").read_text())
+    assert victim in record["error"] and record["episodes_done"] >= 10
+    for i in range(4):
+        assert (out / "nodes" / f"corner{i}_q.npy").exists()
+    assert (out / "bag" / "metadata.yaml").exists()
+    _bag_is_whole(out / "bag")
+
+
 def test_resume_of_a_folder_that_is_not_a_run(tmp_path):
     from piano_bringup.cli import main
 

@@ -164,7 +164,11 @@ def write_params_file(path: str | Path, nodes: Sequence[NodeSpec],
 # -- processes -------------------------------------------------------------------------------------
 
 def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the bringup dies, whatever way it dies."""
+    """In the child before exec: SIGTERM when the bringup dies, whatever way it dies; SIGINT and
+    SIGTERM at their defaults (a bringup started in the background inherits SIGINT ignored, and
+    the nodes would then miss the SIGINT that makes them save their tables)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)

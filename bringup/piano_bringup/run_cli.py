@@ -120,6 +120,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     options.respawn, options.external = args.respawn, external  # docs/faults.md
     previous = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, _on_sigterm)
+    # Ctrl-C / SIGINT stop the run even when started in the background of a script, where the
+    # shell hands SIGINT over ignored (and Python then installs no KeyboardInterrupt handler).
+    previous_int = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         summary = run_graph(scenario, config, output, init=args.init, init_parts=args.init_parts,
                             options=options)
@@ -134,6 +138,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
     from .cli import _summary_line
 
     print(_summary_line(summary, output).replace(" steps/s;", f" steps/s ({summary['mode']});"))
