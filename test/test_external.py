@@ -183,10 +183,9 @@ def _run_with_driver(tmp_path: Path, external: str, driver: str, driver_args: li
     env = _graph_env()
     out = tmp_path / "run"
     err = tmp_path / "stderr.txt"
-    from test_faults import _no_record
 
     command = _piano("run", *run_args, "--external", external, "--no-progress", "--no-pictures", "-o",
-                     str(out), "--startup-timeout", "40", *_no_record())
+                     str(out), "--startup-timeout", "40", "--no-record")
     with open(err, "w") as err_file:
         run = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=err_file, text=True)
     driver_log = open(tmp_path / "driver.log", "w")

@@ -80,12 +80,11 @@ def test_simulator_and_agents_in_two_namespaces(tmp_path):
                                env={**base, "ROS_STATIC_PEERS": AGENTS_ADDR},
                                stdout=sim_log, stderr=subprocess.STDOUT)
         out = tmp_path / "run"
-        from test_faults import _no_record
 
         done = subprocess.run(["ip", "netns", "exec", ns_agents,
                                *_piano("run", *ARGS, "--external", "sim", "--trace", "--no-progress",
                                        "--no-pictures", "--startup-timeout", "60", "-o", str(out),
-                                       *_no_record())],
+                                       "--no-record")],
                               env={**base, "ROS_STATIC_PEERS": SIM_ADDR}, capture_output=True, text=True,
                               timeout=150)
         assert done.returncode == 0, done.stderr[-3000:] + (tmp_path / "sim.log").read_text()[-2000:]
