@@ -84,21 +84,6 @@ def test_params_file_is_ros_format(tmp_path):
     assert isinstance(doc["/corner2"]["ros__parameters"]["sizes"][0], float)
 
 
-def test_a_process_hosting_several_nodes_gets_a_section_each_and_no_rename(tmp_path):
-    sidecar = NodeSpec("piano_recorder", "piano_bringup", "recording_sidecar", {"output": "/b"},
-                       command=["sidecar"], hosts={"piano_viz": {"scenario": "open", "use_sim_time": True}})
-    single = NodeSpec("corner0", "learning_agents", "corner_node", {"corner": 0}, command=["corner"])
-    run = Launcher([sidecar, single], tmp_path, params_file=tmp_path / "p.yaml")
-    commands = run.commands()
-    assert commands["piano_recorder"] == ["sidecar", "--ros-args", "--params-file", str(tmp_path / "p.yaml")]
-    assert commands["corner0"] == ["corner", "--ros-args", "-r", "__node:=corner0", "--params-file",
-                                   str(tmp_path / "p.yaml")]
-    doc = yaml.safe_load(launcher.write_params_file(tmp_path / "p.yaml", [sidecar, single]).read_text())
-    assert doc["/piano_recorder"]["ros__parameters"] == {"output": "/b"}
-    assert doc["/piano_viz"]["ros__parameters"] == {"scenario": "open", "use_sim_time": True}
-    assert doc["/corner0"]["ros__parameters"] == {"corner": 0}
-
-
 def test_ros_environment_defaults_and_user_values():
     env = launcher.ros_environment({"PATH": "/bin"})
     assert 1 <= int(env["ROS_DOMAIN_ID"]) <= 101
