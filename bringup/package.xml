@@ -11,7 +11,6 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>piano_interfaces</exec_depend>
   <exec_depend>piano_sim</exec_depend>
-  <exec_depend>piano_recorder</exec_depend>
   <exec_depend>learning_agents</exec_depend>
   <exec_depend>training_agent</exec_depend>
   <exec_depend>intermediate_agent</exec_depend>

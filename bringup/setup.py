@@ -24,7 +24,6 @@ setup(
     entry_points={
         'console_scripts': [
             'piano = piano_bringup.cli:main',
-            'recording_sidecar = piano_bringup.recording_sidecar:main',
         ],
     },
 )

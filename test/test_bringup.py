@@ -337,8 +337,8 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
     if mode == "separate":
         logs = sorted(p.name for p in (out / "logs").iterdir())
         assert logs == sorted(f"{n}.log" for n in ["piano_sim", "corner0", "corner1", "corner2", "corner3",
-                                                   "training_agent", "intermediate_agent",
-                                                   "piano_recorder"])  # the recorder and viz node's process
+                                                   "training_agent", "intermediate_agent", "piano_recorder",
+                                                   "piano_viz"])
 
 
 def _ignore_sigint() -> None:
@@ -369,7 +369,7 @@ def _start_long_run(tmp_path: Path, *, background: bool = False) -> tuple[subpro
 def test_signal_stops_every_node(tmp_path, sig, code, background):
     process, err = _start_long_run(tmp_path, background=background)
     children = _children_of(process.pid)
-    if len(children) != 8:  # 7 nodes + the process of the recorder and viz node of a recorded run
+    if len(children) != 9:  # 7 nodes + the recorder and viz node of a recorded run
         process.kill()
         for child in children:
             if _alive(child):

@@ -52,9 +52,6 @@ class NodeSpec:
     executable: str
     parameters: dict[str, Any] = field(default_factory=dict)
     command: list[str] | None = None  # explicit command (stand-ins in tests); None: resolve the executable
-    # Further nodes the process runs, name -> parameters (e.g. the recording side-car): then no
-    # `__node` remapping (it would rename all of them) and a params section for each.
-    hosts: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
 @dataclass
@@ -149,8 +146,7 @@ def params_document(nodes: Sequence[NodeSpec], common: Mapping[str, Any] | None 
     if common:
         doc["/**"] = {"ros__parameters": {k: _plain(v) for k, v in common.items()}}
     for spec in nodes:
-        for name, parameters in {spec.name: spec.parameters, **spec.hosts}.items():
-            doc[f"/{name}"] = {"ros__parameters": {k: _plain(v) for k, v in parameters.items()}}
+        doc[f"/{spec.name}"] = {"ros__parameters": {k: _plain(v) for k, v in spec.parameters.items()}}
     return doc
 
 
@@ -255,12 +251,9 @@ class Launcher:
 
     def commands(self) -> dict[str, list[str]]:
         """The command line of every node (resolving all executables first: no half-started graph)."""
-        def ros_args(spec: NodeSpec) -> list[str]:
-            rename = [] if spec.hosts else ["-r", f"__node:={spec.name}"]
-            return ["--ros-args", *rename, "--params-file", str(self.params_file)]
-
+        ros_args = ["--ros-args", "-r", "__node:={}", "--params-file", str(self.params_file)]
         return {spec.name: [*(spec.command or resolve_executable(spec.package, spec.executable)),
-                            *ros_args(spec)]
+                            *(a.format(spec.name) for a in ros_args)]
                 for spec in self.nodes}
 
     def start(self) -> None:

@@ -1,13 +1,12 @@
 """Recording a run of the graph (`piano run --record DIR`, on by default into <output>/bag).
 
-The recorder (piano_recorder's RecorderNode) and the viz node (piano_sim's VizNode) run together
-in one process, piano_bringup's `recording_sidecar`, started before every other node, in both
-modes: on the composed executor they took its one thread and the graph ran at less than half
-speed; in one process (one DDS participant) the scans and step records both read are delivered
-to it once (docs/BENCHMARKS.md "Recording"). Its log is logs/piano_recorder.log. Before
-/piano/start the bringup waits until the recorder has a compatible subscription to every topic
-of the graph (`wait_until_recording`), then lets the matching settle, so that no message of the
-run is missing. At the end, and on
+The recorder (piano_recorder's RecorderNode) runs as its own process, started before every other
+node; the viz node (piano_sim's viz_node) joins the graph's nodes as a process of its own. With
+--composed both still run as their own processes (with the recorder's launcher): on the composed
+executor they took its one thread and the graph ran at less than half speed (docs/BENCHMARKS.md).
+Before /piano/start the bringup waits until the
+recorder has a compatible subscription to every topic of the graph (`wait_until_recording`),
+then lets the matching settle, so that no message of the run is missing. At the end, and on
 Ctrl-C, SIGTERM or a node dying, the recorder is stopped last, after the others, once it had
 `record_drain` s to take what was still in flight: SIGINT makes it finish the bag (summary,
 metadata.yaml).
@@ -22,8 +21,6 @@ from pathlib import Path
 from piano_interfaces import names
 
 from .launcher import Launcher, NodeSpec
-
-SIDECAR = "recording_sidecar"  # piano_bringup's executable: the recorder and the viz node
 
 
 def graph_topics() -> list[str]:
@@ -49,11 +46,11 @@ class Recording:
         self.record_every = record_every
         self.drain = drain
         self.launch: Launcher | None = None
-        self.viz_parameters: dict = {}
+        self.side_nodes: list[NodeSpec] = []  # composed: the viz node, launched with the recorder
 
     @classmethod
     def prepare(cls, options, plan, scenario):
-        """Check the bag folder (before anything starts)."""
+        """Check the bag folder and add the viz node to the plan (before anything starts)."""
         from .graph_run import RECORDER, VIZ, GraphError
 
         if options.record is None:
@@ -68,10 +65,15 @@ class Recording:
                 raise GraphError(f"--record {folder}: exists and is not an empty folder (give another "
                                  "one, or remove it)")
         folder.parent.mkdir(parents=True, exist_ok=True)
+        viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
+                       {"scenario": str(scenario.path), "use_sim_time": True})
         plan.kinds[names.VIZ_NODE] = VIZ
         plan.kinds[names.RECORDER_NODE] = RECORDER
         recording = cls(folder, options.record_every, options.record_drain)
-        recording.viz_parameters = {"scenario": str(scenario.path), "use_sim_time": True}
+        if options.composed:
+            recording.side_nodes.append(viz)
+        else:
+            plan.nodes.append(viz)
         return recording
 
     def parameters(self) -> dict:
@@ -79,9 +81,11 @@ class Recording:
 
     def start(self, *, out: Path, env, grace: float) -> None:
         """The recorder, before any other node (so that it sees the latched map as it is published)."""
-        spec = NodeSpec(names.RECORDER_NODE, "piano_bringup", SIDECAR, self.parameters(),
-                        hosts={names.VIZ_NODE: self.viz_parameters})
-        self.launch = Launcher([spec], out, env=env, grace=grace, params_file=out / "recorder_params.yaml")
+        from .graph_run import RECORDER
+
+        spec = NodeSpec(names.RECORDER_NODE, RECORDER.package, RECORDER.executable, self.parameters())
+        self.launch = Launcher([spec, *self.side_nodes], out, env=env, grace=grace,
+                               params_file=out / "recorder_params.yaml")
         self.launch.start()
 
     def check(self) -> None:
