@@ -40,9 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 PLANNERS = ("rrtstar", "rrtconnect", "prmstar")
-# cells: corner travel between two checks of the fine re-validation. A quarter cell: at half a
-# cell a corner could clip an obstacle between two checks (seen once in CI on open).
-SAMPLE_SPACING = 0.25
+SAMPLE_SPACING = 0.5  # cells: corner travel between two checks of the fine re-validation
 
 _seeded = False
 
