@@ -349,9 +349,15 @@ def _start_long_run(tmp_path: Path, *, background: bool = False) -> tuple[subpro
     err = tmp_path / "stderr.txt"
     command = _piano("run", "open", "--episodes", "200", "--max-steps", "5000", "--no-progress",
                      "-o", str(tmp_path / "run"))
+    process = _start_until_up(command, err, stdout=subprocess.DEVNULL,
+                              preexec_fn=_ignore_sigint if background else None)
+    return process, err
+
+
+def _start_until_up(command: list[str], err: Path, **popen) -> subprocess.Popen:
+    """`piano run ...` with stderr into err, once it says "graph up" (killed if it never does)."""
     with open(err, "w") as err_file:
-        process = subprocess.Popen(command, env=_graph_env(), stdout=subprocess.DEVNULL, stderr=err_file,
-                                   preexec_fn=_ignore_sigint if background else None)
+        process = subprocess.Popen(command, env=_graph_env(), stderr=err_file, **popen)
     try:
         _wait_for(lambda: "graph up" in err.read_text() or process.poll() is not None, 60,
                   "the graph to come up")
@@ -359,7 +365,7 @@ def _start_long_run(tmp_path: Path, *, background: bool = False) -> tuple[subpro
         process.kill()
         raise
     assert process.poll() is None, err.read_text()
-    return process, err
+    return process
 
 
 @needs_graph

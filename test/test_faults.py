@@ -17,7 +17,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_bringup import _alive, _children_of, _cmdline, _graph_env, _piano, _wait_for, needs_graph
+from test_bringup import (
+    _alive,
+    _children_of,
+    _cmdline,
+    _graph_env,
+    _piano,
+    _start_until_up,
+    _wait_for,
+    needs_graph,
+)
 from test_recording import _contiguous, _mcap_messages, _meta_counts, _records, _rosbags_messages, _stamp
 
 SHORT = ["open", "--max-steps", "30", "--eval-episodes", "1", "--seed", "0", "--no-progress", "--no-pictures"]
@@ -28,16 +37,7 @@ def _start(tmp_path: Path, *extra: str, episodes: int = 60) -> tuple[subprocess.
     out = tmp_path / "run"
     err = tmp_path / "stderr.txt"
     command = _piano("run", *SHORT, "--episodes", str(episodes), "-o", str(out), *extra)
-    with open(err, "w") as err_file:
-        process = subprocess.Popen(command, env=_graph_env(), stdout=subprocess.PIPE, stderr=err_file,
-                                   text=True)
-    try:
-        _wait_for(lambda: "graph up" in err.read_text() or process.poll() is not None, 60,
-                  "the graph to come up")
-    except AssertionError:
-        process.kill()
-        raise
-    assert process.poll() is None, err.read_text()
+    process = _start_until_up(command, err, stdout=subprocess.PIPE, text=True)
     return process, out, err
 
 

@@ -13,7 +13,7 @@ import argparse
 import math
 from pathlib import Path
 
-from piano_bringup.cli import UserError, _load_scenario
+from piano_bringup.cli import UserError, _count, _load_scenario
 
 EXIT_UNSOLVED = 1
 
@@ -28,16 +28,6 @@ def _seconds(text: str) -> float:
     return value
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be at least 0, got {value}")
-    return value
-
-
 def add_commands(sub: argparse._SubParsersAction) -> None:
     from piano_bringup.baseline import PLANNERS
 
@@ -48,7 +38,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                              "of the budget; rrtconnect: stop at the first path (default rrtstar)")
     parser.add_argument("--time", type=_seconds, default=10.0,
                         help="planning time budget in seconds (default 10)")
-    parser.add_argument("--seed", type=_seed, default=0, help="OMPL's random seed (default 0)")
+    parser.add_argument("--seed", type=_count, default=0, help="OMPL's random seed (default 0)")
     parser.add_argument("--output", "-o", type=Path, help="folder for path.csv and plan.png")
     parser.set_defaults(func=cmd_plan)
 

@@ -23,23 +23,13 @@ import signal
 import sys
 from pathlib import Path
 
-from .cli import UserError, _load_scenario, add_run_options, run_config
+from .cli import UserError, _load_scenario, _positive_int, add_run_options, run_config
 
 EXIT_GRAPH = 1
 
 
 class _Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread so that every `finally` (stopping the nodes) runs."""
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 def _positive_float(text: str) -> float:
