@@ -32,11 +32,18 @@ def _viz(context, **params):
     node = VizNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     sent = {"rays": [], "path": [], "stats": []}
     # copy what is published: the node reuses its message objects
-    node.rays_pub.publish = lambda m: sent["rays"].append(
-        [[(p.x, p.y) for p in mk.points] for mk in m.markers])
+    node.rays_pub.publish = lambda data: sent["rays"].append(
+        [[(p.x, p.y) for p in mk.points] for mk in _rays(data).markers])
     node.path_pub.publish = lambda m: sent["path"].append(len(m.poses))
     node.stats_pub.publish = lambda m: sent["stats"].append(list(m.position))
     return node, sent
+
+
+def _rays(data: bytes):
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    return deserialize_message(data, MarkerArray)
 
 
 def _observations(steps: int):
@@ -112,3 +119,36 @@ def test_path_every_period_and_at_the_end(context):
         assert sent["path"][-1] >= 2 and sent["stats"] and sent["stats"][-1][1] == 25
     finally:
         node.destroy_node()
+
+
+def test_patched_ray_bytes_equal_the_message_built_field_by_field():
+    """The bytes the viz node publishes decode to the MarkerArray rclpy would serialize from the
+    same stamp, vertices and colours (every field compared, not just the patched ones)."""
+    from rclpy.serialization import serialize_message
+
+    from piano_sim.ray_markers import LEVEL_COLOURS, RayMarkerBytes, make_marker_array, ray_vertices
+
+    template = RayMarkerBytes()
+    rng = np.random.default_rng(3)
+    for stamp in (0, 10_000_000, 4_000_000_123_456_789):
+        corners = rng.uniform(-50, 50, (4, 2))
+        ranges = rng.uniform(0, 40, (4, 5)).astype(np.float32)
+        ranges[rng.random((4, 5)) < 0.3] = np.inf
+        vertices, levels = ray_vertices(corners, float(rng.uniform(-3, 3)), ranges, 30.0)
+        expected = make_marker_array()
+        for i, marker in enumerate(expected.markers):
+            codec.set_stamp(marker.header.stamp, stamp)
+            for j, (point, colour) in enumerate(zip(marker.points, marker.colors, strict=True)):
+                point.x, point.y = float(vertices[i, j, 0]), float(vertices[i, j, 1])
+                colour.r, colour.g, colour.b, colour.a = (float(v) for v in LEVEL_COLOURS[levels[i, j]])
+        data = template.fill(stamp, vertices, levels)
+        assert _rays(data) == expected  # (bytes differ: rclpy leaves CDR padding uninitialised)
+        assert len(data) == len(serialize_message(expected))
+
+
+def test_ray_colours_run_from_red_to_green():
+    from piano_sim.ray_markers import LEVEL_COLOURS
+
+    assert LEVEL_COLOURS.shape == (6, 4)
+    assert tuple(LEVEL_COLOURS[0, :2]) == (1.0, 0.0) and tuple(LEVEL_COLOURS[-1, :2]) == (0.0, 1.0)
+    assert (np.diff(LEVEL_COLOURS[:, 1]) >= 0).all() and (LEVEL_COLOURS[:, 3] == 1.0).all()

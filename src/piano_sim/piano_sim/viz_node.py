@@ -7,7 +7,8 @@ sim time of the observation it shows:
 
 * /piano/viz/rays (visualization_msgs/MarkerArray): one LINE_LIST marker per corner, the five
   rays from the corner to the hit point (or to range_max), each ray coloured by its level
-  (0 = touching: red ... 5 = nothing within range: green);
+  (0 = touching: red ... 5 = nothing within range: green); published as bytes patched into a
+  message serialized once (ray_markers.py: rclpy's serialization of it cost more than the rest);
 * /piano/viz/goal (visualization_msgs/Marker, transient local): the goal square, once (needs the
   `scenario` parameter; without it nothing is published there);
 * /piano/viz/path (nav_msgs/Path): the centre's path so far in this episode, reset at each
@@ -26,7 +27,6 @@ from __future__ import annotations
 import math
 import sys
 
-from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, PolygonStamped, PoseStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
@@ -36,34 +36,10 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from piano_interfaces import codec, names
-from piano_interfaces.encoding import RAY_OFFSETS, SENSOR_LEVELS, quantise
 
-CORNER_OFFSETS = (math.pi / 4, 3 * math.pi / 4, -3 * math.pi / 4, -math.pi / 4)  # outward diagonals
+from .ray_markers import RayMarkerBytes, ray_vertices
+
 BIG = 2**31 - 1
-
-
-def level_colour(level: int, levels: int = SENSOR_LEVELS) -> ColorRGBA:
-    """Red (touching) through yellow to green (nothing within range)."""
-    t = min(1.0, max(0.0, level / max(1, levels - 1)))
-    return ColorRGBA(r=float(min(1.0, 2.0 * (1.0 - t))), g=float(min(1.0, 2.0 * t)), b=0.1, a=1.0)
-
-
-def ray_segments(corners, theta: float, ranges, range_max: float):
-    """[(start, end, level)] of the 20 rays: corner i at corners[i], ray j at heading theta +
-    CORNER_OFFSETS[i] + RAY_OFFSETS[j], ending at its range (range_max when nothing is hit)."""
-    segments = []
-    for i, (cx, cy) in enumerate(corners):
-        levels = quantise(ranges[i], range_max)
-        for j, offset in enumerate(RAY_OFFSETS):
-            r = float(ranges[i][j])
-            length = r if math.isfinite(r) else range_max
-            angle = theta + CORNER_OFFSETS[i] + float(offset)
-            segments.append(((cx, cy), (cx + length * math.cos(angle), cy + length * math.sin(angle)),
-                             int(levels[j])))
-    return segments
-
-
-LEVEL_COLOURS = [level_colour(level) for level in range(SENSOR_LEVELS)]
 
 
 class VizNode(Node):
@@ -111,7 +87,7 @@ class VizNode(Node):
         # "corners" (topics arrive in any order, and the next observation's may overtake this one's)
         self._partial: dict[int, dict] = {}
         self._last_rays = -1
-        self._rays = self._make_rays()
+        self._rays = RayMarkerBytes()
         self._stats = codec.VectorWriter(names.EPISODE_STATS_FIELDS, names.MAP_FRAME)
         self._path = Path()
         self._path.header.frame_id = names.MAP_FRAME
@@ -122,22 +98,6 @@ class VizNode(Node):
             self.goal_pub.publish(self._goal_marker(world.goal))
 
     # -- rays ----------------------------------------------------------------------------------
-    def _make_rays(self) -> MarkerArray:
-        markers = MarkerArray()
-        for i in range(4):
-            m = Marker()
-            m.header.frame_id = names.MAP_FRAME
-            m.ns, m.id, m.type, m.action = "rays", i, Marker.LINE_LIST, Marker.ADD
-            m.pose.orientation.w = 1.0
-            m.scale.x = 0.8
-            m.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
-            m.frame_locked = False
-            m.lifetime = Duration()
-            m.points = [Point() for _ in range(2 * len(RAY_OFFSETS))]
-            m.colors = [ColorRGBA() for _ in range(2 * len(RAY_OFFSETS))]
-            markers.markers.append(m)
-        return markers
-
     def _scan_callback(self, corner: int):
         def on_scan(msg: LaserScan) -> None:
             try:
@@ -177,18 +137,8 @@ class VizNode(Node):
             del self._partial[old]
         self._last_rays = stamp
         scans = [parts[i] for i in range(4)]
-        segments = ray_segments(parts["corners"], parts["theta"], [s[0] for s in scans], scans[0][1])
-        per_corner = len(RAY_OFFSETS)
-        for i, marker in enumerate(self._rays.markers):
-            codec.set_stamp(marker.header.stamp, stamp)
-            for j in range(per_corner):
-                (x0, y0), (x1, y1), level = segments[i * per_corner + j]
-                a, b = marker.points[2 * j], marker.points[2 * j + 1]
-                a.x, a.y, b.x, b.y = float(x0), float(y0), float(x1), float(y1)
-                colour = LEVEL_COLOURS[level]
-                marker.colors[2 * j] = colour
-                marker.colors[2 * j + 1] = colour
-        self.rays_pub.publish(self._rays)
+        vertices, levels = ray_vertices(parts["corners"], parts["theta"], [s[0] for s in scans], scans[0][1])
+        self.rays_pub.publish(self._rays.fill(stamp, vertices, levels))
         self.published_rays += 1
 
     # -- path and episode statistics -------------------------------------------------------------

@@ -1,0 +1,135 @@
+"""The corner sensor rays as a visualization_msgs/MarkerArray, serialized once and patched per step.
+
+Filling and serializing a MarkerArray of four LINE_LIST markers (40 points, 40 colours) costs rclpy
+about 0.28 ms, the viz node's largest cost per step; publishing bytes costs a few microseconds. The
+message's shape never changes (per corner: the five rays' start and end points and their colours),
+so each step writes only the stamps, the points and the colours into a copy of the serialized
+message. Where each of those values sits in the bytes is found by serializing the message once
+with distinct sentinel values in them: rclpy's own serializer lays the bytes out, this module only
+reads the byte order from the CDR encapsulation header.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+from geometry_msgs.msg import Point
+from rclpy.serialization import serialize_message
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from piano_interfaces import names
+from piano_interfaces.encoding import RAY_OFFSETS, SENSOR_LEVELS, quantise
+
+CORNERS = 4
+CORNER_OFFSETS = np.array([math.pi / 4, 3 * math.pi / 4, -3 * math.pi / 4, -math.pi / 4])  # outward diagonals
+RAYS = len(RAY_OFFSETS)
+VERTICES = 2 * RAYS  # LINE_LIST: a start and an end point per ray
+
+
+def level_colours(levels: int = SENSOR_LEVELS) -> np.ndarray:
+    """(levels, 4) RGBA: red (0 = touching) through yellow to green (nothing within range)."""
+    t = np.clip(np.arange(levels) / max(1, levels - 1), 0.0, 1.0)
+    return np.stack([np.minimum(1.0, 2.0 * (1.0 - t)), np.minimum(1.0, 2.0 * t),
+                     np.full(levels, 0.1), np.ones(levels)], axis=1).astype(np.float32)
+
+
+LEVEL_COLOURS = level_colours()
+
+
+def ray_vertices(corners, theta: float, ranges, range_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """The LINE_LIST vertices (4, 10, 2) and their levels (4, 10) of the 20 rays: ray j of corner i
+    starts at corners[i], heads theta + CORNER_OFFSETS[i] + RAY_OFFSETS[j], and ends at its range
+    (range_max where nothing is hit)."""
+    corners = np.asarray(corners, dtype=np.float64).reshape(CORNERS, 2)
+    ranges = np.asarray(ranges, dtype=np.float32).reshape(CORNERS, RAYS)
+    levels = quantise(ranges, range_max)
+    lengths = np.where(np.isfinite(ranges), ranges.astype(np.float64), range_max)
+    angles = theta + CORNER_OFFSETS[:, None] + RAY_OFFSETS[None, :]
+    ends = corners[:, None, :] + lengths[..., None] * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+    vertices = np.empty((CORNERS, VERTICES, 2))
+    vertices[:, 0::2] = corners[:, None, :]
+    vertices[:, 1::2] = ends
+    return vertices, np.repeat(levels, 2, axis=1)
+
+
+def make_marker_array() -> MarkerArray:
+    """The message's fixed part: one LINE_LIST per corner in frame map, namespace "rays"."""
+    markers = MarkerArray()
+    for i in range(CORNERS):
+        m = Marker()
+        m.header.frame_id = names.MAP_FRAME
+        m.ns, m.id, m.type, m.action = "rays", i, Marker.LINE_LIST, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = 0.8
+        m.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
+        m.frame_locked = False
+        m.lifetime = Duration()
+        m.points = [Point() for _ in range(VERTICES)]
+        m.colors = [ColorRGBA() for _ in range(VERTICES)]
+        markers.markers.append(m)
+    return markers
+
+
+def _sentinel(kind: int, i: int, j: int, field: int) -> float:
+    """A value no other field of the message holds, exact in float32 (< 2**24) and float64."""
+    return float(1_000_000 + kind * 100_000 + i * 1_000 + j * 10 + field)
+
+
+class RayMarkerBytes:
+    """The serialized rays message; fill() writes one observation's rays into it and returns bytes."""
+
+    def __init__(self) -> None:
+        message = make_marker_array()
+        for i, m in enumerate(message.markers):
+            m.header.stamp.sec = int(_sentinel(0, i, 0, 0))
+            m.header.stamp.nanosec = int(_sentinel(0, i, 0, 1))
+            for j in range(VERTICES):
+                p, c = m.points[j], m.colors[j]
+                p.x, p.y = _sentinel(1, i, j, 0), _sentinel(1, i, j, 1)
+                c.r, c.g, c.b, c.a = (_sentinel(2, i, j, f) for f in range(4))
+        template = serialize_message(message)
+        order = "<" if template[1] == 1 else ">"  # CDR encapsulation: 0x0001 little endian, 0x0000 big
+        self._template = bytearray(template)
+        find = _Finder(template, order)
+        # Views of the buffer at the alignments CDR gives these fields (relative to the 4-byte header).
+        self._stamp_index = np.array([[find.index(_sentinel(0, i, 0, f), "u4") for f in range(2)]
+                                      for i in range(CORNERS)])
+        self._point_index = np.array([[[find.index(_sentinel(1, i, j, f), "f8") for f in range(2)]
+                                       for j in range(VERTICES)] for i in range(CORNERS)])
+        self._colour_index = np.array([[[find.index(_sentinel(2, i, j, f), "f4") for f in range(4)]
+                                        for j in range(VERTICES)] for i in range(CORNERS)])
+        self._f8 = np.frombuffer(self._template, dtype=f"{order}f8", offset=4, count=(len(template) - 4) // 8)
+        self._f4 = np.frombuffer(self._template, dtype=f"{order}f4", count=len(template) // 4)
+        self._u4 = np.frombuffer(self._template, dtype=f"{order}u4", count=len(template) // 4)
+        # The sentinels are overwritten before the first fill: z stays 0, the colours' alpha 1.
+        self._f8[self._point_index] = 0.0
+        self._f4[self._colour_index] = 1.0
+
+    def fill(self, stamp_ns: int, vertices: np.ndarray, levels: np.ndarray) -> bytes:
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        self._u4[self._stamp_index[:, 0]] = sec
+        self._u4[self._stamp_index[:, 1]] = nanosec
+        self._f8[self._point_index] = vertices
+        self._f4[self._colour_index] = LEVEL_COLOURS[levels]
+        return bytes(self._template)
+
+
+class _Finder:
+    """Offsets of sentinel values in serialized bytes, as indices into an aligned view."""
+
+    def __init__(self, data: bytes, order: str) -> None:
+        self.data, self.order = data, order
+
+    def index(self, value: float, dtype: str) -> int:
+        size = int(dtype[1])
+        raw = np.array(value, dtype=f"{self.order}{dtype}").tobytes()
+        offset = self.data.find(raw)
+        if offset < 0 or self.data.find(raw, offset + 1) >= 0:
+            raise RuntimeError(f"rays template: sentinel {value} not found exactly once in the message")
+        start = 4 if size == 8 else 0  # the float64 view starts after the 4-byte encapsulation header
+        if (offset - start) % size:
+            raise RuntimeError(f"rays template: sentinel {value} at unaligned offset {offset}")
+        return (offset - start) // size
