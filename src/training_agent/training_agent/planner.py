@@ -11,14 +11,24 @@ Edge costs are optimistic ("free until shown otherwise"): the length of the step
 centres, multiplied by (1 + failures / failure_scale); a move that works halves its failures. A wall
 becomes expensive after a few failures, a narrow door that needs turning stays cheaper than a
 long detour, and nothing is ever shut for good.
-Before any goal is known the agent explores: it heads for the nearest unvisited cell (count-
-based exploration, which stops once the goal is found). Once a goal cell is known it heads
-down the shortest path to it. Paths are recomputed (Dijkstra, scipy) only when the model
+Before any goal is known the agent explores: it heads for the nearest cell of an unvisited
+exploration block (explore_block x explore_block cells; count-based exploration, which stops
+once the goal is found). A goal square at least twice a block's side wide holds a whole block,
+so visiting every block finds it; 2 x 2 blocks of 10-unit cells need a goal of 40 or more, as
+every shipped world has, and cover a room in a quarter of the visits cells would need. A cell
+that has refused refuse_limit entries (summed over the moves into it) is no longer a target: it
+is most likely inside a wall. Once a goal cell is known the agent heads down the shortest path
+to it. Paths are recomputed (Dijkstra, scipy) only when the model
 changes in a way that can move them (a goal cell found, replan_after failed moves, or, while
 exploring, no unvisited neighbour left); between, the direction is read off the distance field
 with the current local edge costs.
 The indicated direction points at the centre of the next cell on the path, so the object
 keeps to cell centres instead of drifting along a cell's edge.
+With learning off (frozen evaluation) the tables do not change, but, like the tabu intermediate
+agent, the agent keeps a working memory for the episode: failed moves raise their cost in an
+episode-local copy of the failure counts and trigger replans, so that a frozen policy stuck at
+a wall turns elsewhere instead of pointing into it for ever. The copy is dropped at the next
+episode's start (eval_memory=False: the frozen tables alone).
 """
 
 from __future__ import annotations
@@ -40,6 +50,21 @@ STEP_LENGTHS = np.hypot(NEIGHBOURS[:, 0], NEIGHBOURS[:, 1])
 class PlannerParams:
     failure_scale: float = 2.0  # each failure_scale failures add one edge length to the cost
     replan_after: int = 2  # failed moves (anywhere) after which the paths are recomputed
+    explore_block: int = 2  # exploration targets blocks of this many cells a side
+    refuse_limit: float = 4.0  # failed entries after which an unvisited cell is no target
+    eval_memory: bool = True  # with learning off, failures of this episode count (working memory)
+    stall_steps: int = 8  # exploring: steps inside the cell toward one neighbour that count as a failure
+    eval_unknown_cost: float = 100.0  # with learning off, a move never made costs this many times more
+
+    def validate(self) -> None:
+        if not self.failure_scale > 0:
+            raise ValueError(f"failure_scale must be positive, got {self.failure_scale}")
+        if self.replan_after < 1 or self.explore_block < 1 or self.stall_steps < 1:
+            raise ValueError("replan_after, explore_block and stall_steps must be at least 1")
+        if not self.eval_unknown_cost >= 1.0:
+            raise ValueError(f"eval_unknown_cost must be at least 1, got {self.eval_unknown_cost}")
+        if not self.refuse_limit > 0:
+            raise ValueError(f"refuse_limit must be positive, got {self.refuse_limit}")
 
 
 class PlannerTrainingAgent:
@@ -50,6 +75,7 @@ class PlannerTrainingAgent:
     def __init__(self, grid: Grid, params: TrainingParams = TrainingParams(), seed: int = 0,
                  planner: PlannerParams = PlannerParams()):
         params.validate()
+        planner.validate()
         self.grid = grid
         self.params = params
         self.planner = planner
@@ -57,14 +83,23 @@ class PlannerTrainingAgent:
         self.learning = True
         shape = (grid.rows, grid.cols)
         self.visited = np.zeros(shape, dtype=bool)
+        b = planner.explore_block
+        self._block_of = (np.arange(grid.rows)[:, None] // b, np.arange(grid.cols)[None, :] // b)
+        self.block_visited = np.zeros((-(-grid.rows // b), -(-grid.cols // b)), dtype=bool)
         self.goal = np.zeros(shape, dtype=bool)
         self.failures = np.zeros((*shape, 8), dtype=np.float64)
+        self._failures = self.failures  # what the costs read: the table, or this episode's copy (eval)
+        self._entry_penalty = np.zeros(shape)  # per unvisited cell: failed entries into it (at the last plan)
+        self._plan_failures = self.failures.copy()  # the failure counts the distance field was computed with
+        self._unknown_factor = np.ones((*shape, 8))  # cost factor of each move: > 1 for unknown ones in eval
         self.known = np.zeros((*shape, 8), dtype=bool)  # the move to that neighbour has worked
         self.distance = np.zeros(shape)  # to the current targets (goal cells, or unvisited cells)
         self._stale = True
         self._failures_since_plan = 0
         self._target: tuple[int, int, int] | None = None  # (row, col, k) of the last indication
+        self._stalled = 0  # steps that moved but stayed in the cell, pointed at the same neighbour
         self._edges = self._edge_index()
+        self._graph = self._reverse_graph()
 
     # -- the graph ---------------------------------------------------------------------
     def _edge_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -81,22 +116,49 @@ class PlannerTrainingAgent:
         s, k, t = np.concatenate(sources), np.concatenate(ks), np.concatenate(targets)
         return s, k, t, STEP_LENGTHS[k] * self.grid.cell_size
 
-    def edge_costs(self) -> np.ndarray:
-        s, k, _, length = self._edges
-        failures = self.failures.reshape(-1, 8)[s, k]
-        return length * (1.0 + failures / self.planner.failure_scale)
-
-    def replan(self) -> None:
-        """Distance of every cell to the targets: goal cells once known, else unvisited cells."""
+    def _reverse_graph(self) -> tuple[csr_matrix, np.ndarray]:
+        """The reversed edges (target -> source) as a CSR matrix built once, and where each edge's
+        cost goes in its data: replans only rewrite the data."""
         s, _, t, _ = self._edges
         n = self.grid.rows * self.grid.cols
-        targets = np.flatnonzero(self.goal.ravel() if self.goal.any() else ~self.visited.ravel())
+        order = np.lexsort((s, t))  # CSR order: by row (target), then column (source)
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(t, minlength=n))])
+        graph = csr_matrix((np.ones(len(s)), s[order], indptr), shape=(n, n))
+        return graph, order
+
+    def refused(self) -> np.ndarray:
+        """Failed entries into each cell, summed over the moves into it (flat)."""
+        s, k, t, _ = self._edges
+        n = self.grid.rows * self.grid.cols
+        return np.bincount(t, weights=self._failures.reshape(-1, 8)[s, k], minlength=n)
+
+    def edge_costs(self) -> np.ndarray:
+        """Length x (1 + (failures of the move + failed entries into an unvisited target) / failure_scale):
+        a cell never entered that refuses from every side (a wall) gets dear from every side too,
+        instead of staying a free way through for the moves that have not tried it yet."""
+        s, k, t, length = self._edges
+        failures = self._failures.reshape(-1, 8)[s, k] + self._entry_penalty.ravel()[t]
+        unknown = self._unknown_factor.reshape(-1, 8)[s, k]
+        return length * (1.0 + failures / self.planner.failure_scale) * unknown
+
+    def exploration_targets(self, refused: np.ndarray) -> np.ndarray:
+        """Cells of unvisited blocks that have not refused refuse_limit entries (flat indices)."""
+        unvisited = ~self.block_visited[self._block_of].ravel()
+        return np.flatnonzero(unvisited & (refused < self.planner.refuse_limit))
+
+    def replan(self) -> None:
+        """Distance of every cell to the targets: goal cells once known, else exploration targets."""
+        refused = self.refused()
+        self._entry_penalty = np.where(self.visited, 0.0, refused.reshape(self.visited.shape))
+        targets = np.flatnonzero(self.goal.ravel()) if self.goal.any() else self.exploration_targets(refused)
         if len(targets) == 0:
             self.distance = np.zeros((self.grid.rows, self.grid.cols))
             self._stale = False
             return
         # Reverse edges: distance from a cell to the targets = distance from the targets backwards.
-        graph = csr_matrix((self.edge_costs(), (t, s)), shape=(n, n))
+        graph, order = self._graph
+        graph.data = self.edge_costs()[order]
+        self._plan_failures = self._failures.copy()
         distance = dijkstra(graph, directed=True, indices=targets, min_only=True)
         self.distance = distance.reshape(self.grid.rows, self.grid.cols)
         self._stale = False
@@ -104,7 +166,13 @@ class PlannerTrainingAgent:
 
     # -- the training agent's interface --------------------------------------------------
     def begin_episode(self) -> None:
-        self._target = None
+        self._target, self._stalled = None, 0
+        working = not self.learning and self.planner.eval_memory
+        self._failures = self.failures.copy() if working else self.failures
+        # Exploration is optimistic, evaluation is not: a frozen policy keeps to moves that have worked.
+        self._unknown_factor = (np.where(self.known, 1.0, self.planner.eval_unknown_cost) if not self.learning
+                                else np.ones_like(self.failures))
+        self._stale = True
 
     def direction(self, x: float, y: float) -> float:
         row, col = self.grid.cell(x, y)
@@ -114,44 +182,69 @@ class PlannerTrainingAgent:
         # Exploring next to an unvisited cell that has not refused us yet needs no global plan:
         # step into the cheapest such cell. Cells that keep refusing (walls) go to the global plan.
         local = exploring and self._has_open_unvisited_neighbour(row, col)
-        if self._stale and not local:
+        # While exploring, the plan holds until the cell it led to is reached (a target's block
+        # visited on the way changes only which target is nearest).
+        if not local and (self._stale or (exploring and self.distance[row, col] == 0.0)):
             self.replan()
+        best_k, best_value, ties = self._best_moves(row, col, local)
+        if not local and best_value > self.distance[row, col] + 1e-6:
+            # Failures since the plan made the planned way dearer: plan again now, or two cells
+            # can end up pointing at each other with no failure left to trigger a replan.
+            self.replan()
+            best_k, best_value, ties = self._best_moves(row, col, local)
+        if len(ties) > 1:
+            best_k = ties[int(self.rng.integers(len(ties)))]
+        dc, dr = NEIGHBOURS[best_k]
+        if self._target != (row, col, best_k):
+            self._target, self._stalled = (row, col, best_k), 0
+        tx, ty = self.grid.centre(row + int(dr), col + int(dc))
+        return math.atan2(ty - y, tx - x)
+
+    def _best_moves(self, row: int, col: int, local: bool) -> tuple[int, float, list[int]]:
+        """The neighbours of least cost (+ distance, unless local): (one of them, the cost, all)."""
         best_k, best_value, ties = -1, math.inf, []
         for k, (dc, dr) in enumerate(NEIGHBOURS):
             r, c = row + int(dr), col + int(dc)
-            if not self.grid.inside(r, c) or (local and (self.visited[r, c] or not self._open(row, col, k))):
+            if not self.grid.inside(r, c) or (local and not self._explorable(row, col, k)):
                 continue
             length = STEP_LENGTHS[k] * self.grid.cell_size
-            cost = length * (1.0 + self.failures[row, col, k] / self.planner.failure_scale)
+            # Failures since the plan count at once; a forgiven move stays at its planned cost until the
+            # next plan (else two cells whose moves were forgiven can point at each other for ever).
+            failures = (max(self._failures[row, col, k], self._plan_failures[row, col, k])
+                        + self._entry_penalty[r, c])
+            cost = length * (1.0 + failures / self.planner.failure_scale) * self._unknown_factor[row, col, k]
             value = cost if local else cost + self.distance[r, c]
             if value < best_value - 1e-9:
                 best_k, best_value, ties = k, value, [k]
             elif abs(value - best_value) <= 1e-9:
                 ties.append(k)
-        if len(ties) > 1:
-            best_k = ties[int(self.rng.integers(len(ties)))]
-        dc, dr = NEIGHBOURS[best_k]
-        self._target = (row, col, best_k)
-        tx, ty = self.grid.centre(row + int(dr), col + int(dc))
-        return math.atan2(ty - y, tx - x)
+        return best_k, best_value, ties
 
-    def _open(self, row: int, col: int, k: int) -> bool:
-        """The move has failed fewer than failure_scale times (its cost is under twice its length)."""
-        return self.failures[row, col, k] < self.planner.failure_scale
+    def _explorable(self, row: int, col: int, k: int) -> bool:
+        """Neighbour k lies in an unvisited block and the move there has failed fewer than
+        failure_scale times (its cost is under twice its length)."""
+        dc, dr = NEIGHBOURS[k]
+        r, c = row + int(dr), col + int(dc)
+        b = self.planner.explore_block
+        return (not self.block_visited[r // b, c // b]
+                and self._failures[row, col, k] < self.planner.failure_scale)
 
     def _has_open_unvisited_neighbour(self, row: int, col: int) -> bool:
         for k, (dc, dr) in enumerate(NEIGHBOURS):
-            r, c = row + int(dr), col + int(dc)
-            if self.grid.inside(r, c) and not self.visited[r, c] and self._open(row, col, k):
+            if self.grid.inside(row + int(dr), col + int(dc)) and self._explorable(row, col, k):
                 return True
         return False
 
     def update(self, x: float, y: float, next_x: float, next_y: float, *,
                reached: bool, collided: bool, moved: bool) -> None:
-        if not self.learning:
-            return
+        if not self.learning and self._failures is self.failures:
+            return  # frozen, and no working memory
         s = self.grid.cell(x, y)
         s2 = self.grid.cell(next_x, next_y)
+        if not self.learning:  # frozen: only this episode's copy of the failures changes
+            if s2 == s:
+                self._count_failure(s, collided, moved)
+            return
         if reached and not self.goal[s2]:
             self.goal[s2] = True
             self._stale = True
@@ -163,17 +256,32 @@ class PlannerTrainingAgent:
             if not self.visited[s2]:
                 self._visit(*s2)
             return
-        if (collided or not moved) and self._target is not None and self._target[:2] == s:
-            row, col, k = self._target
-            self.failures[row, col, k] += 1.0
-            self._failures_since_plan += 1
-            if self._failures_since_plan >= self.planner.replan_after:
-                self._stale = True
+        self._count_failure(s, collided, moved)
+
+    def _count_failure(self, cell: tuple[int, int], collided: bool, moved: bool) -> None:
+        """A step that stayed in the cell the last indication was made from fails when it collided
+        or did not move; while exploring, also every stall_steps steps that moved without leaving the
+        cell (the object slides or turns along a wall but does not get in: the cell is hard to enter,
+        and as an exploration target it would hold the agent for ever)."""
+        if self._target is None or self._target[:2] != cell:
+            return
+        if moved and not collided:
+            if self.goal.any():
+                return  # with a route known, slow progress (turning through a door) is no failure
+            self._stalled += 1
+            if self._stalled < self.planner.stall_steps:
+                return
+        self._stalled = 0
+        row, col, k = self._target
+        self._failures[row, col, k] += 1.0
+        self._failures_since_plan += 1
+        if self._failures_since_plan >= self.planner.replan_after:
+            self._stale = True
 
     def _visit(self, row: int, col: int) -> None:
         self.visited[row, col] = True
-        if not self.goal.any():
-            self._stale = True  # exploring: the nearest unvisited cell may have changed
+        b = self.planner.explore_block
+        self.block_visited[row // b, col // b] = True
 
     def end_episode(self, reached: bool) -> None:
         pass
@@ -191,6 +299,9 @@ class PlannerTrainingAgent:
                                  f"expected {mine.shape}")
         for name, mine in self.tables().items():
             mine[...] = tables[name]
+        rows, cols = np.nonzero(self.visited)
+        self.block_visited[:] = False
+        self.block_visited[rows // self.planner.explore_block, cols // self.planner.explore_block] = True
         self._stale = True
 
 
