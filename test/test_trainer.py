@@ -255,8 +255,9 @@ def test_parameters_doc():
     from learning_agents.params import LearnerParams
     from piano_sim.params import SimParams
     from training_agent.params import TrainingParams
+    from training_agent.planner import PlannerParams
 
-    classes = [LearnerParams, TrainingParams, IntermediateParams, SimParams, RunConfig]
+    classes = [LearnerParams, TrainingParams, PlannerParams, IntermediateParams, SimParams, RunConfig]
     namespace = {"__builtins__": {}, "pi": math.pi, "True": True, "False": False,
                  **{c.__name__: c for c in classes}}
     sections = documented_defaults()

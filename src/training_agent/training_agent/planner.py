@@ -8,9 +8,12 @@ outcome of its moves; no map, no knowledge of its shape. What it learns:
     gone from the cell to the neighbour;
   - the cells where it received the goal reward.
 Edge costs are optimistic ("free until shown otherwise"): the length of the step between cell
-centres, multiplied by (1 + failures / failure_scale); a move that works halves its failures. A wall
-becomes expensive after a few failures, a narrow door that needs turning stays cheaper than a
-long detour, and nothing is ever shut for good.
+centres, multiplied by (1 + (failures of the move + failed entries into its target, when that
+cell was never entered) / failure_scale); a move that works halves its failures. A wall becomes
+expensive from every side after a few failures, a narrow door that needs turning stays cheaper
+than a long detour, and nothing is ever shut for good. While exploring, stall_steps steps that
+move but stay in the cell count as one failure too (a cell the object slides along but cannot
+get into would otherwise hold it for ever).
 Before any goal is known the agent explores: it heads for the nearest cell of an unvisited
 exploration block (explore_block x explore_block cells; count-based exploration, which stops
 once the goal is found). A goal square at least twice a block's side wide holds a whole block,
@@ -18,17 +21,21 @@ so visiting every block finds it; 2 x 2 blocks of 10-unit cells need a goal of 4
 every shipped world has, and cover a room in a quarter of the visits cells would need. A cell
 that has refused refuse_limit entries (summed over the moves into it) is no longer a target: it
 is most likely inside a wall. Once a goal cell is known the agent heads down the shortest path
-to it. Paths are recomputed (Dijkstra, scipy) only when the model
-changes in a way that can move them (a goal cell found, replan_after failed moves, or, while
-exploring, no unvisited neighbour left); between, the direction is read off the distance field
-with the current local edge costs.
+to it. Paths are recomputed (Dijkstra, scipy) when a goal cell is found, after replan_after
+failed moves, when exploration reaches the cell it was heading for, and whenever failures since
+the last plan make the planned move dearer than planned; between, the direction is read off the
+distance field with the current local edge costs. That last rule keeps every indication a step
+of a shortest path, so two cells can never point at each other (on `rooms` they did, for
+thousands of steps, with no failure left to trigger a replan).
 The indicated direction points at the centre of the next cell on the path, so the object
 keeps to cell centres instead of drifting along a cell's edge.
 With learning off (frozen evaluation) the tables do not change, but, like the tabu intermediate
 agent, the agent keeps a working memory for the episode: failed moves raise their cost in an
 episode-local copy of the failure counts and trigger replans, so that a frozen policy stuck at
 a wall turns elsewhere instead of pointing into it for ever. The copy is dropped at the next
-episode's start (eval_memory=False: the frozen tables alone).
+episode's start (eval_memory=False: the frozen tables alone). Exploration is optimistic, a frozen
+policy is not: with learning off, a move never made costs eval_unknown_cost times more, so the
+evaluation keeps to moves that have worked.
 """
 
 from __future__ import annotations
