@@ -49,18 +49,18 @@ def test_stalling_in_a_cell_counts_as_a_failure_only_while_exploring(goal_known,
     assert agent.failures[row, col, k] == expected
 
 
-def test_the_indicated_move_is_always_the_planned_one():
+def test_the_indicated_move_is_always_a_shortest_path_step():
     """After failures that make the planned way dearer, the agent plans again rather than follow a
-    stale distance field: the chosen move's cost + distance equals the cell's distance (a shortest
-    path step), so two cells can never point at each other."""
+    stale distance field: the chosen move's cost + distance equals the cell's distance (a step of a
+    shortest path), so two cells can never point at each other."""
     agent = _agent(replan_after=1000)  # only the consistency rule can trigger the replan
     agent.goal[5, 9] = True
     agent.visited[:] = True
     agent.block_visited[:] = True
     x, y = _centre(agent, 5, 5)
     agent.direction(x, y)
+    planned = agent.distance[5, 5]
     for _ in range(6):  # the planned move fails; the stale field would keep pointing at it
-        row, col, k = agent._target
         agent.update(x, y, x, y, reached=False, collided=True, moved=False)
         agent.direction(x, y)
         row, col, k = agent._target
@@ -69,6 +69,7 @@ def test_the_indicated_move_is_always_the_planned_one():
         cost = length * (1 + agent.failures[row, col, k] / agent.planner.failure_scale)
         assert cost + agent.distance[row + drow, col + dcol] == pytest.approx(agent.distance[row, col])
     assert agent.failures[5, 5].sum() == 6
+    assert agent.distance[5, 5] > planned  # it did plan again
 
 
 def test_a_frozen_policy_has_a_working_memory_and_keeps_to_moves_it_knows():

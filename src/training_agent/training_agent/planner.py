@@ -110,7 +110,9 @@ class PlannerTrainingAgent:
 
     # -- the graph ---------------------------------------------------------------------
     def _edge_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Flat (source, k, target) of every in-grid edge, computed once."""
+        """(source cell, flat index of the move = source * 8 + k, target cell, length) of every
+        in-grid move, computed once, in the order of the reversed graph's CSR data (by target, then
+        source), so that a replan writes the costs straight into it."""
         rows, cols = self.grid.rows, self.grid.cols
         r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
         sources, ks, targets = [], [], []
@@ -121,32 +123,33 @@ class PlannerTrainingAgent:
             ks.append(np.full(ok.sum(), k))
             targets.append((r2 * cols + c2)[ok])
         s, k, t = np.concatenate(sources), np.concatenate(ks), np.concatenate(targets)
-        return s, k, t, STEP_LENGTHS[k] * self.grid.cell_size
+        order = np.lexsort((s, t))
+        s, k, t = s[order], k[order], t[order]
+        return s, s * 8 + k, t, STEP_LENGTHS[k] * self.grid.cell_size
 
-    def _reverse_graph(self) -> tuple[csr_matrix, np.ndarray]:
-        """The reversed edges (target -> source) as a CSR matrix built once, and where each edge's
-        cost goes in its data: replans only rewrite the data."""
+    def _reverse_graph(self) -> csr_matrix:
+        """The reversed moves (target -> source) as a CSR matrix built once: replans only rewrite
+        its data (the edges are already in its order)."""
         s, _, t, _ = self._edges
         n = self.grid.rows * self.grid.cols
-        order = np.lexsort((s, t))  # CSR order: by row (target), then column (source)
         indptr = np.concatenate([[0], np.cumsum(np.bincount(t, minlength=n))])
-        graph = csr_matrix((np.ones(len(s)), s[order], indptr), shape=(n, n))
-        return graph, order
+        return csr_matrix((np.ones(len(s)), s, indptr), shape=(n, n))
 
     def refused(self) -> np.ndarray:
         """Failed entries into each cell, summed over the moves into it (flat)."""
-        s, k, t, _ = self._edges
-        n = self.grid.rows * self.grid.cols
-        return np.bincount(t, weights=self._failures.reshape(-1, 8)[s, k], minlength=n)
+        _, move, t, _ = self._edges
+        return np.bincount(t, weights=self._failures.ravel()[move], minlength=self.grid.rows * self.grid.cols)
 
     def edge_costs(self) -> np.ndarray:
         """Length x (1 + (failures of the move + failed entries into an unvisited target) / failure_scale):
         a cell never entered that refuses from every side (a wall) gets dear from every side too,
         instead of staying a free way through for the moves that have not tried it yet."""
-        s, k, t, length = self._edges
-        failures = self._failures.reshape(-1, 8)[s, k] + self._entry_penalty.ravel()[t]
-        unknown = self._unknown_factor.reshape(-1, 8)[s, k]
-        return length * (1.0 + failures / self.planner.failure_scale) * unknown
+        _, move, t, length = self._edges
+        failures = self._failures.ravel()[move] + self._entry_penalty.ravel()[t]
+        costs = length * (1.0 + failures / self.planner.failure_scale)
+        if not self.learning:
+            costs *= self._unknown_factor.ravel()[move]
+        return costs
 
     def exploration_targets(self, refused: np.ndarray) -> np.ndarray:
         """Cells of unvisited blocks that have not refused refuse_limit entries (flat indices)."""
@@ -163,8 +166,8 @@ class PlannerTrainingAgent:
             self._stale = False
             return
         # Reverse edges: distance from a cell to the targets = distance from the targets backwards.
-        graph, order = self._graph
-        graph.data = self.edge_costs()[order]
+        graph = self._graph
+        graph.data = self.edge_costs()
         self._plan_failures = self._failures.copy()
         distance = dijkstra(graph, directed=True, indices=targets, min_only=True)
         self.distance = distance.reshape(self.grid.rows, self.grid.cols)
@@ -195,8 +198,8 @@ class PlannerTrainingAgent:
             self.replan()
         best_k, best_value, ties = self._best_moves(row, col, local)
         if not local and best_value > self.distance[row, col] + 1e-6:
-            # Failures since the plan made the planned way dearer: plan again now, or two cells
-            # can end up pointing at each other with no failure left to trigger a replan.
+            # Failures since the plan made the planned way dearer: plan again now, or two cells can
+            # end up pointing at each other with no failure left to trigger a replan.
             self.replan()
             best_k, best_value, ties = self._best_moves(row, col, local)
         if len(ties) > 1:
