@@ -11,8 +11,6 @@ reads the byte order from the CDR encapsulation header.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point
@@ -23,8 +21,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from piano_interfaces import names
 from piano_interfaces.encoding import RAY_OFFSETS, SENSOR_LEVELS, quantise
 
+from .physics import PUSH_ANGLES
+
 CORNERS = 4
-CORNER_OFFSETS = np.array([math.pi / 4, 3 * math.pi / 4, -3 * math.pi / 4, -math.pi / 4])  # outward diagonals
 RAYS = len(RAY_OFFSETS)
 VERTICES = 2 * RAYS  # LINE_LIST: a start and an end point per ray
 
@@ -41,13 +40,13 @@ LEVEL_COLOURS = level_colours()
 
 def ray_vertices(corners, theta: float, ranges, range_max: float) -> tuple[np.ndarray, np.ndarray]:
     """The LINE_LIST vertices (4, 10, 2) and their levels (4, 10) of the 20 rays: ray j of corner i
-    starts at corners[i], heads theta + CORNER_OFFSETS[i] + RAY_OFFSETS[j], and ends at its range
-    (range_max where nothing is hit)."""
+    starts at corners[i], heads theta + PUSH_ANGLES[i] + RAY_OFFSETS[j] (the corner's outward
+    diagonal, as the simulator casts it), and ends at its range (range_max where nothing is hit)."""
     corners = np.asarray(corners, dtype=np.float64).reshape(CORNERS, 2)
     ranges = np.asarray(ranges, dtype=np.float32).reshape(CORNERS, RAYS)
     levels = quantise(ranges, range_max)
     lengths = np.where(np.isfinite(ranges), ranges.astype(np.float64), range_max)
-    angles = theta + CORNER_OFFSETS[:, None] + RAY_OFFSETS[None, :]
+    angles = theta + PUSH_ANGLES[:, None] + RAY_OFFSETS[None, :]
     ends = corners[:, None, :] + lengths[..., None] * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
     vertices = np.empty((CORNERS, VERTICES, 2))
     vertices[:, 0::2] = corners[:, None, :]
