@@ -347,7 +347,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
     bringup = None
     bar = None
     try:
-        executor = make_executor(context)
+        executor = SignalSafeExecutor(make_executor(context))
         if recording is not None:  # first, so that it records from the first message on
             recording.start(out=out, env=env, grace=options.grace)
         if options.composed:
@@ -433,6 +433,51 @@ def _both(first: Callable[[], None], second: Callable[[], None]) -> Callable[[],
         first()
         second()
     return check
+
+
+class SignalSafeExecutor:
+    """The bringup's executor, with stop signals held back while it runs callbacks.
+
+    run_cli's SIGINT/SIGTERM handlers raise an exception in the main thread. Raised inside a
+    callback that rclpy's executor called from C++, pybind11 turns it into a RuntimeError
+    ("Unable to convert call argument"), and the run ended with exit 1 instead of a clean stop.
+    While spin_once runs, the handlers call defer() instead, and the exception is raised as soon
+    as spin_once returns.
+    """
+
+    current: SignalSafeExecutor | None = None  # the one spinning, for the signal handlers
+
+    def __init__(self, executor) -> None:
+        self._executor = executor
+        self._spinning = False
+        self._pending: BaseException | None = None
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        SignalSafeExecutor.current, self._spinning = self, True
+        try:
+            self._executor.spin_once(timeout_sec=timeout_sec)
+        finally:
+            self._spinning = False
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            raise pending
+
+    def defer(self, exc: BaseException) -> bool:
+        """Hold exc until spin_once returns; False when not spinning (raise it at once)."""
+        if not self._spinning:
+            return False
+        self._pending = exc
+        return True
+
+    def __getattr__(self, name: str):
+        return getattr(self._executor, name)
+
+
+def raise_when_safe(exc: BaseException) -> None:
+    """For a signal handler: raise exc now, or once the spinning executor's callback is done."""
+    current = SignalSafeExecutor.current
+    if current is None or not current.defer(exc):
+        raise exc
 
 
 def _gather_tables(plan: GraphPlan, executor, check, timeout: float, gone: set[str] = frozenset()):

@@ -113,7 +113,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     # Ctrl-C / SIGINT stop the run even when started in the background of a script, where the
     # shell hands SIGINT over ignored (and Python then installs no KeyboardInterrupt handler).
     previous_int = signal.getsignal(signal.SIGINT)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, _on_sigint)
     try:
         summary = run_graph(scenario, config, output, init=args.init, init_parts=args.init_parts,
                             options=options)
@@ -193,4 +193,12 @@ def _announce(message: str) -> None:
 
 
 def _on_sigterm(signum, frame) -> None:
-    raise _Terminated()
+    from .graph_run import raise_when_safe
+
+    raise_when_safe(_Terminated())
+
+
+def _on_sigint(signum, frame) -> None:
+    from .graph_run import raise_when_safe
+
+    raise_when_safe(KeyboardInterrupt())
