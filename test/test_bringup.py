@@ -17,6 +17,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -339,6 +340,41 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
         assert logs == sorted(f"{n}.log" for n in ["piano_sim", "corner0", "corner1", "corner2", "corner3",
                                                    "training_agent", "intermediate_agent", "piano_recorder",
                                                    "piano_viz"])
+
+
+@needs_graph
+def test_the_graph_saves_and_starts_from_the_heading_agents_tables(tmp_path):
+    """What the heading intermediate agent learned reaches tables.npz from the node graph as from
+    piano train, and a run started from it (--init) evaluates as piano train started from it."""
+    from piano_bringup.cli import build_parser, run_config
+    from piano_bringup.tables import load_intermediate_tables
+    from piano_bringup.trainer import train
+    from piano_sim.world import load
+
+    args = ["open", "--episodes", "3", "--max-steps", "400", "--eval-episodes", "1", "--seed", "0",
+            "--training-agent", "planner", "--intermediate-agent", "heading"]
+    train(load("open"), run_config(build_parser().parse_args(["train", *args])), tmp_path / "train",
+          progress=False)
+    out = tmp_path / "run"
+    quiet = ["--composed", "--no-record", "--no-pictures", "--no-progress"]
+    done = subprocess.run(_piano("run", *args, *quiet, "-o", str(out)), env=_graph_env(), capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    graph, trained = (load_intermediate_tables(d / "tables.npz") for d in (out, tmp_path / "train"))
+    assert set(graph) == {"crossing_keys", "crossing_heading", "hard_keys", "hard_count"}
+    assert len(graph["crossing_keys"]) > 10  # it crossed cells, and learned their headings
+    for name, table in trained.items():
+        np.testing.assert_array_equal(graph[name], table)
+    again = ["open", "--episodes", "0", "--max-steps", "400", "--eval-episodes", "1", "--seed", "1",
+             *args[9:], "--init", str(out / "tables.npz")]
+    resumed = train(load("open"), run_config(build_parser().parse_args(["train", *again])), None,
+                    init=out / "tables.npz", progress=False)
+    done = subprocess.run(_piano("run", *again, *quiet, "-o", str(tmp_path / "again")), env=_graph_env(),
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((tmp_path / "again" / "summary.json").read_text())
+    assert summary["eval_path_length"] == resumed["eval_path_length"]
+    assert summary["eval_steps"] == resumed["eval_steps"]
 
 
 def _ignore_sigint() -> None:

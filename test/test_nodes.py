@@ -301,11 +301,13 @@ def run_graph(scenario, episodes, eval_episodes, max_steps, seed, training_mode=
     joints = [codec.decode_command(m)[1] for m in commands]
     q = [n.learner.q.copy() for n in nodes[1:5]]
     v = {k: t.copy() for k, t in nodes[5].agent.tables().items()}
+    v.update({f"intermediate_{k}": t.copy() for k, t in nodes[6].agent.tables().items()})
     h.close()
     return records, joints, q, v, wall
 
 
-@pytest.mark.parametrize("training_mode, intermediate_mode", [("paper", "paper"), ("planner", "tabu")])
+@pytest.mark.parametrize("training_mode, intermediate_mode",
+                         [("paper", "paper"), ("planner", "tabu"), ("planner", "heading")])
 def test_composed_graph_equals_piano_train(training_mode, intermediate_mode):
     from learning_agents.params import LearnerParams
     from piano_bringup.trainer import InProcessRun, RunConfig
@@ -332,6 +334,7 @@ def test_composed_graph_equals_piano_train(training_mode, intermediate_mode):
     for mine, theirs in zip(q, run.agents.q_tables(), strict=True):
         np.testing.assert_array_equal(mine, theirs)
     theirs = run.agents.training.tables()
+    theirs.update({f"intermediate_{k}": t for k, t in run.agents.intermediate.tables().items()})
     assert set(v) == set(theirs)
     for name, table in v.items():
         np.testing.assert_array_equal(table, theirs[name])
@@ -346,6 +349,8 @@ def test_composed_graph_equals_piano_train(training_mode, intermediate_mode):
     ("training_agent.training_node", ["-p", "mode:=nope"], "mode"),
     ("intermediate_agent.intermediate_node", ["-p", "force:=-1.0"], "force"),
     ("learning_agents.corner_node", ["-p", "tables_in:=/nonexistent.npy"], "tables_in"),
+    ("intermediate_agent.intermediate_node", ["-p", "mode:=heading", "-p", "tables_in:=/nonexistent.npz"],
+     "tables_in"),
 ])
 def test_bad_parameter_is_refused_in_one_line(module, args, word):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([*sys.path]))

@@ -19,14 +19,13 @@ def config(max_steps: int, **fields) -> RunConfig:
 
 
 @pytest.mark.parametrize("world", ["open", "room"])
-def test_planner_reaches_the_goal_early_and_evaluates_greedily(world):
+def test_planner_reaches_the_goal_early_and_evaluates_greedily_within_one_and_a_half_ompl(world):
     summary = train(load(world), config(5000, episodes=100, eval_episodes=1, seed=0, training_agent="planner",
-                                        intermediate_agent="tabu"), None, progress=False)
+                                        intermediate_agent="heading"), None, progress=False)
     assert summary["first_success_episode"] is not None and summary["first_success_episode"] < 10
     assert summary["successes"] >= 80  # it keeps the route once found
     assert summary["eval_reached"] == 1  # frozen greedy evaluation, no learning
-    if world == "room":
-        assert summary["eval_path_length"][0] <= 1.5 * OMPL_LENGTH[world]
+    assert summary["eval_path_length"][0] <= 1.5 * OMPL_LENGTH[world]
 
 
 def test_paper_mode_on_open_is_unchanged():

@@ -78,7 +78,7 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--training-agent", default="paper",
                         help="training agent: paper, planner (default paper)")
     parser.add_argument("--intermediate-agent", default="paper",
-                        help="intermediate agent: paper, tabu (default paper)")
+                        help="intermediate agent: paper, tabu, heading (default paper)")
     parser.add_argument("--literal", action="store_true",
                         help="the paper's rules as written: no blocked-target update, no deadlock rule")
     parser.add_argument("--init", type=Path, help="start from a tables file (tables.npz of an earlier run)")

@@ -249,7 +249,7 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
         "greedy": greedy,
     }
     write_outputs(out, run.scenario, run.config, run.agents.q_tables(), run.agents.training.tables(), results,
-                  summary, None)
+                  summary, None, run.agents.intermediate.tables())
     with open(out / "greedy.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["after_episodes", "reached", "steps", "path_length",
                                                "train_wall_s"])

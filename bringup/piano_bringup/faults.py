@@ -171,10 +171,18 @@ def resume_tables(run_dir: str | Path, into: Path, scenario_name: str) -> tuple[
             raise FaultError(f"--resume: {training_path}: not a readable .npz ({exc})") from None
     else:
         notes.append("the training agent had saved nothing: it starts from initial values")
+    intermediate: dict[str, np.ndarray] = {}
+    intermediate_path = nodes / "intermediate_tables.npz"
+    if intermediate_path.exists():
+        try:
+            with np.load(intermediate_path, allow_pickle=False) as data:
+                intermediate = {k: np.array(data[k]) for k in data.files}
+        except (OSError, ValueError, EOFError) as exc:
+            raise FaultError(f"--resume: {intermediate_path}: not a readable .npz ({exc})") from None
     into.mkdir(parents=True, exist_ok=True)
     path = save_tables(into / "resume_tables.npz", q_tables, training,
                        {"scenario": scenario_name, "resumed_from": str(run),
-                        "episodes_before": episodes_done})
+                        "episodes_before": episodes_done}, intermediate)
     return path, parts, episodes_done, notes
 
 
@@ -198,4 +206,6 @@ def gone_tables(plan, gone: set[str]) -> dict[Path, object]:
             out[tables_out] = table
         elif name == names.TRAINING_NODE:
             out[plan.training_tables] = {}
+        elif name == names.INTERMEDIATE_NODE:
+            out[plan.intermediate_tables] = {}
     return out

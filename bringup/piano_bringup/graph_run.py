@@ -30,7 +30,7 @@ from . import faults
 from .composed import compose, make_executor
 from .launcher import Launcher, LaunchError, NodeSpec, ros_environment
 from .recording import Recording
-from .tables import TablesError, load_tables
+from .tables import TablesError, load_intermediate_tables, load_tables
 from .trainer import EpisodeResult, RunConfig, summarise, write_outputs
 
 BRINGUP_NODE = "piano_bringup"
@@ -69,6 +69,7 @@ class GraphPlan:
     common: dict[str, Any]
     corner_tables: list[Path]
     training_tables: Path
+    intermediate_tables: Path
     init_meta: dict[str, Any] | None = None
 
 
@@ -79,10 +80,11 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
     nodes_dir.mkdir(parents=True, exist_ok=True)
     corner_out = [nodes_dir / f"corner{i}_q.npy" for i in range(4)]
     training_out = nodes_dir / "training_tables.npz"
-    for path in [*corner_out, training_out]:
+    intermediate_out = nodes_dir / "intermediate_tables.npz"
+    for path in [*corner_out, training_out, intermediate_out]:
         path.unlink(missing_ok=True)  # only what this run saves is gathered
     corner_in = [""] * 4
-    training_in = ""
+    training_in = intermediate_in = ""
     init_meta = None
     if init:
         q_tables, training, init_meta = load_tables(init)
@@ -92,6 +94,10 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
         if init_parts == "all":
             training_in = str(nodes_dir / "init_training_tables.npz")
             np.savez(training_in, **training)
+            intermediate = load_intermediate_tables(init)
+            if intermediate:
+                intermediate_in = str(nodes_dir / "init_intermediate_tables.npz")
+                np.savez(intermediate_in, **intermediate)
     _check_supported(config)
     literal = not config.training.blocked_target_update
     scenario_path = str(scenario.path)
@@ -103,7 +109,8 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
                 "cell_size": float(config.training.cell_size), "literal": literal,
                 "tables_in": training_in, "tables_out": str(training_out)}
     intermediate = {"seed": config.seed, "literal": not config.intermediate.deadlock_rule,
-                    "scenario": scenario_path, "mode": config.intermediate_agent}
+                    "scenario": scenario_path, "mode": config.intermediate_agent,
+                    "tables_in": intermediate_in, "tables_out": str(intermediate_out)}
     nodes = [NodeSpec(names.SIM_NODE, SIM.package, SIM.executable, sim)]
     kinds = {names.SIM_NODE: SIM}
     for i in range(4):
@@ -118,7 +125,7 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
     kinds[names.INTERMEDIATE_NODE] = INTERMEDIATE
     for spec in nodes[1:]:
         spec.parameters["use_sim_time"] = True  # the simulator owns time; everyone else follows /clock
-    return GraphPlan(nodes, kinds, {}, corner_out, training_out, init_meta)
+    return GraphPlan(nodes, kinds, {}, corner_out, training_out, intermediate_out, init_meta)
 
 
 def _check_supported(config: RunConfig) -> None:
@@ -388,7 +395,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         if launch:
             launch.expected_exit = True
         gone = {options.external, *(supervisor.dead if supervisor else ())} - {None}
-        q_tables, training = _gather_tables(plan, executor, check, options.tables_timeout, gone)
+        q_tables, training, intermediate = _gather_tables(plan, executor, check, options.tables_timeout, gone)
         trace_rows = bringup.follower.finish()
     except LaunchError as exc:
         done = len(bringup.follower.results) if bringup is not None else 0
@@ -423,7 +430,8 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                          "startup_s": round(startup_s, 3), "step_period": options.step_period},
                "bag": str(recording.folder) if recording is not None else None,
                "faults": supervisor.events if supervisor else [], "external": options.external}
-    write_outputs(out, scenario, config, q_tables, training, follower.results, summary, trace_rows)
+    write_outputs(out, scenario, config, q_tables, training, follower.results, summary, trace_rows,
+                  intermediate)
     summary["results"] = follower.results
     return summary
 
@@ -481,24 +489,24 @@ def raise_when_safe(exc: BaseException) -> None:
 
 
 def _gather_tables(plan: GraphPlan, executor, check, timeout: float, gone: set[str] = frozenset()):
-    """The tables the nodes saved when the run ended (waiting for them up to `timeout` s).
+    """The tables the nodes saved when the run ended (waiting for them up to `timeout` s):
+    (four Q tables, the training agent's, the intermediate agent's).
 
     A corner in `gone` (dead, or external) gives its last checkpoint, else its first table; an
-    external training agent gives none (docs/faults.md)."""
+    external training or intermediate agent gives none (docs/faults.md)."""
     deadline = time.monotonic() + timeout
     fallback = faults.gone_tables(plan, gone)
-    paths = [p for p in [*plan.corner_tables, plan.training_tables] if p not in fallback]
+    saved = [*plan.corner_tables, plan.training_tables, plan.intermediate_tables]
+    paths = [p for p in saved if p not in fallback]
     while True:
         missing = [p for p in paths if not p.exists()]
         if not missing:
             try:
                 q_tables = [fallback[p] if p in fallback else np.load(p, allow_pickle=False)
                             for p in plan.corner_tables]
-                if plan.training_tables in fallback:
-                    return q_tables, fallback[plan.training_tables]
-                with np.load(plan.training_tables, allow_pickle=False) as data:
-                    training = {k: np.array(data[k]) for k in data.files}
-                return q_tables, training
+                training, intermediate = (fallback[p] if p in fallback else _load_npz(p)
+                                          for p in (plan.training_tables, plan.intermediate_tables))
+                return q_tables, training, intermediate
             except (OSError, ValueError, EOFError):
                 pass  # still being written
         if time.monotonic() > deadline:
@@ -507,6 +515,11 @@ def _gather_tables(plan: GraphPlan, executor, check, timeout: float, gone: set[s
                              f"({who})")
         executor.spin_once(timeout_sec=0.05)
         check()
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as data:
+        return {k: np.array(data[k]) for k in data.files}
 
 
 class _BringupNode:

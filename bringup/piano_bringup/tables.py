@@ -1,7 +1,9 @@
 """The learned tables of a run in one file: four Q tables, the training agent's tables, metadata.
 
-A NumPy .npz with arrays q0..q3 and the training agent's arrays (v for the paper's agent),
-plus `meta`, a JSON string with the format name and version, the scenario and the parameters.
+A NumPy .npz with arrays q0..q3, the training agent's arrays as training_<name> (v for the paper's
+agent), the intermediate agent's as intermediate_<name> (only agents that learn something have
+any: mode `heading`), plus `meta`, a JSON string with the format name and version, the scenario
+and the parameters.
 """
 
 from __future__ import annotations
@@ -22,12 +24,13 @@ class TablesError(ValueError):
 
 
 def save_tables(path: str | Path, q_tables: list[np.ndarray], training: dict[str, np.ndarray],
-                meta: dict[str, Any]) -> Path:
+                meta: dict[str, Any], intermediate: dict[str, np.ndarray] | None = None) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     header = {"format": FORMAT, "version": VERSION, **meta}
     arrays = {f"q{i}": q for i, q in enumerate(q_tables)}
     arrays.update({f"training_{k}": v for k, v in training.items()})
+    arrays.update({f"intermediate_{k}": v for k, v in (intermediate or {}).items()})
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez_compressed(tmp, meta=np.array(json.dumps(header)), **arrays)
     tmp.replace(path)  # never leave a half-written tables file behind
@@ -64,3 +67,14 @@ def load_tables(path: str | Path) -> tuple[list[np.ndarray], dict[str, np.ndarra
             raise
         raise TablesError(f"{path}: not a readable tables file ({exc})") from None
     return q_tables, training, meta
+
+
+def load_intermediate_tables(path: str | Path) -> dict[str, np.ndarray]:
+    """The intermediate agent's tables in a tables file (empty when it saved none); call after
+    load_tables has accepted the file."""
+    prefix = "intermediate_"
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k[len(prefix):]: np.array(data[k]) for k in data.files if k.startswith(prefix)}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise TablesError(f"{path}: not a readable tables file ({exc})") from None

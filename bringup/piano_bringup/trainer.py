@@ -36,7 +36,7 @@ from training_agent.params import TrainingParams
 from training_agent.registry import make_training_agent
 from training_agent.td import Grid
 
-from .tables import TablesError, load_tables, save_tables
+from .tables import TablesError, load_intermediate_tables, load_tables, save_tables
 
 METRIC_FIELDS = ["phase", "episode", "steps", "collisions", "reached", "path_length", "wall_time_s",
                  "steps_per_s"]
@@ -122,6 +122,12 @@ class Agents:
             except ValueError as exc:
                 raise TablesError(f"{path}: {exc} (learned in {meta.get('scenario')!r}; "
                                   "use --init-parts corners to load only the corners)") from None
+            intermediate = load_intermediate_tables(path)
+            if intermediate:  # a file from a run whose intermediate agent learned nothing leaves it empty
+                try:
+                    self.intermediate.load_tables(intermediate)
+                except ValueError as exc:
+                    raise TablesError(f"{path}: {exc}") from None
         return meta
 
 
@@ -275,14 +281,15 @@ def train(scenario: Scenario, config: RunConfig, output: str | Path | None = Non
                "init": str(init) if init else None, "init_scenario": (init_meta or {}).get("scenario")}
     if out:
         write_outputs(out, scenario, config, run.agents.q_tables(), run.agents.training.tables(), results,
-                      summary, trace_rows if trace else None)
+                      summary, trace_rows if trace else None, run.agents.intermediate.tables())
     summary["results"] = results
     return summary
 
 
 def write_outputs(out: Path, scenario: Scenario, config: RunConfig, q_tables: list[np.ndarray],
                   training_tables: dict[str, np.ndarray], results: list[EpisodeResult],
-                  summary: dict[str, Any], trace_rows: list[tuple] | None) -> None:
+                  summary: dict[str, Any], trace_rows: list[tuple] | None,
+                  intermediate_tables: dict[str, np.ndarray] | None = None) -> None:
     """A run's files: metrics.csv, summary.json, tables.npz, paths.npz (and trace.csv)."""
     with open(out / "metrics.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
@@ -292,7 +299,8 @@ def write_outputs(out: Path, scenario: Scenario, config: RunConfig, q_tables: li
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     save_tables(out / "tables.npz", q_tables, training_tables,
                 {"scenario": scenario.name, "seed": config.seed, "training_agent": config.training_agent,
-                 "intermediate_agent": config.intermediate_agent, "config": config.to_dict()})
+                 "intermediate_agent": config.intermediate_agent, "config": config.to_dict()},
+                intermediate_tables)
     kept = {f"{r.phase}_{r.episode}": r.path for r in results if r.path is not None}
     kept.update({f"{r.phase}_{r.episode}_actions": r.actions for r in results if r.actions is not None})
     np.savez_compressed(out / "paths.npz", **kept)

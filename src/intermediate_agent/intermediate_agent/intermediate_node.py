@@ -42,10 +42,15 @@ class IntermediateNode(Node):
         self.proposal_timeout = d(self, "proposal_timeout", 2.0, "Wall seconds to wait for a corner's "
                                   "proposal before deciding without it (docs/faults.md).",
                                   float_range=(0.01, 3600.0))
+        self.tables_in = d(self, "tables_in", "", "Tables (.npz of the agent's tables(); mode heading learns "
+                           "some) to start from; empty = nothing learned yet.")
+        self.tables_out = d(self, "tables_out", "", "Where to save the agent's tables (.npz) on the done "
+                            "record and at shutdown; empty = do not save.")
         if mode not in INTERMEDIATE_AGENTS:
             raise codec.ParameterError(f"parameter mode = {mode!r} refused: must be one of "
                                        f"{', '.join(INTERMEDIATE_AGENTS)}")
-        codec.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout"])
+        codec.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout",
+                                    "tables_in", "tables_out"])
         spec = ObjectSpec()
         if scenario:
             try:
@@ -58,6 +63,15 @@ class IntermediateNode(Node):
         table = joint_action_table(spec)
         self.corner_actions = table.corner_actions
         self.agent = make_intermediate_agent(mode, table, params, self.seed)
+        if self.tables_in:
+            try:
+                self.agent.load_tables(codec.read_tables_parameter("tables_in", self.tables_in))
+            except ValueError as exc:
+                if isinstance(exc, codec.ParameterError):
+                    raise
+                raise codec.ParameterError(f"parameter tables_in = {self.tables_in!r} refused: "
+                                           f"{exc}") from None
+        self.saved = False
         self.rejects = codec.Rejects()
 
         qos = codec.STEP_QOS
@@ -149,6 +163,8 @@ class IntermediateNode(Node):
                 agent.observe(self.prev_joint, r.moved)
             self.prev_joint = None
             if r.final:
+                if r.done:
+                    self.save()
                 continue
             agent.set_pose(r.x, r.y, r.theta)
             # A silent corner's row is all zeros: every action of its equal, its push chosen by the others.
@@ -197,6 +213,15 @@ class IntermediateNode(Node):
                             "Q-values for them", values)
         else:
             self.health.set("proposals", health.OK, "all four corners propose", {"silent": ""})
+
+    def save(self) -> None:
+        """The agent's tables to tables_out (on the done record, and again at shutdown)."""
+        if not self.tables_out:
+            return
+        if not self.saved:  # logged first: the bringup stops the node once the file is there
+            self.get_logger().info(f"saving the intermediate agent's tables to {self.tables_out}")
+        codec.save_tables_file(self.tables_out, self.agent.tables())
+        self.saved = True
 
     def _reject(self, topic: str, reason: str) -> None:
         count = self.rejects.add(topic)

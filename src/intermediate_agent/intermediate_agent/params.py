@@ -16,6 +16,10 @@ class IntermediateParams:
     wide_sector: float = math.pi / 2
     widen_after: int = 3
     any_after: int = 6
+    # Mode `heading` (intermediate_agent.heading): the cells it learns crossing headings in, and the
+    # bins in which it compares headings when turning to one.
+    heading_cell: float = 10.0
+    turn_bin: float = 0.08
 
     def validate(self) -> None:
         if not 0.0 < self.sector <= math.pi:
@@ -24,3 +28,7 @@ class IntermediateParams:
             raise ValueError(f"wide_sector must be in [sector, pi], got {self.wide_sector}")
         if not 1 <= self.widen_after <= self.any_after:
             raise ValueError(f"need 1 <= widen_after ({self.widen_after}) <= any_after ({self.any_after})")
+        if not self.heading_cell > 0:
+            raise ValueError(f"heading_cell must be positive, got {self.heading_cell}")
+        if not 0.0 < self.turn_bin <= math.pi / 2:
+            raise ValueError(f"turn_bin must be in (0, pi/2], got {self.turn_bin}")

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+from .heading import HeadingIntermediateAgent
 from .params import IntermediateParams
 from .selector import IntermediateAgent
 from .tabu import TabuIntermediateAgent
 
-INTERMEDIATE_AGENTS = {"paper": IntermediateAgent, "tabu": TabuIntermediateAgent}
+INTERMEDIATE_AGENTS = {"paper": IntermediateAgent, "tabu": TabuIntermediateAgent,
+                       "heading": HeadingIntermediateAgent}
 
 
 def make_intermediate_agent(mode: str, table, params: IntermediateParams = IntermediateParams(),
                             seed: int = 0):
-    """table: piano_sim's JointActionTable (corner_actions, translation_angle, moves)."""
+    """table: piano_sim's JointActionTable (corner_actions, translation_angle, moves, rotation)."""
     try:
         cls = INTERMEDIATE_AGENTS[mode]
     except KeyError:

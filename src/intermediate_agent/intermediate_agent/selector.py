@@ -181,6 +181,13 @@ class IntermediateAgent:
             best)
         return int(best[0]) if count == 1 else int(best[int(self.rng.integers(count))])
 
+    def tables(self) -> dict[str, np.ndarray]:
+        """What it has learned, to save with the run's tables (the paper's agent learns nothing)."""
+        return {}
+
+    def load_tables(self, tables: dict[str, np.ndarray]) -> None:
+        """Start from saved tables(); the paper's agent has none and ignores any."""
+
     def observe(self, joint: int, moved: bool) -> None:
         """The outcome of the executed joint action."""
         if moved:

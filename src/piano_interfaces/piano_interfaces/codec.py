@@ -378,6 +378,30 @@ class ParameterError(ValueError):
     """A node parameter that cannot be used; str() is one line naming it and the reason."""
 
 
+def read_tables_parameter(name: str, path: str) -> dict[str, np.ndarray]:
+    """The arrays of the .npz a node's tables parameter names; a ParameterError naming it if unreadable."""
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not hasattr(data, "files"):
+            raise ValueError("not an .npz archive")
+        with data:
+            return {k: np.array(data[k]) for k in data.files}
+    except (OSError, ValueError) as exc:
+        raise ParameterError(f"parameter {name} = {path!r} refused: cannot read an .npz of tables "
+                             f"({type(exc).__name__}: {exc})") from None
+
+
+def save_tables_file(path: str, tables: dict[str, np.ndarray]) -> None:
+    """Write a node's tables to an .npz at path, whole or not at all (a temporary file, renamed)."""
+    from pathlib import Path
+
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(target.name + ".tmp.npz")
+    np.savez(tmp, **tables)
+    tmp.replace(target)
+
+
 def declare(node, name: str, default: Any, description: str, *, int_range: tuple[int, int] | None = None,
             float_range: tuple[float, float] | None = None) -> Any:
     """Declare a read-only-at-run-time parameter with a description (and range); return its value.

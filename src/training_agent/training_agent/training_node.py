@@ -11,7 +11,6 @@ import array
 import math
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -50,7 +49,7 @@ class TrainingNode(Node):
         self.params = TrainingParams(blocked_penalty=-1.0 / max_steps, cell_size=cell_size)
         if literal:
             self.params = replace(self.params, blocked_target_update=False)
-        self.initial = _read_tables(self.tables_in) if self.tables_in else None
+        self.initial = codec.read_tables_parameter("tables_in", self.tables_in) if self.tables_in else None
         codec.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "tables_in",
                                     "tables_out"])
         self.agent = None  # made when the map (the grid's extent) arrives
@@ -136,13 +135,9 @@ class TrainingNode(Node):
     def save(self) -> None:
         if not self.tables_out or self.agent is None:
             return
-        path = Path(self.tables_out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, **self.agent.tables())
-        tmp.replace(path)
+        codec.save_tables_file(self.tables_out, self.agent.tables())
         if not self.saved:
-            self.get_logger().info(f"saved the training agent's tables to {path}")
+            self.get_logger().info(f"saved the training agent's tables to {self.tables_out}")
         self.saved = True
 
     def _reject(self, topic: str, reason: str) -> None:
@@ -162,18 +157,6 @@ def value_cells(tables: dict[str, np.ndarray], floor: float = 1e-12) -> np.ndarr
         cells = np.where(tables["visited"], 40, -1)
         return np.where(tables["goal"], 100, cells).astype(np.int8)
     return None
-
-
-def _read_tables(path: str) -> dict[str, np.ndarray]:
-    try:
-        data = np.load(path, allow_pickle=False)
-        if not hasattr(data, "files"):
-            raise ValueError("not an .npz archive")
-        with data:
-            return {k: np.array(data[k]) for k in data.files}
-    except (OSError, ValueError) as exc:
-        raise codec.ParameterError(f"parameter tables_in = {path!r} refused: cannot read an .npz of tables "
-                                   f"({type(exc).__name__}: {exc})") from None
 
 
 def main(args=None) -> int:
