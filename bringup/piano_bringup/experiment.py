@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from intermediate_agent.registry import INTERMEDIATE_AGENTS
+
 RUN_KEYS = {"name", "world", "seeds", "episodes", "max_steps", "eval_episodes", "eval_every",
             "training_agent", "intermediate_agent", "literal", "init_from", "in_table", "pictures"}
 RUN_DEFAULTS: dict[str, Any] = {"seeds": [0], "episodes": 1000, "max_steps": 5000, "eval_episodes": 1,
@@ -97,7 +99,7 @@ def load_config(path: str | Path, *, seeds: list[int] | None = None, episodes: i
         if run["training_agent"] not in ("paper", "planner", "route"):
             raise ExperimentError(f"{path}: run {run['name']!r}: unknown training agent "
                                   f"{run['training_agent']!r}")
-        if run["intermediate_agent"] not in ("paper", "tabu"):
+        if run["intermediate_agent"] not in INTERMEDIATE_AGENTS:
             raise ExperimentError(f"{path}: run {run['name']!r}: unknown intermediate agent "
                                   f"{run['intermediate_agent']!r}")
         runs.append(run)
