@@ -361,7 +361,7 @@ def test_the_graph_saves_and_starts_from_the_heading_agents_tables(tmp_path):
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-3000:]
     graph, trained = (load_intermediate_tables(d / "tables.npz") for d in (out, tmp_path / "train"))
-    assert set(graph) == {"crossing_keys", "crossing_heading", "hard_keys", "hard_count"}
+    assert set(graph) == {"crossing_keys", "crossing_stats", "hard_keys", "hard_count"}
     assert len(graph["crossing_keys"]) > 10  # it crossed cells, and learned their headings
     for name, table in trained.items():
         np.testing.assert_array_equal(graph[name], table)

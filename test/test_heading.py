@@ -31,39 +31,60 @@ def test_headings_compare_modulo_pi_and_directions_map_to_the_nearest_move():
     assert move_of(-math.pi / 2) == 6 and move_of(math.pi) == 4
 
 
-def learn_a_hard_crossing(a: HeadingIntermediateAgent, heading: float) -> None:
-    """One learning episode: two steps into the east wall of cell (0, 0), then across it at `heading`."""
+def learn_a_hard_crossing(a: HeadingIntermediateAgent, *headings: float) -> None:
+    """Learning episodes: two steps into the east wall of cell (0, 0), then across it at each heading."""
     a.learning = True
-    a.begin_episode()
-    for _ in range(2):
-        a.set_pose(5.0, 5.0, 0.0)
-        a.observe(a.choose(FLAT, 0.0, 0.0), moved=False)
-    a.set_pose(9.0, 5.0, heading)
-    a.observe(a.choose(FLAT, 0.0, heading), moved=True)
-    a.set_pose(11.0, 5.0, heading)  # in cell (1, 0): crossed east with this heading
+    for heading in headings:
+        a.begin_episode()
+        for _ in range(2):
+            a.set_pose(5.0, 5.0, 0.0)
+            a.observe(a.choose(FLAT, 0.0, 0.0), moved=False)
+        a.set_pose(9.0, 5.0, heading)
+        a.observe(a.choose(FLAT, 0.0, heading), moved=True)
+        a.set_pose(11.0, 5.0, heading)  # in cell (1, 0): crossed east with this heading
 
 
 def test_it_learns_crossing_headings_and_hard_moves_only_while_learning():
     a = agent()
-    learn_a_hard_crossing(a, 1.2)
-    assert a.crossing == {(0, 0, 0): 1.2}
-    assert a.hard == {(0, 0, 0): 2}
+    learn_a_hard_crossing(a, 1.2, 1.3 - math.pi)  # the same heading as 1.3 for the rectangle
+    assert list(a.crossings) == [(0, 0, 0)]
+    count, cos2, sin2 = a.crossings[(0, 0, 0)]
+    assert count == 2
+    assert 0.5 * math.atan2(sin2, cos2) == pytest.approx(1.25)  # circular mean modulo pi
+    assert a.hard == {(0, 0, 0): 4}
     a.learning = False
     a.begin_episode()
     a.set_pose(5.0, 5.0, 0.0)
     a.observe(a.choose(FLAT, 0.0, 0.0), moved=False)
     a.set_pose(15.0, 5.0, 0.3)
-    assert a.crossing == {(0, 0, 0): 1.2} and a.hard == {(0, 0, 0): 2}  # a frozen policy learns nothing
+    assert list(a.crossings) == [(0, 0, 0)] and a.crossings[(0, 0, 0)][0] == 2  # frozen: nothing learned
+    assert a.hard == {(0, 0, 0): 4}
+
+
+def test_only_concentrated_crossings_give_a_heading():
+    a = agent()
+    a._cell = (0, 0)
+    learn_a_hard_crossing(a, 1.2)
+    a._cell = (0, 0)
+    assert a.crossing_heading(0.0) is None  # one crossing says little
+    b = agent()
+    learn_a_hard_crossing(b, 0.0, math.pi / 2)  # opposite (doubled) headings: no preferred one
+    b._cell = (0, 0)
+    assert b.crossing_heading(0.0) is None
+    c = agent()
+    learn_a_hard_crossing(c, 1.1, 1.3)
+    c._cell = (0, 0)
+    assert c.crossing_heading(0.0) == pytest.approx(1.2)
 
 
 def test_a_frozen_policy_turns_toward_the_crossing_heading_at_a_hard_move():
     a = agent()
     target = 1.2
-    learn_a_hard_crossing(a, target)
+    learn_a_hard_crossing(a, target, target)
     a.learning = False
     a.begin_episode()
     a.set_pose(5.0, 5.0, 0.0)
-    assert a.crossing_heading(0.0) == target
+    assert a.crossing_heading(0.0) == pytest.approx(target)
     joint = a.choose(FLAT, 0.0, 0.0)
     in_sector = np.flatnonzero(a.in_sector(0.0, 0.0, a.params.sector))
     offsets = heading_offset(TABLE.rotation[in_sector], target)
@@ -102,13 +123,13 @@ def test_a_frozen_policy_prefers_aligned_translations_then_the_summed_q():
 
 def test_its_tables_round_trip_through_a_tables_file_and_bad_ones_are_refused(tmp_path):
     a = agent()
-    learn_a_hard_crossing(a, -0.7)
+    learn_a_hard_crossing(a, -0.7, -0.6)
     q = [np.full((15552, 4), 2.0) for _ in range(4)]
     path = save_tables(tmp_path / "t.npz", q, {"v": np.zeros((2, 2))}, {"scenario": "open"}, a.tables())
     load_tables(path)  # still a valid tables file of this version
     b = agent()
     b.load_tables(load_intermediate_tables(path))
-    assert b.crossing == a.crossing and b.hard == a.hard
+    assert b.crossings == a.crossings and b.hard == a.hard
     with pytest.raises(ValueError, match="crossing_keys"):
         b.load_tables({**a.tables(), "crossing_keys": np.zeros((2, 2), dtype=np.int64)})
     with pytest.raises(ValueError, match="hard_count"):
@@ -122,7 +143,8 @@ def test_its_tables_round_trip_through_a_tables_file_and_bad_ones_are_refused(tm
         agents.load(broken)
 
 
-@pytest.mark.parametrize(("field", "value"), [("heading_cell", 0.0), ("turn_bin", 0.0), ("turn_bin", 2.0)])
+@pytest.mark.parametrize(("field", "value"), [("heading_cell", 0.0), ("turn_bin", 0.0), ("turn_bin", 2.0),
+                                              ("min_concentration", 1.5)])
 def test_bad_heading_parameters_are_refused(field, value):
     from dataclasses import replace
 

@@ -3,7 +3,9 @@ routes.
 
 While learning it chooses as the paper's agent does (the largest summed Q in the sector), and it
 learns, for every cell (heading_cell units a side) and each of the 8 moves to a neighbour cell:
-  - the heading at which the object last crossed from the cell into that neighbour;
+  - the headings with which the object crossed from the cell into that neighbour: their count and
+    the sums of cos 2h and sin 2h (headings modulo pi, the rectangle is symmetric), that is their
+    circular mean and how concentrated they are (the mean resultant length R, 1 = all alike);
   - how many steps indicated toward that neighbour from the cell did not move the object (a hard
     move: in front of a door, along a wall).
 The move is read off the indicated direction (the nearest of the 8 cell-to-cell directions). Only
@@ -11,14 +13,17 @@ the object's own pose and the outcome of its moves are used: no map, no shape.
 
 With learning off (frozen evaluation) it keeps the tabu agent's candidates (the sector, the deadlock
 rule, the episode-local memory of what it did at each pose) and orders them:
-  1. at a hard move with a known crossing heading: the heading after the step closest to it, in
-     turn_bin bins (headings modulo pi: the rectangle is symmetric), so the object turns the way
-     it got through before, ahead of the door instead of in it;
+  1. at a hard move whose crossings were concentrated (R >= min_concentration, from 2 crossings
+     on): the heading after the step closest to their mean, in turn_bin bins, so the object turns
+     the way it got through before, ahead of the door instead of in it. A door lets the object
+     through at one heading only, so its crossings agree; in the open they do not, and the
+     heading is left alone there (the last crossing's heading alone made the object turn for
+     nothing in front of walls: `open` seed 4, 306-377 against 267-271);
   2. the translation best aligned with the indicated direction (the paper's summed Q prefers the
      least-used action, which zig-zags across the whole sector);
   3. the largest summed Q; remaining ties by the seeded generator.
 Measured (docs/RESULTS.md "Short routes"): on `room`, frozen evaluations after 100 episodes went
-from 438-8,525 (tabu) to 390-412 (OMPL 358), most of the difference in front of the door.
+from 438-8,525 (tabu) to 384-409 (OMPL 358), most of the difference in front of the door.
 """
 
 from __future__ import annotations
@@ -55,7 +60,8 @@ class HeadingIntermediateAgent(TabuIntermediateAgent):
         if rotation is None:
             raise ValueError("the heading intermediate agent needs the joint actions' rotations")
         self.rotation = np.asarray(rotation, dtype=np.float64)
-        self.crossing: dict[tuple[int, int, int], float] = {}  # (col, row, move) -> heading (rad)
+        # (col, row, move) -> [crossings, sum of cos 2h, sum of sin 2h] of their headings h
+        self.crossings: dict[tuple[int, int, int], list[float]] = {}
         self.hard: dict[tuple[int, int, int], int] = {}  # (col, row, move) -> steps that did not move
         self._cell: tuple[int, int] | None = None
         self._theta = 0.0
@@ -76,8 +82,11 @@ class HeadingIntermediateAgent(TabuIntermediateAgent):
         cell = (int(math.floor(x / size)), int(math.floor(y / size)))
         if self.learning and self._cell is not None and cell != self._cell:
             k = _MOVE_OF.get((cell[0] - self._cell[0], cell[1] - self._cell[1]))
-            if k is not None:
-                self.crossing[(*self._cell, k)] = self._theta  # the heading it crossed with
+            if k is not None:  # the heading it crossed with, doubled: h and h + pi are the same
+                stats = self.crossings.setdefault((*self._cell, k), [0.0, 0.0, 0.0])
+                stats[0] += 1.0
+                stats[1] += math.cos(2.0 * self._theta)
+                stats[2] += math.sin(2.0 * self._theta)
         self._cell, self._theta = cell, theta
 
     def observe(self, joint: int, moved: bool) -> None:
@@ -119,38 +128,42 @@ class HeadingIntermediateAgent(TabuIntermediateAgent):
         return int(candidates[pick])
 
     def crossing_heading(self, direction: float) -> float | None:
-        """The heading to turn to here: the last crossing's toward the indicated move, if that move
-        was hard while learning; else None."""
+        """The heading to turn to here: the mean heading of the crossings toward the indicated move,
+        if that move was hard while learning and its crossings were concentrated; else None."""
         key = (*self._cell, move_of(direction))
-        if self.hard.get(key, 0) == 0:
+        stats = self.crossings.get(key)
+        if self.hard.get(key, 0) == 0 or stats is None or stats[0] < 2:
             return None
-        return self.crossing.get(key)
+        count, cos2, sin2 = stats
+        if math.hypot(cos2, sin2) / count < self.params.min_concentration:
+            return None
+        return 0.5 * math.atan2(sin2, cos2)
 
     # -- tables (saved with the run's, `intermediate_*` in tables.npz) --------------------------
     def tables(self) -> dict[str, np.ndarray]:
         def keys(table: dict) -> np.ndarray:
             return np.array(sorted(table), dtype=np.int64).reshape(-1, 3)
 
-        crossing_keys, hard_keys = keys(self.crossing), keys(self.hard)
+        crossing_keys, hard_keys = keys(self.crossings), keys(self.hard)
         return {"crossing_keys": crossing_keys,
-                "crossing_heading": np.array([self.crossing[tuple(k)] for k in crossing_keys.tolist()],
-                                             dtype=np.float64),
+                "crossing_stats": np.array([self.crossings[tuple(k)] for k in crossing_keys.tolist()],
+                                           dtype=np.float64).reshape(-1, 3),
                 "hard_keys": hard_keys,
                 "hard_count": np.array([self.hard[tuple(k)] for k in hard_keys.tolist()], dtype=np.int64)}
 
     def load_tables(self, tables: dict[str, np.ndarray]) -> None:
-        expected = {"crossing_keys": 2, "crossing_heading": 1, "hard_keys": 2, "hard_count": 1}
+        expected = {"crossing_keys": 2, "crossing_stats": 2, "hard_keys": 2, "hard_count": 1}
         for name, ndim in expected.items():
             array = tables.get(name)
             if array is None or array.ndim != ndim or (ndim == 2 and array.shape[1] != 3):
                 got = None if array is None else array.shape
                 raise ValueError(f"heading intermediate agent: table {name!r} of shape {got}, expected "
                                  f"{'(n, 3)' if ndim == 2 else '(n,)'}")
-        for keys_name, values_name in (("crossing_keys", "crossing_heading"), ("hard_keys", "hard_count")):
+        for keys_name, values_name in (("crossing_keys", "crossing_stats"), ("hard_keys", "hard_count")):
             if len(tables[keys_name]) != len(tables[values_name]):
                 raise ValueError(f"heading intermediate agent: {len(tables[keys_name])} {keys_name} but "
                                  f"{len(tables[values_name])} {values_name}")
-        self.crossing = {tuple(k): float(v) for k, v in zip(tables["crossing_keys"].tolist(),
-                                                            tables["crossing_heading"].tolist(), strict=True)}
+        self.crossings = {tuple(k): [float(x) for x in v] for k, v in zip(
+            tables["crossing_keys"].tolist(), tables["crossing_stats"].tolist(), strict=True)}
         self.hard = {tuple(k): int(v) for k, v in zip(tables["hard_keys"].tolist(),
                                                       tables["hard_count"].tolist(), strict=True)}

@@ -20,6 +20,7 @@ class IntermediateParams:
     # bins in which it compares headings when turning to one.
     heading_cell: float = 10.0
     turn_bin: float = 0.08
+    min_concentration: float = 0.7  # mean resultant length of a move's crossing headings to turn to them
 
     def validate(self) -> None:
         if not 0.0 < self.sector <= math.pi:
@@ -32,3 +33,5 @@ class IntermediateParams:
             raise ValueError(f"heading_cell must be positive, got {self.heading_cell}")
         if not 0.0 < self.turn_bin <= math.pi / 2:
             raise ValueError(f"turn_bin must be in (0, pi/2], got {self.turn_bin}")
+        if not 0.0 <= self.min_concentration <= 1.0:
+            raise ValueError(f"min_concentration must be in [0, 1], got {self.min_concentration}")
