@@ -315,7 +315,8 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
     out = tmp_path / "run"
     extra = ["--composed"] if mode == "composed" else []
     command = _piano("run", *SAME_RESULT_ARGS, "--trace", "--no-progress", "-o", str(out), *extra)
-    done = subprocess.run(command, env=_graph_env(), capture_output=True, text=True, timeout=300)  # a hang guard: ~90 s on an idle 2-core machine
+    # timeout: a hang guard (the separate-process run takes about 90 s on an idle 2-core machine)
+    done = subprocess.run(command, env=_graph_env(), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     got = _read_trace(out / "trace.csv")
     assert len(got) == len(expected)
