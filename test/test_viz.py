@@ -1,6 +1,7 @@
 """The viz node (piano_sim viz_node): its rays start at the object's corners and end at the
 simulator's hit points, the same whether it reads the corners off /piano/footprint or computes them
-from the scenario and the record; its path is published every path_period records and at the end.
+from the scenario and the record, and whether it reads the ranges off the scans or casts them with
+the simulator's sensor model; its path is published every path_period records and at the end.
 
 Callbacks are driven directly with the messages the simulator would publish (no middleware)."""
 
@@ -14,7 +15,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
 
-from piano_interfaces import codec  # noqa: E402
+from piano_interfaces import codec, names  # noqa: E402
 from piano_interfaces.encoding import RAY_OFFSETS  # noqa: E402
 
 
@@ -74,11 +75,19 @@ def _feed(node, observations, *, footprint: bool) -> None:
                                   True, final, 0.0, 0))
 
 
-def test_rays_from_the_scenario_equal_rays_from_the_footprint(context):
+@pytest.mark.parametrize("rays_from", ["scans", "auto"])
+def test_rays_from_the_scenario_equal_rays_from_the_footprint_and_scans(context, rays_from):
+    """With a scenario the corners come from the record's pose; with rays_from auto the ranges are
+    cast with the simulator's sensor model too (and no scan is read): the same rays either way."""
     observations = _observations(30)
-    with_scenario, sent = _viz(context, scenario="open")
+    with_scenario, sent = _viz(context, scenario="open", rays_from=rays_from)
     without, sent_footprint = _viz(context)
     try:
+        expected = "scans" if rays_from == "scans" else "scenario"
+        assert with_scenario.rays_from == expected and without.rays_from == "scans"
+        scan_topics = {names.scan_topic(i) for i in range(4)}
+        subscribed = {sub.topic_name for sub in with_scenario.subscriptions}
+        assert (scan_topics <= subscribed) == (rays_from == "scans")
         _feed(with_scenario, observations, footprint=False)
         _feed(without, observations, footprint=True)
         assert len(sent["rays"]) == len(sent_footprint["rays"]) == len(observations)  # one per observation
@@ -146,9 +155,34 @@ def test_patched_ray_bytes_equal_the_message_built_field_by_field():
         assert len(data) == len(serialize_message(expected))
 
 
+@pytest.mark.parametrize(("params", "reason"), [({"rays_from": "laser"}, "choose auto, scenario or scans"),
+                                                ({"rays_from": "scenario"}, "scenario parameter is empty")])
+def test_bad_rays_from_is_refused_with_the_reason(context, params, reason):
+    from piano_sim.viz_node import VizNode
+
+    with pytest.raises(codec.ParameterError, match=reason):
+        VizNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+
+
 def test_ray_colours_run_from_red_to_green():
     from piano_sim.ray_markers import LEVEL_COLOURS
 
     assert LEVEL_COLOURS.shape == (6, 4)
     assert tuple(LEVEL_COLOURS[0, :2]) == (1.0, 0.0) and tuple(LEVEL_COLOURS[-1, :2]) == (0.0, 1.0)
     assert (np.diff(LEVEL_COLOURS[:, 1]) >= 0).all() and (LEVEL_COLOURS[:, 3] == 1.0).all()
+
+
+@pytest.mark.parametrize(("external", "rays_from"), [(None, "scenario"), ("piano_sim", "scans"),
+                                                     ("corner0", "scenario")])
+def test_a_recorded_run_draws_an_outside_simulators_rays_from_its_scans(tmp_path, external, rays_from):
+    """The bringup's viz node casts the rays itself unless the simulator is an outside process."""
+    from types import SimpleNamespace
+
+    from piano_bringup.recording import Recording
+
+    options = SimpleNamespace(record=tmp_path / "bag", record_every=1, record_replace=False, record_drain=1.0,
+                              composed=False, external=external)
+    plan = SimpleNamespace(kinds={}, nodes=[])
+    Recording.prepare(options, plan, SimpleNamespace(path=tmp_path / "open.yaml"))
+    (viz,) = [spec for spec in plan.nodes if spec.name == names.VIZ_NODE]
+    assert viz.parameters["rays_from"] == rays_from

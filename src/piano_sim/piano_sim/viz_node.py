@@ -8,7 +8,13 @@ sim time of the observation it shows:
 * /piano/viz/rays (visualization_msgs/MarkerArray): one LINE_LIST marker per corner, the five
   rays from the corner to the hit point (or to range_max), each ray coloured by its level
   (0 = touching: red ... 5 = nothing within range: green); published as bytes patched into a
-  message serialized once (ray_markers.py: rclpy's serialization of it cost more than the rest);
+  message serialized once (ray_markers.py: rclpy's serialization of it cost more than the rest).
+  Where the ranges come from is the `rays_from` parameter: `scenario` casts them from the step
+  record's pose with the simulator's own sensor model (PianoEnv.observe, the same code and map, so
+  the same ranges as the scans) and reads nothing but /piano/step; `scans` reads the four
+  /piano/corner{i}/scan (a robot's or an outside simulator's sensors); `auto` (the default) is
+  `scenario` when a scenario is given. Casting 20 rays costs less than taking four more messages
+  per step, which a recorded run pays in both processes (docs/BENCHMARKS.md, "Recording");
 * /piano/viz/goal (visualization_msgs/Marker, transient local): the goal square, once (needs the
   `scenario` parameter; without it nothing is published there);
 * /piano/viz/path (nav_msgs/Path): the centre's path so far in this episode, reset at each
@@ -54,7 +60,17 @@ class VizNode(Node):
                               "this far (world units).", float_range=(0.0, 1e6))
         self.path_max_points = d(self, "path_max_points", 300, "Past this many points, every other "
                                  "point of the path is dropped.", int_range=(2, BIG))
-        codec.refuse_changes(self, ["scenario", "path_period", "path_spacing", "path_max_points"])
+        rays_from = d(self, "rays_from", "auto", "Where the rays' ranges come from: scenario (cast from the "
+                      "record's pose with the simulator's sensor model; needs scenario), scans (the four "
+                      "corner scans), auto (scenario when one is given, else scans).")
+        if rays_from not in ("auto", "scenario", "scans"):
+            raise codec.ParameterError(f"parameter rays_from = {rays_from!r} refused: choose auto, scenario "
+                                       "or scans")
+        if rays_from == "scenario" and not scenario:
+            raise codec.ParameterError("parameter rays_from = 'scenario' refused: the scenario parameter is "
+                                       "empty")
+        codec.refuse_changes(self, ["scenario", "path_period", "path_spacing", "path_max_points",
+                                    "rays_from"])
         self.rejects = codec.Rejects()
         # Not in lockstep: the viz node may fall behind the graph for a while (a busy machine); deep
         # reader queues (compatible with the step publishers) keep it from losing observations.
@@ -68,7 +84,9 @@ class VizNode(Node):
         # and the footprint topic is not needed (one delivery less per step); without, it is read.
         self._body_corners: list[tuple[float, float]] | None = None
         world = None
+        self._sensors = None  # the simulator's sensor model, when the rays are cast from the scenario
         if scenario:
+            from .env import PianoEnv
             from .physics import corner_positions
             from .world import WorldError, load
 
@@ -77,8 +95,12 @@ class VizNode(Node):
             except WorldError as exc:
                 raise codec.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
             self._body_corners = [(float(bx), float(by)) for bx, by in corner_positions(world.object)]
-        for i in range(4):
-            self.create_subscription(LaserScan, names.scan_topic(i), self._scan_callback(i), qos)
+            if rays_from != "scans":
+                self._sensors = PianoEnv(world)  # SimParams() as the sim node's: range 30, 5 rays
+        if self._sensors is None:
+            for i in range(4):
+                self.create_subscription(LaserScan, names.scan_topic(i), self._scan_callback(i), qos)
+        self.rays_from = "scans" if self._sensors is None else "scenario"
         if self._body_corners is None:
             self.create_subscription(PolygonStamped, names.FOOTPRINT_TOPIC, self._on_footprint, qos)
         self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
@@ -113,8 +135,21 @@ class VizNode(Node):
             return self._reject(names.FOOTPRINT_TOPIC, f"{len(points)} points, expected 4")
         self._add(codec.stamp_ns(msg.header.stamp), "corners", [(p.x, p.y) for p in points])
 
+    def _cast_rays(self, stamp: int, x: float, y: float, theta: float) -> None:
+        """The rays of the observation at this pose, cast as the simulator casts its scans."""
+        env = self._sensors
+        env.x, env.y, env.theta = x, y, theta
+        ranges = env.observe().ranges
+        c, s = math.cos(theta), math.sin(theta)
+        corners = [(x + c * bx - s * by, y + s * bx + c * by) for bx, by in self._body_corners]
+        vertices, levels = ray_vertices(corners, theta, ranges, env.params.sensor_range)
+        self.rays_pub.publish(self._rays.fill(stamp, vertices, levels))
+        self.published_rays += 1
+
     def _add_pose(self, stamp: int, x: float, y: float, theta: float) -> None:
         """The heading of the rays (the record has the pose), and the corners when the shape is known."""
+        if self._sensors is not None:
+            return self._cast_rays(stamp, x, y, theta)
         if self._body_corners is not None:
             c, s = math.cos(theta), math.sin(theta)
             self._add(stamp, "corners", [(x + c * bx - s * by, y + s * bx + c * by)
