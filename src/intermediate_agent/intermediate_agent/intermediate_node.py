@@ -72,7 +72,7 @@ class IntermediateNode(Node):
                 raise codec.ParameterError(f"parameter tables_in = {self.tables_in!r} refused: "
                                            f"{exc}") from None
         self.saved = False
-        self.rejects = codec.Rejects()
+        self.rejects = codec.Rejects(self.get_logger())
 
         qos = codec.STEP_QOS
         self.command_pub = self.create_publisher(JointState, names.COMMAND_TOPIC, qos)
@@ -103,12 +103,13 @@ class IntermediateNode(Node):
             try:
                 ns, values = codec.decode_proposal(msg)
             except codec.CodecError as exc:
-                return self._reject(topic, str(exc))
+                return self.rejects.reject(topic, str(exc))
             if corner in self.silent:
                 self.silent.discard(corner)
                 self._report_silent()
             if ns <= self.last_decided:
-                return self._reject(topic, f"stamp {ns * 1e-9:.9f} s is of an observation already decided")
+                return self.rejects.reject(topic,
+                                           f"stamp {ns * 1e-9:.9f} s is of an observation already decided")
             rows = self.proposals.get(ns)
             if rows is None:
                 rows = self.proposals[ns] = np.zeros((4, 4))
@@ -122,9 +123,9 @@ class IntermediateNode(Node):
         try:
             ns, _, _, yaw = codec.decode_pose(msg)
         except codec.CodecError as exc:
-            return self._reject(names.DIRECTION_TOPIC, str(exc))
+            return self.rejects.reject(names.DIRECTION_TOPIC, str(exc))
         if ns <= self.last_decided:
-            return self._reject(names.DIRECTION_TOPIC, f"stamp {ns * 1e-9:.9f} s is of an observation "
+            return self.rejects.reject(names.DIRECTION_TOPIC, f"stamp {ns * 1e-9:.9f} s is of an observation "
                                 "already decided")
         self.directions[ns] = yaw
         self._advance()
@@ -133,7 +134,7 @@ class IntermediateNode(Node):
         try:
             record = codec.decode_step(msg)
         except codec.CodecError as exc:
-            return self._reject(names.STEP_TOPIC, str(exc))
+            return self.rejects.reject(names.STEP_TOPIC, str(exc))
         self.records.append(record)
         self._advance()
 
@@ -145,7 +146,8 @@ class IntermediateNode(Node):
             ns = r.stamp
             if ns <= self.last_decided:
                 self.records.pop(0)
-                self._reject(names.STEP_TOPIC, f"stamp {ns * 1e-9:.9f} s is not after the last record's")
+                self.rejects.reject(names.STEP_TOPIC,
+                                    f"stamp {ns * 1e-9:.9f} s is not after the last record's")
                 continue
             live = 0b1111 & ~sum(1 << c for c in self.silent)
             if not r.final and ((self.heard.get(ns, 0) & live) != live or ns not in self.directions):
@@ -222,11 +224,6 @@ class IntermediateNode(Node):
             self.get_logger().info(f"saving the intermediate agent's tables to {self.tables_out}")
         codec.save_tables_file(self.tables_out, self.agent.tables())
         self.saved = True
-
-    def _reject(self, topic: str, reason: str) -> None:
-        count = self.rejects.add(topic)
-        self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
-                                  throttle_duration_sec=5.0)
 
 
 def main(args=None) -> int:

@@ -48,7 +48,7 @@ class CornerNode(Node):
         if self.tables_in:
             _load_q(self.learner, self.tables_in)
             self.get_logger().info(f"corner {self.corner} starts from the Q table {self.tables_in}")
-        self.rejects = codec.Rejects()
+        self.rejects = codec.Rejects(self.get_logger())
         self.peers = [j for j in range(4) if j != self.corner]
         self.peer_mask = sum(1 << j for j in self.peers)
 
@@ -84,9 +84,9 @@ class CornerNode(Node):
         try:
             ns, ranges = codec.decode_scan(msg)
         except codec.CodecError as exc:
-            return self._reject(names.scan_topic(self.corner), str(exc))
+            return self.rejects.reject(names.scan_topic(self.corner), str(exc))
         if ns <= self.last_done:
-            return self._reject(names.scan_topic(self.corner),
+            return self.rejects.reject(names.scan_topic(self.corner),
                                 f"stamp {ns * 1e-9:.9f} s is of an observation already handled")
         levels = self.learner.levels(ranges)
         self.levels[ns] = levels
@@ -100,12 +100,13 @@ class CornerNode(Node):
             try:
                 ns, bit = codec.decode_bit(msg)
             except codec.CodecError as exc:
-                return self._reject(topic, str(exc))
+                return self.rejects.reject(topic, str(exc))
             if peer in self.silent:
                 self.silent.discard(peer)
                 self._report_silent()
             if ns <= self.last_done:
-                return self._reject(topic, f"stamp {ns * 1e-9:.9f} s is of an observation already handled")
+                return self.rejects.reject(topic,
+                                           f"stamp {ns * 1e-9:.9f} s is of an observation already handled")
             self.heard[ns] = self.heard.get(ns, 0) | (1 << peer)
             self.peer_or[ns] = self.peer_or.get(ns, 0) | bit
             self._advance()
@@ -116,7 +117,7 @@ class CornerNode(Node):
         try:
             record = codec.decode_step(msg)
         except codec.CodecError as exc:
-            return self._reject(names.STEP_TOPIC, str(exc))
+            return self.rejects.reject(names.STEP_TOPIC, str(exc))
         self.records.append(record)
         self._advance()
 
@@ -124,7 +125,7 @@ class CornerNode(Node):
         try:
             ns, actions = codec.decode_command(msg)
         except codec.CodecError as exc:
-            return self._reject(names.COMMAND_TOPIC, str(exc))
+            return self.rejects.reject(names.COMMAND_TOPIC, str(exc))
         self.actions[ns] = actions[self.corner]
         self._advance()
 
@@ -135,7 +136,8 @@ class CornerNode(Node):
             ns = record.stamp
             if ns <= self.last_done:
                 self.records.pop(0)
-                self._reject(names.STEP_TOPIC, f"stamp {ns * 1e-9:.9f} s is not after the last record's")
+                self.rejects.reject(names.STEP_TOPIC,
+                                    f"stamp {ns * 1e-9:.9f} s is not after the last record's")
                 continue
             if ns not in self.levels:
                 if any(t > ns for t in self.levels):  # its scan was lost (joined late): skip the record
@@ -221,11 +223,6 @@ class CornerNode(Node):
         if not self.saved:
             self.get_logger().info(f"saved the Q table of corner {self.corner} to {path}")
         self.saved = True
-
-    def _reject(self, topic: str, reason: str) -> None:
-        count = self.rejects.add(topic)
-        self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
-                                  throttle_duration_sec=5.0)
 
 
 def _default_name(corner: int | None, kwargs) -> str:

@@ -51,10 +51,12 @@ class CodecError(ValueError):
 
 
 class Rejects:
-    """Counts dropped messages by topic; `total` is the number dropped so far."""
+    """Counts dropped messages by topic; `total` is the number dropped so far. With a logger,
+    `reject` also says why, at most every 5 s (a flood of bad messages must not flood the log)."""
 
-    def __init__(self) -> None:
+    def __init__(self, logger=None) -> None:
         self.by_topic: Counter[str] = Counter()
+        self._logger = logger
 
     @property
     def total(self) -> int:
@@ -63,6 +65,13 @@ class Rejects:
     def add(self, topic: str) -> int:
         self.by_topic[topic] += 1
         return self.by_topic[topic]
+
+    def reject(self, topic: str, reason: str) -> None:
+        """Count a message dropped on topic, and log the reason (throttled)."""
+        count = self.add(topic)
+        if self._logger is not None:
+            self._logger.warning(f"dropped a message on {topic} ({count} so far): {reason}",
+                                 throttle_duration_sec=5.0)
 
 
 # -- time ------------------------------------------------------------------------------------------

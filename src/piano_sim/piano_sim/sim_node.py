@@ -58,7 +58,7 @@ class SimNode(Node):
                                     "step_period", "step_length"])
         self.env = PianoEnv(self.scenario, SimParams(step_length=step_length, max_steps=max_steps))
         self.period = codec.period_ns(step_period)
-        self.rejects = codec.Rejects()
+        self.rejects = codec.Rejects(self.get_logger())
         self.health = health.Health(self, self.rejects)  # drop counts on /diagnostics (docs/faults.md)
 
         qos = codec.STEP_QOS
@@ -113,12 +113,12 @@ class SimNode(Node):
         try:
             ns, actions = codec.decode_command(msg)
         except codec.CodecError as exc:
-            self._reject(names.COMMAND_TOPIC, str(exc))
+            self.rejects.reject(names.COMMAND_TOPIC, str(exc))
             return
         if not self.awaiting or ns != self.current_stamp:
             reason = (f"stamp {ns * 1e-9:.9f} s is not the current observation's "
                       f"({self.current_stamp * 1e-9:.9f} s)") if self.awaiting else "no command expected now"
-            self._reject(names.COMMAND_TOPIC, reason)
+            self.rejects.reject(names.COMMAND_TOPIC, reason)
             return
         obs, _, terminated, truncated, info = self.env.step(encode_joint_action(actions))
         self._publish(obs, info.collided, info.moved, info.reached, terminated, truncated)
@@ -144,11 +144,6 @@ class SimNode(Node):
         self.footprint_pub.publish(self._footprint.fill(ns, self.env.footprint()))
         if self.done:
             self.get_logger().info(f"run done: {self.total_episodes} episodes, {self.k + 1} observations")
-
-    def _reject(self, topic: str, reason: str) -> None:
-        count = self.rejects.add(topic)
-        self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
-                                  throttle_duration_sec=5.0)
 
 
 def main(args=None) -> int:

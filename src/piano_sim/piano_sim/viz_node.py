@@ -71,7 +71,7 @@ class VizNode(Node):
                                        "empty")
         codec.refuse_changes(self, ["scenario", "path_period", "path_spacing", "path_max_points",
                                     "rays_from"])
-        self.rejects = codec.Rejects()
+        self.rejects = codec.Rejects(self.get_logger())
         # Not in lockstep: the viz node may fall behind the graph for a while (a busy machine); deep
         # reader queues (compatible with the step publishers) keep it from losing observations.
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
@@ -125,14 +125,14 @@ class VizNode(Node):
             try:
                 stamp, ranges = codec.decode_scan(msg)
             except codec.CodecError as exc:
-                return self._reject(names.scan_topic(corner), str(exc))
+                return self.rejects.reject(names.scan_topic(corner), str(exc))
             self._add(stamp, corner, (ranges, float(msg.range_max)))
         return on_scan
 
     def _on_footprint(self, msg: PolygonStamped) -> None:
         points = msg.polygon.points
         if len(points) != 4:
-            return self._reject(names.FOOTPRINT_TOPIC, f"{len(points)} points, expected 4")
+            return self.rejects.reject(names.FOOTPRINT_TOPIC, f"{len(points)} points, expected 4")
         self._add(codec.stamp_ns(msg.header.stamp), "corners", [(p.x, p.y) for p in points])
 
     def _cast_rays(self, stamp: int, x: float, y: float, theta: float) -> None:
@@ -181,7 +181,7 @@ class VizNode(Node):
         try:
             r = codec.decode_step(msg)
         except codec.CodecError as exc:
-            return self._reject(names.STEP_TOPIC, str(exc))
+            return self.rejects.reject(names.STEP_TOPIC, str(exc))
         self._add_pose(r.stamp, r.x, r.y, r.theta)
         if r.episode != self._episode or r.step == 0:
             self._episode = r.episode
@@ -220,11 +220,6 @@ class VizNode(Node):
         corners = [(-h, -h), (h, -h), (h, h), (-h, h), (-h, -h)]
         m.points = [Point(x=float(goal.x) + dx, y=float(goal.y) + dy) for dx, dy in corners]
         return m
-
-    def _reject(self, topic: str, reason: str) -> None:
-        count = self.rejects.add(topic)
-        self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
-                                  throttle_duration_sec=5.0)
 
 
 def main(args=None) -> int:

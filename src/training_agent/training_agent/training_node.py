@@ -53,7 +53,7 @@ class TrainingNode(Node):
         codec.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "tables_in",
                                     "tables_out"])
         self.agent = None  # made when the map (the grid's extent) arrives
-        self.rejects = codec.Rejects()
+        self.rejects = codec.Rejects(self.get_logger())
         self.health = health.Health(self, self.rejects)  # drop counts on /diagnostics (docs/faults.md)
         self.exit_code = 0
         qos = codec.STEP_QOS
@@ -72,7 +72,7 @@ class TrainingNode(Node):
         try:
             ox, oy, width, height, _ = codec.map_extent(msg)
         except codec.CodecError as exc:
-            return self._reject(names.MAP_TOPIC, str(exc))
+            return self.rejects.reject(names.MAP_TOPIC, str(exc))
         grid = Grid(ox, oy, width, height, self.params.cell_size)
         agent = make_training_agent(self.mode, grid, self.params, self.seed)
         if self.initial is not None:
@@ -93,7 +93,7 @@ class TrainingNode(Node):
         try:
             record = codec.decode_step(msg)
         except codec.CodecError as exc:
-            return self._reject(names.STEP_TOPIC, str(exc))
+            return self.rejects.reject(names.STEP_TOPIC, str(exc))
         if self.agent is None:
             self.pending.append(record)
         else:
@@ -139,11 +139,6 @@ class TrainingNode(Node):
         if not self.saved:
             self.get_logger().info(f"saved the training agent's tables to {self.tables_out}")
         self.saved = True
-
-    def _reject(self, topic: str, reason: str) -> None:
-        count = self.rejects.add(topic)
-        self.get_logger().warning(f"dropped a message on {topic} ({count} so far): {reason}",
-                                  throttle_duration_sec=5.0)
 
 
 def value_cells(tables: dict[str, np.ndarray], floor: float = 1e-12) -> np.ndarray | None:
