@@ -132,3 +132,19 @@ def test_map_and_footprint():
 def test_rejects_counter():
     r = codec.Rejects()
     assert r.add("/a") == 1 and r.add("/a") == 2 and r.add("/b") == 1 and r.total == 3
+
+
+def test_rejects_log_the_reason_with_the_count_throttled():
+    said = []
+
+    class Logger:
+        def warning(self, message, **kwargs):
+            said.append((message, kwargs))
+
+    r = codec.Rejects(Logger())
+    r.reject("/piano/step", "3 names, expected 14")
+    r.reject("/piano/step", "stamp 0.5 s is not after the last record's")
+    assert r.by_topic["/piano/step"] == 2
+    expected = "dropped a message on /piano/step (2 so far): stamp 0.5 s is not after the last record's"
+    assert said[1] == (expected, {"throttle_duration_sec": 5.0})
+    codec.Rejects().reject("/x", "no logger: only counted")  # must not raise
