@@ -99,14 +99,8 @@ class HeadingIntermediateAgent(TabuIntermediateAgent):
         self._move = move_of(direction)
         if self.learning:
             return super().choose_from_tables(tables, rows, direction, theta)
-        done_here = self._done.get(self._key) if self._key is not None else None
-        tried = self.tried
-        if done_here is not None and self.params.deadlock_rule:
-            self.tried = tried | done_here  # candidates() reads (and may clear) this mask
-        try:
+        with self.taken_here_counts_as_tried():
             mask, self.last_level = self.candidates(direction, theta)
-        finally:
-            self.tried = tried
         return self._best_of(np.flatnonzero(mask), tables, rows, direction, theta)
 
     def _best_of(self, candidates: np.ndarray, tables, rows, direction: float, theta: float) -> int:

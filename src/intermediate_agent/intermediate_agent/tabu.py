@@ -15,6 +15,9 @@ the memory then hindered training (0 of 60 episodes reached the goal with it, 26
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 
 from .params import IntermediateParams
@@ -45,13 +48,21 @@ class TabuIntermediateAgent(IntermediateAgent):
     def choose_from_tables(self, tables, rows, direction: float, theta: float) -> int:
         if self.learning and not self.while_learning:
             return super().choose_from_tables(tables, rows, direction, theta)
+        with self.taken_here_counts_as_tried():
+            return super().choose_from_tables(tables, rows, direction, theta)
+
+    @contextmanager
+    def taken_here_counts_as_tried(self) -> Iterator[None]:
+        """Inside: the joint actions already taken at this pose count as tried, in a copy of the
+        tried mask (the choice reads it, and may clear it when nothing untried is left)."""
         done_here = self._done.get(self._key) if self._key is not None else None
         if done_here is None or not self.params.deadlock_rule:
-            return super().choose_from_tables(tables, rows, direction, theta)
+            yield
+            return
         tried = self.tried
-        self.tried = tried | done_here  # the kernel reads (and may clear) this mask
+        self.tried = tried | done_here
         try:
-            return super().choose_from_tables(tables, rows, direction, theta)
+            yield
         finally:
             self.tried = tried
 
