@@ -126,7 +126,7 @@ class IntermediateNode(Node):
             return self.rejects.reject(names.DIRECTION_TOPIC, str(exc))
         if ns <= self.last_decided:
             return self.rejects.reject(names.DIRECTION_TOPIC, f"stamp {ns * 1e-9:.9f} s is of an observation "
-                                "already decided")
+                                       "already decided")
         self.directions[ns] = yaw
         self._advance()
 

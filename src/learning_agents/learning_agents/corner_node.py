@@ -87,7 +87,7 @@ class CornerNode(Node):
             return self.rejects.reject(names.scan_topic(self.corner), str(exc))
         if ns <= self.last_done:
             return self.rejects.reject(names.scan_topic(self.corner),
-                                f"stamp {ns * 1e-9:.9f} s is of an observation already handled")
+                                       f"stamp {ns * 1e-9:.9f} s is of an observation already handled")
         levels = self.learner.levels(ranges)
         self.levels[ns] = levels
         self.bit_pub.publish(self._bit.fill(ns, (float(self.learner.own_bit(levels)),)))

@@ -140,9 +140,7 @@ class VizNode(Node):
         env = self._sensors
         env.x, env.y, env.theta = x, y, theta
         ranges = env.observe().ranges
-        c, s = math.cos(theta), math.sin(theta)
-        corners = [(x + c * bx - s * by, y + s * bx + c * by) for bx, by in self._body_corners]
-        vertices, levels = ray_vertices(corners, theta, ranges, env.params.sensor_range)
+        vertices, levels = ray_vertices(self._corners_at(x, y, theta), theta, ranges, env.params.sensor_range)
         self.rays_pub.publish(self._rays.fill(stamp, vertices, levels))
         self.published_rays += 1
 
@@ -151,10 +149,13 @@ class VizNode(Node):
         if self._sensors is not None:
             return self._cast_rays(stamp, x, y, theta)
         if self._body_corners is not None:
-            c, s = math.cos(theta), math.sin(theta)
-            self._add(stamp, "corners", [(x + c * bx - s * by, y + s * bx + c * by)
-                                         for bx, by in self._body_corners])
+            self._add(stamp, "corners", self._corners_at(x, y, theta))
         self._add(stamp, "theta", theta)
+
+    def _corners_at(self, x: float, y: float, theta: float) -> list[tuple[float, float]]:
+        """The object's corners in map at this pose (from the scenario's shape)."""
+        c, s = math.cos(theta), math.sin(theta)
+        return [(x + c * bx - s * by, y + s * bx + c * by) for bx, by in self._body_corners]
 
     def _add(self, stamp: int, key, value) -> None:
         """Publish the rays once the four scans, the record and the footprint of `stamp` are in."""
