@@ -155,6 +155,22 @@ def test_patched_ray_bytes_equal_the_message_built_field_by_field():
         assert len(data) == len(serialize_message(expected))
 
 
+def test_ray_fields_are_found_when_stale_bytes_repeat_a_sentinel():
+    """rclpy leaves CDR padding uninitialised, so stale bytes may repeat a sentinel of the template:
+    a field is where both serializations (two sets of sentinels) hold it, whatever else holds it."""
+    from piano_sim.ray_markers import _Finder, _sentinel, _sentinel_template, _view
+
+    bases = [250_000, 500_000]
+    first, second = (bytearray(_sentinel_template(b)) for b in bases)
+    colours = _view(first, "<", "f4")
+    true_offset = int(np.flatnonzero(colours == _sentinel(bases[0], 2, 0, 0, 0))[0])
+    stale = int(np.flatnonzero(colours == _sentinel(bases[0], 2, 3, 5, 1))[0])
+    colours[stale] = _sentinel(bases[0], 2, 0, 0, 0)  # the first serialization holds it twice
+    assert _Finder(bytes(first), bytes(second), bases, "<").index((2, 0, 0, 0), "f4") == true_offset
+    with pytest.raises(RuntimeError, match=r"field \(2, 0, 0, 0\) found at 2 aligned offsets"):
+        _Finder(bytes(first), bytes(first), [bases[0]] * 2, "<").index((2, 0, 0, 0), "f4")
+
+
 @pytest.mark.parametrize(("params", "reason"), [({"rays_from": "laser"}, "choose auto, scenario or scans"),
                                                 ({"rays_from": "scenario"}, "scenario parameter is empty")])
 def test_bad_rays_from_is_refused_with_the_reason(context, params, reason):

@@ -4,9 +4,12 @@ Filling and serializing a MarkerArray of four LINE_LIST markers (40 points, 40 c
 about 0.28 ms, the viz node's largest cost per step; publishing bytes costs a few microseconds. The
 message's shape never changes (per corner: the five rays' start and end points and their colours),
 so each step writes only the stamps, the points and the colours into a copy of the serialized
-message. Where each of those values sits in the bytes is found by serializing the message once
-with distinct sentinel values in them: rclpy's own serializer lays the bytes out, this module only
-reads the byte order from the CDR encapsulation header.
+message. Where each of those values sits in the bytes is found by serializing the message with
+distinct sentinel values in them: rclpy's own serializer lays the bytes out, this module only reads
+the byte order from the CDR encapsulation header. The serializer leaves CDR's alignment padding
+uninitialised, so stale bytes there may repeat a sentinel: the message is serialized twice, with
+two random sets of sentinels, and a field's offset is the one aligned offset holding its sentinel
+in both.
 """
 
 from __future__ import annotations
@@ -72,37 +75,43 @@ def make_marker_array() -> MarkerArray:
     return markers
 
 
-def _sentinel(kind: int, i: int, j: int, field: int) -> float:
+def _sentinel(base: int, kind: int, i: int, j: int, field: int) -> float:
     """A value no other field of the message holds, exact in float32 (< 2**24) and float64."""
-    return float(1_000_000 + kind * 100_000 + i * 1_000 + j * 10 + field)
+    return float(base + kind * 100_000 + i * 1_000 + j * 10 + field)
+
+
+def _sentinel_template(base: int) -> bytes:
+    message = make_marker_array()
+    for i, m in enumerate(message.markers):
+        m.header.stamp.sec = int(_sentinel(base, 0, i, 0, 0))
+        m.header.stamp.nanosec = int(_sentinel(base, 0, i, 0, 1))
+        for j in range(VERTICES):
+            p, c = m.points[j], m.colors[j]
+            p.x, p.y = _sentinel(base, 1, i, j, 0), _sentinel(base, 1, i, j, 1)
+            c.r, c.g, c.b, c.a = (_sentinel(base, 2, i, j, f) for f in range(4))
+    return serialize_message(message)
 
 
 class RayMarkerBytes:
     """The serialized rays message; fill() writes one observation's rays into it and returns bytes."""
 
     def __init__(self) -> None:
-        message = make_marker_array()
-        for i, m in enumerate(message.markers):
-            m.header.stamp.sec = int(_sentinel(0, i, 0, 0))
-            m.header.stamp.nanosec = int(_sentinel(0, i, 0, 1))
-            for j in range(VERTICES):
-                p, c = m.points[j], m.colors[j]
-                p.x, p.y = _sentinel(1, i, j, 0), _sentinel(1, i, j, 1)
-                c.r, c.g, c.b, c.a = (_sentinel(2, i, j, f) for f in range(4))
-        template = serialize_message(message)
-        order = "<" if template[1] == 1 else ">"  # CDR encapsulation: 0x0001 little endian, 0x0000 big
-        self._template = bytearray(template)
-        find = _Finder(template, order)
+        # Two bases, multiples of 250,000 below 2**24 - 250,000: each set of sentinels spans < 210,000.
+        bases = [int(b) * 250_000 for b in np.random.default_rng().choice(np.arange(1, 66), 2, replace=False)]
+        first, second = (_sentinel_template(b) for b in bases)
+        if len(first) != len(second):
+            raise RuntimeError("rays template: two serializations of the message differ in length")
+        order = "<" if first[1] == 1 else ">"  # CDR encapsulation: 0x0001 little endian, 0x0000 big
+        self._template = bytearray(first)
+        find = _Finder(first, second, bases, order)
         # Views of the buffer at the alignments CDR gives these fields (relative to the 4-byte header).
-        self._stamp_index = np.array([[find.index(_sentinel(0, i, 0, f), "u4") for f in range(2)]
+        self._stamp_index = np.array([[find.index((0, i, 0, f), "u4") for f in range(2)]
                                       for i in range(CORNERS)])
-        self._point_index = np.array([[[find.index(_sentinel(1, i, j, f), "f8") for f in range(2)]
+        self._point_index = np.array([[[find.index((1, i, j, f), "f8") for f in range(2)]
                                        for j in range(VERTICES)] for i in range(CORNERS)])
-        self._colour_index = np.array([[[find.index(_sentinel(2, i, j, f), "f4") for f in range(4)]
+        self._colour_index = np.array([[[find.index((2, i, j, f), "f4") for f in range(4)]
                                         for j in range(VERTICES)] for i in range(CORNERS)])
-        self._f8 = np.frombuffer(self._template, dtype=f"{order}f8", offset=4, count=(len(template) - 4) // 8)
-        self._f4 = np.frombuffer(self._template, dtype=f"{order}f4", count=len(template) // 4)
-        self._u4 = np.frombuffer(self._template, dtype=f"{order}u4", count=len(template) // 4)
+        self._f8, self._f4, self._u4 = (_view(self._template, order, t) for t in ("f8", "f4", "u4"))
         # The sentinels are overwritten before the first fill: z stays 0, the colours' alpha 1.
         self._f8[self._point_index] = 0.0
         self._f4[self._colour_index] = 1.0
@@ -116,19 +125,25 @@ class RayMarkerBytes:
         return bytes(self._template)
 
 
+def _view(data, order: str, dtype: str) -> np.ndarray:
+    """data as an array of dtype at the alignment CDR gives it: float64 relative to the 4-byte
+    encapsulation header, 4-byte types from the start (the header is 4 bytes)."""
+    size = int(dtype[1])
+    start = 4 if size == 8 else 0
+    return np.frombuffer(data, dtype=f"{order}{dtype}", offset=start, count=(len(data) - start) // size)
+
+
 class _Finder:
-    """Offsets of sentinel values in serialized bytes, as indices into an aligned view."""
+    """Where each field sits in the serialized message, as an index into the aligned view."""
 
-    def __init__(self, data: bytes, order: str) -> None:
-        self.data, self.order = data, order
+    def __init__(self, first: bytes, second: bytes, bases: list[int], order: str) -> None:
+        self.serialized, self.bases, self.order = (first, second), bases, order
 
-    def index(self, value: float, dtype: str) -> int:
-        size = int(dtype[1])
-        raw = np.array(value, dtype=f"{self.order}{dtype}").tobytes()
-        offset = self.data.find(raw)
-        if offset < 0 or self.data.find(raw, offset + 1) >= 0:
-            raise RuntimeError(f"rays template: sentinel {value} not found exactly once in the message")
-        start = 4 if size == 8 else 0  # the float64 view starts after the 4-byte encapsulation header
-        if (offset - start) % size:
-            raise RuntimeError(f"rays template: sentinel {value} at unaligned offset {offset}")
-        return (offset - start) // size
+    def index(self, key: tuple[int, int, int, int], dtype: str) -> int:
+        both = np.ones(1, dtype=bool)
+        for data, base in zip(self.serialized, self.bases, strict=True):
+            both = both & (_view(data, self.order, dtype) == _sentinel(base, *key))
+        found = np.flatnonzero(both)
+        if len(found) != 1:
+            raise RuntimeError(f"rays template: field {key} found at {len(found)} aligned offsets, not 1")
+        return int(found[0])
