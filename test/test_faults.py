@@ -117,6 +117,39 @@ def test_killed_corner_run_completes(tmp_path, respawn):
     assert [p for p in _children_of(process.pid) if _alive(p)] == []
 
 
+@pytest.mark.parametrize("respawned", [{"corner2"}, set()], ids=["respawned", "not_respawned"])
+def test_a_respawned_corner_back_too_late_gives_its_checkpoint(tmp_path, respawned):
+    """A corner respawned so late that the run ended before it rejoined saves nothing on the done
+    record: the run keeps its last checkpoint and says so; any other missing table fails the run."""
+    from types import SimpleNamespace
+
+    from piano_bringup.graph_run import GraphError, _gather_tables
+
+    nodes = tmp_path / "nodes"
+    nodes.mkdir()
+    plan = SimpleNamespace(corner_tables=[nodes / f"corner{i}_q.npy" for i in range(4)],
+                           training_tables=nodes / "training_tables.npz",
+                           intermediate_tables=nodes / "intermediate_tables.npz")
+    for i in (0, 1, 3):
+        np.save(plan.corner_tables[i], np.full((3, 4), float(i)))
+    np.save(nodes / "corner2_q.checkpoint.npy", np.full((3, 4), 7.0))
+    for path in (plan.training_tables, plan.intermediate_tables):
+        np.savez(path, v=np.zeros(2))
+    executor = SimpleNamespace(spin_once=lambda timeout_sec: time.sleep(timeout_sec))
+    said: list[str] = []
+    if not respawned:
+        with pytest.raises(GraphError, match=r"did not save their tables within 0.2 s .*\(corner2_q.npy\)"):
+            _gather_tables(plan, executor, lambda: None, 0.2)
+        return
+    q_tables, training, _ = _gather_tables(plan, executor, lambda: None, 0.2, respawned=respawned,
+                                           announce=said.append)
+    np.testing.assert_array_equal(q_tables[2], np.full((3, 4), 7.0))
+    np.testing.assert_array_equal(q_tables[3], np.full((3, 4), 3.0))
+    assert list(training) == ["v"]
+    assert said == ["the respawned corner2 saved no table within 0.2 s after the run: its last checkpoint "
+                    "is used"]
+
+
 @needs_graph
 def test_killed_simulator_stops_cleanly_and_resumes(tmp_path):
     process, out, err = _start(tmp_path, episodes=400)

@@ -196,6 +196,47 @@ def test_corner_node_bit_proposal_and_q_update():
     h.close()
 
 
+def _feed_corner(node, k, step, done=0):
+    """Observation k straight into the corner's callbacks: its scan, the peers' bits, its record."""
+    node._on_scan(codec.ScanWriter(node.corner).fill(PERIOD * k, np.full(5, np.inf, np.float32)))
+    for j in node.peers:
+        node._bit_callback(j)(codec.bit_writer(j).fill(PERIOD * k, (0.0,)))
+    node._on_step(codec.StepRecordWriter().fill(PERIOD * k, 0, step, 100.0 + k, 100.0, 0.0, 0, 1, 0, 0, 0,
+                                                1, done, 0.0, 0))
+
+
+def test_corner_that_missed_a_command_goes_on_without_learning_that_step(tmp_path):
+    """A corner that joined late (its /piano/command subscription matched after the others) does not
+    wait for the lost command: a later command proves it lost, and on the run's last record, where
+    none follows, it gives up after bit_timeout and still saves its table."""
+    from learning_agents.corner_node import CornerNode
+
+    tables_out = tmp_path / "corner1_q.npy"
+    node = CornerNode(parameter_overrides=[Parameter("corner", value=1), Parameter("max_steps", value=100),
+                                           Parameter("bit_timeout", value=0.2),
+                                           Parameter("tables_out", value=str(tables_out))])
+    h = Harness(node)
+    node.learner.q[:] = np.random.default_rng(0).random(node.learner.q.shape)
+    start = node.learner.q.copy()
+    _feed_corner(node, 0, 0)
+    _feed_corner(node, 1, 1)  # the command of observation 0 was lost
+    assert len(node.records) == 1  # waits for it: it may only be late
+    node._on_command(command(PERIOD * 1, (0, 3, 0, 0)))
+    assert node.records == [] and node.prev.stamp == PERIOD * 1
+    np.testing.assert_array_equal(node.learner.q, start)  # nothing learned from step 0
+    state_1 = node.prev_state
+    _feed_corner(node, 2, 2)  # learns from step 1 with its command's action 3
+    changed = np.argwhere(node.learner.q != start)
+    assert changed.tolist() == [[state_1, 3]]
+    _feed_corner(node, 3, 3, done=1)  # the done record; the command of observation 2 never comes
+    assert len(node.records) == 1 and not tables_out.exists()
+    assert h.spin_until(tables_out.exists, timeout=5.0)
+    assert node.records == []
+    np.testing.assert_array_equal(np.load(tables_out), node.learner.q)
+    np.testing.assert_array_equal(np.argwhere(node.learner.q != start), changed)  # step 2 not learned
+    h.close()
+
+
 # -- the training agent and the intermediate agent --------------------------------------------------
 def test_training_node_direction_equals_the_agent():
     from piano_sim.world import load

@@ -395,7 +395,9 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         if launch:
             launch.expected_exit = True
         gone = {options.external, *(supervisor.dead if supervisor else ())} - {None}
-        q_tables, training, intermediate = _gather_tables(plan, executor, check, options.tables_timeout, gone)
+        respawned = set(supervisor.respawns) - gone if supervisor else set()
+        q_tables, training, intermediate = _gather_tables(plan, executor, check, options.tables_timeout, gone,
+                                                          respawned, options.announce)
         trace_rows = bringup.follower.finish()
     except LaunchError as exc:
         done = len(bringup.follower.results) if bringup is not None else 0
@@ -488,17 +490,28 @@ def raise_when_safe(exc: BaseException) -> None:
         raise exc
 
 
-def _gather_tables(plan: GraphPlan, executor, check, timeout: float, gone: set[str] = frozenset()):
+def _gather_tables(plan: GraphPlan, executor, check, timeout: float, gone: set[str] = frozenset(),
+                   respawned: set[str] = frozenset(), announce=None):
     """The tables the nodes saved when the run ended (waiting for them up to `timeout` s):
     (four Q tables, the training agent's, the intermediate agent's).
 
     A corner in `gone` (dead, or external) gives its last checkpoint, else its first table; an
-    external training or intermediate agent gives none (docs/faults.md)."""
+    external training or intermediate agent gives none (docs/faults.md). So does a `respawned`
+    corner that saved nothing within the timeout (it came back too late to see the run's end)."""
     deadline = time.monotonic() + timeout
     fallback = faults.gone_tables(plan, gone)
     saved = [*plan.corner_tables, plan.training_tables, plan.intermediate_tables]
     paths = [p for p in saved if p not in fallback]
     while True:
+        if time.monotonic() > deadline and respawned:
+            late = {n for n in respawned if plan.corner_tables[faults.CORNERS[n]] in paths
+                    and not plan.corner_tables[faults.CORNERS[n]].exists()}
+            if late and announce:
+                announce(f"the respawned {', '.join(sorted(late))} saved no table within {timeout:g} s "
+                         "after the run: its last checkpoint is used")
+            fallback.update(faults.gone_tables(plan, late))
+            paths = [p for p in paths if p not in fallback]
+            respawned = frozenset()
         missing = [p for p in paths if not p.exists()]
         if not missing:
             try:

@@ -40,7 +40,8 @@ class CornerNode(Node):
                                   "many episodes (0 = only on the done record and at shutdown).",
                                   int_range=(0, BIG))
         self.bit_timeout = d(self, "bit_timeout", 1.0, "Wall seconds to wait for a peer's bit before "
-                             "taking it as 0 (docs/faults.md; below the intermediate's proposal_timeout).",
+                             "taking it as 0, or for a missed command before not learning from that step "
+                             "(docs/faults.md; below the intermediate's proposal_timeout).",
                              float_range=(0.01, 3600.0))
         codec.refuse_changes(self, ["corner", "max_steps", "tables_in", "tables_out", "checkpoint_every",
                                     "bit_timeout"])
@@ -77,6 +78,7 @@ class CornerNode(Node):
         self.silent: set[int] = set()
         self.last_done = -1  # stamp of the last record handled: older messages are stale
         self.waiting_since: int | None = None
+        self.command_given_up = -1  # stamp of the command waited for bit_timeout s (docs/faults.md)
         self.create_timer(0.05, self._check_timeout, clock=self.steady)
 
     # -- inputs ----------------------------------------------------------------------------------
@@ -148,6 +150,8 @@ class CornerNode(Node):
             live = self.peer_mask & ~sum(1 << c for c in self.silent)
             prev = self.prev
             learn = record.step > 0 and prev is not None and prev.learning
+            if learn and prev.stamp not in self.actions and self._command_lost(prev.stamp):
+                learn = False  # no learning across the gap
             if (self.heard.get(ns, 0) & live) != live or (learn and prev.stamp not in self.actions):
                 if self.waiting_since is None:
                     self.waiting_since = self.steady.now().nanoseconds
@@ -172,6 +176,12 @@ class CornerNode(Node):
             elif record.final and self.checkpoint_every and (record.episode + 1) % self.checkpoint_every == 0:
                 self.save(checkpoint=record.episode)
 
+    def _command_lost(self, stamp: int) -> bool:
+        """The command of the observation at stamp will not come: a later one came (one topic,
+        reliable, in order: a node that joined late missed it), or it was given up on in
+        _check_timeout (the run's last record has no later command)."""
+        return stamp == self.command_given_up or any(t > stamp for t in self.actions)
+
     def _forget_before(self, ns: int) -> None:
         for table in (self.levels, self.heard, self.peer_or):
             for stamp in [t for t in table if t < ns]:
@@ -190,12 +200,18 @@ class CornerNode(Node):
             return
         heard = self.heard.get(r.stamp, 0)
         missing = [c for c in self.peers if not heard & (1 << c) and c not in self.silent]
-        if not missing:
+        if missing:
+            self.silent.update(missing)
+            self.get_logger().warning(f"no bit from {', '.join(names.corner_node(c) for c in missing)} "
+                                      f"for {waited:.1f} s: counted as 0 until it speaks again")
+            self._report_silent()
+        elif self.prev is not None and self.prev.stamp not in self.actions:
+            self.command_given_up = self.prev.stamp
+            self.get_logger().warning(f"no {names.COMMAND_TOPIC} for the observation at "
+                                      f"{self.prev.stamp * 1e-9:.9f} s for {waited:.1f} s: "
+                                      "not learning from that step")
+        else:
             return
-        self.silent.update(missing)
-        self.get_logger().warning(f"no bit from {', '.join(names.corner_node(c) for c in missing)} for "
-                                  f"{waited:.1f} s: counted as 0 until it speaks again")
-        self._report_silent()
         self._advance()
 
     def _report_silent(self) -> None:
