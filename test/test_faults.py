@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -96,8 +97,8 @@ def test_killed_corner_run_completes(tmp_path, respawn):
     with open(out / "metrics.csv", newline="") as f:  # every observation of every episode is in the bag
         assert len(_records(messages)) == sum(int(r["steps"]) + 1 for r in csv.DictReader(f))
     if not respawn:  # a respawned corner may speak again before its peers' bit_timeout runs out
-        for peer in ("corner0", "corner1", "corner3"):
-            assert "no bit from corner2" in (out / "logs" / f"{peer}.log").read_text()
+        for peer in ("corner0", "corner1", "corner3"):  # under load others may be named beside it
+            assert re.search(r"no bit from [^:]*corner2", (out / "logs" / f"{peer}.log").read_text()), peer
     from piano_bringup.tables import load_tables
 
     q_tables, _, _ = load_tables(out / "tables.npz")
