@@ -62,13 +62,14 @@ def publisher_node():
     rclpy.try_shutdown(context=context)
 
 
-def start_recorder(output: Path) -> subprocess.Popen:
+def start_recorder(output: Path, *params: str) -> subprocess.Popen:
     env = dict(os.environ, **GRAPH_ENV)
     env["PYTHONPATH"] = os.pathsep.join(
         p for p in (str(ROOT / "src" / "piano_recorder"), env.get("PYTHONPATH", "")) if p)
+    extra = [arg for param in params for arg in ("-p", param)]
     return subprocess.Popen(
         [sys.executable, "-m", "piano_recorder.recorder_node", "--ros-args",
-         "-p", f"output:={output}", "-p", "topics:=[/chat, /map]", "-p", "flush_period:=0.2"],
+         "-p", f"output:={output}", "-p", "topics:=[/chat, /map]", "-p", "flush_period:=0.2", *extra],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -127,3 +128,55 @@ def test_sigkill_then_repair(publisher_node, tmp_path):
     assert counts == {"/chat": COUNT, "/map": 1}  # flushed every 0.2 s, so nothing was lost
     assert chats == [f"kill {i}" for i in range(COUNT)]
     assert maps[0].header.stamp.sec == 42
+
+
+def test_messages_taken_in_batches_keep_their_receive_times(publisher_node, tmp_path):
+    """With take_period 1 s, five messages 0.15 s apart are taken together, yet each keeps the
+    middleware's receive time as its log time (not the time of the take)."""
+    import json
+
+    from std_srvs.srv import Trigger
+
+    node, _ = publisher_node
+    chat = node.create_publisher(String, "/chat_batched", 10)  # no stale subscription of an earlier test
+    status = node.create_client(Trigger, "/piano_recorder/status")
+    output = tmp_path / "bag_batched"
+    process = start_recorder(output, "take_period:=1.0", "topics:=[/chat_batched]")
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+
+    def taken() -> int:  # what the recorder has taken so far (its ~/status)
+        if not status.wait_for_service(timeout_sec=0.1):
+            return 0
+        future = status.call_async(Trigger.Request())
+        executor.spin_until_future_complete(future, timeout_sec=2.0)
+        return json.loads(future.result().message).get("/chat_batched", 0) if future.done() else 0
+
+    deadline = time.monotonic() + 20.0
+    while taken() < 1 and time.monotonic() < deadline:  # matched both ways once one was taken
+        chat.publish(String(data="warm-up"))
+        time.sleep(0.5)
+    for i in range(5):
+        chat.publish(String(data=f"batch {i}"))
+        time.sleep(0.15)
+    time.sleep(1.2)
+    executor.remove_node(node)
+    node.destroy_client(status)
+    node.destroy_publisher(chat)
+    process.send_signal(signal.SIGINT)
+    log, _ = process.communicate(timeout=20)
+    assert process.returncode == 0, log
+    with AnyReader([output], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+        chats = [(t, reader.deserialize(raw, c.msgtype).data) for c, t, raw in reader.messages()
+                 if c.topic == "/chat_batched"]
+    chats = [(t, text) for t, text in chats if text != "warm-up"]
+    assert [text for _, text in chats] == [f"batch {i}" for i in range(5)], log
+    gaps = [(b - a) * 1e-9 for (a, _), (b, _) in zip(chats, chats[1:], strict=False)]
+    assert all(0.1 < gap < 0.5 for gap in gaps), gaps
+
+
+def test_bad_take_period_is_refused(tmp_path):
+    process = start_recorder(tmp_path / "bag_bad", "take_period:=0.0")
+    log, _ = process.communicate(timeout=30)
+    assert process.returncode == 2
+    assert "recorder_node: error: parameter 'take_period' must be > 0" in log

@@ -5,6 +5,12 @@
 
 It publishes nothing on the graph's topics. SIGINT and SIGTERM finish the bag (summary and
 metadata.yaml); after SIGKILL, `bag repair DIR` rebuilds it. The bag logic is in bag.py.
+
+The recorded topics' messages are taken in batches, every `take_period` s, and not one callback
+per message: the executor never waits on those subscriptions, their messages wait in the
+middleware's queue (depth SUBSCRIPTION_DEPTH) and a timer takes all of them. Waking for each
+message cost 2.5 times the CPU per message (docs/BENCHMARKS.md, "Recording"), and the graph sends
+about twenty per step. The log time is the middleware's receive time of each message.
 """
 
 from __future__ import annotations
@@ -16,12 +22,13 @@ from collections.abc import Iterable
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.executors import ExternalShutdownException
+from rclpy.callback_groups import CallbackGroup
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_check_compatible
 
-from piano_interfaces import codec
+from piano_interfaces import health
 
 from .bag import BagError, BagWriter, DiskFullError
 from .episode_filter import EpisodeFilter
@@ -52,6 +59,19 @@ def request_qos(publisher_profiles: list[QoSProfile]) -> QoSProfile:
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
+class _Taken(CallbackGroup):
+    """The recorded subscriptions: never waited on by the executor (RecorderNode.take reads them)."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
 class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
@@ -75,6 +95,10 @@ class RecorderNode(Node):
         self.declare_parameter("max_bag_duration", 0.0, describe(
             "split to a new .mcap after this many seconds of receive time (0 = never)",
             ParameterType.PARAMETER_DOUBLE, read_only=True))
+        self.declare_parameter("take_period", 0.05, describe(
+            "seconds between takes of the recorded topics' queued messages (> 0; each take empties "
+            f"every queue, of at most {SUBSCRIPTION_DEPTH} messages per topic)",
+            ParameterType.PARAMETER_DOUBLE, read_only=True))
         self.declare_parameter("flush_period", 1.0, describe(
             "seconds between forced chunk ends, bounding what a SIGKILL can lose (0 = chunk size only)",
             ParameterType.PARAMETER_DOUBLE, read_only=True))
@@ -96,11 +120,14 @@ class RecorderNode(Node):
         max_bag_size = int(get("max_bag_size").value)
         max_bag_duration = float(get("max_bag_duration").value)
         flush_period = float(get("flush_period").value)
+        take_period = float(get("take_period").value)
         record_every = int(get("record_every").value)
         if not output:
             raise ValueError("parameter 'output' (the bag folder) is required")
         if discovery_period <= 0:
             raise ValueError("parameter 'discovery_period' must be > 0")
+        if take_period <= 0:
+            raise ValueError("parameter 'take_period' must be > 0")
         if max_bag_size < 0 or max_bag_duration < 0 or flush_period < 0:
             raise ValueError("max_bag_size, max_bag_duration and flush_period must be >= 0")
         if record_every < 1:
@@ -111,7 +138,12 @@ class RecorderNode(Node):
         self.bag = BagWriter(output, max_bag_size=max_bag_size,
                              max_bag_duration_ns=int(max_bag_duration * 1e9))
         self.failed: str | None = None
-        self._recorded: dict[str, object] = {}
+        self._recorded: dict[str, object] = {}  # topic -> subscription, in the _Taken group
+        self._stamped: dict[str, bool] = {}  # topic -> its type starts with a std_msgs/Header
+        self._taken_group = _Taken()
+        clock = self.get_clock()
+        # receive time: the middleware's (system clock), or the ROS clock with use_sim_time
+        self._sim_now = (lambda: clock.now().nanoseconds) if get("use_sim_time").value else None
         self.received: dict[str, int] = {}  # messages taken per topic (before record_every's filter)
         from std_srvs.srv import Trigger
 
@@ -119,6 +151,7 @@ class RecorderNode(Node):
         # taken every message of the run (and not just after a guessed delay)
         self.create_service(Trigger, "~/status", self._on_status)
         self.create_timer(discovery_period, self.discover)
+        self.create_timer(take_period, self.take, clock=health.steady_clock())
         if flush_period > 0:
             self.create_timer(flush_period, self.flush)
         self.get_logger().info(
@@ -148,36 +181,46 @@ class RecorderNode(Node):
                 self.excluded.add(name)
                 continue
             qos = request_qos([p.qos_profile for p in publishers])
-            stamped = leading_stamp(type_name)
+            self._stamped[name] = leading_stamp(type_name)
             self._recorded[name] = self.create_subscription(
-                msg_type, name, self._callback(name, stamped), qos, raw=True)
+                msg_type, name, lambda _data: None, qos, raw=True, callback_group=self._taken_group)
             self.get_logger().info(
                 f"recording {name} [{type_name}] {qos.reliability.name.lower()}/"
                 f"{qos.durability.name.lower()}")
 
-    def _callback(self, topic: str, stamped: bool):
-        clock = self.get_clock()
-        # receive time: the system clock, as ROS time is without use_sim_time (and 10x cheaper)
-        now = time.time_ns if not self.get_parameter("use_sim_time").value else (
-            lambda: clock.now().nanoseconds)
+    def take(self) -> None:
+        """Every message queued on the recorded topics, written in the order they were received."""
+        if self.failed:
+            return
+        batch = []
+        for topic, subscription in self._recorded.items():
+            handle = subscription.handle
+            for _ in range(SUBSCRIPTION_DEPTH):  # bounded: a queue refilled as fast as it is taken
+                with handle:
+                    taken = handle.take_message(subscription.msg_type, True)
+                if taken is None:
+                    break
+                data, info = taken
+                batch.append((info["received_timestamp"], topic, data))
+        batch.sort(key=lambda message: message[0])
+        received_now = self._sim_now() if self._sim_now is not None else None
+        for received, topic, data in batch:
+            self._on_message(topic, data, received if received_now is None else received_now)
 
-        def on_message(data: bytes) -> None:
-            if self.failed:
-                return
-            received = now()
-            published = cdr_leading_stamp_ns(data) if stamped else None
-            self.received[topic] = self.received.get(topic, 0) + 1
-            if self.episode_filter is None:
-                self._write(topic, data, received, published)
-                return
-            message = (topic, data, received, published)
-            if topic == EPISODE_TOPIC and published is not None:
-                episode = _record_episode(data)
-                if episode is not None:
-                    return self._write_all(self.episode_filter.on_record(message, published, episode))
-            self._write_all(self.episode_filter.offer(message, published))
-
-        return on_message
+    def _on_message(self, topic: str, data: bytes, received: int) -> None:
+        if self.failed:
+            return
+        published = cdr_leading_stamp_ns(data) if self._stamped[topic] else None
+        self.received[topic] = self.received.get(topic, 0) + 1
+        if self.episode_filter is None:
+            self._write(topic, data, received, published)
+            return
+        message = (topic, data, received, published)
+        if topic == EPISODE_TOPIC and published is not None:
+            episode = _record_episode(data)
+            if episode is not None:
+                return self._write_all(self.episode_filter.on_record(message, published, episode))
+        self._write_all(self.episode_filter.offer(message, published))
 
     def _on_status(self, _request, response):
         import json
@@ -218,7 +261,8 @@ class RecorderNode(Node):
             rclpy.try_shutdown(context=self.context)
 
     def close(self) -> None:
-        """Finish the bag (idempotent)."""
+        """Finish the bag (idempotent), with the messages still queued."""
+        self.take()
         if self.episode_filter is not None and not self.failed:
             self._write_all(self.episode_filter.expire(0, -1))
         try:
@@ -281,11 +325,12 @@ def main(args: list[str] | None = None) -> int:
     status = 0
     try:
         node = RecorderNode()
-        # EventsExecutor: the SingleThreadedExecutor rebuilt a wait set of every subscription for
-        # each message, 2/3 of the recorder's time with ~24 messages per step (docs/BENCHMARKS.md).
-        executor = codec.make_executor()
+        # It waits only on its timers and services (the recorded topics are taken by a timer), so
+        # the SingleThreadedExecutor, whose wait set skips groups that cannot execute.
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
-        codec.spin(executor)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, BagError) as err:
