@@ -9,8 +9,8 @@ metadata.yaml); after SIGKILL, `bag repair DIR` rebuilds it. The bag logic is in
 The recorded topics' messages are taken in batches, every `take_period` s, and not one callback
 per message: the executor never waits on those subscriptions, their messages wait in the
 middleware's queue (depth SUBSCRIPTION_DEPTH) and a timer takes all of them. Waking for each
-message cost 2.5 times the CPU per message (docs/BENCHMARKS.md, "Recording"), and the graph sends
-about twenty per step. The log time is the middleware's receive time of each message.
+message cost twice the CPU per message (docs/BENCHMARKS.md, "Taking messages"), and the graph
+sends about twenty per step. The log time is the middleware's receive time of each message.
 """
 
 from __future__ import annotations
