@@ -374,3 +374,28 @@ def test_struct_layout_of_cdr_header_assumption():
     """The stamp sits right after the 4-byte encapsulation header in little-endian CDR."""
     data = serialize_message(Clock(clock=Time(sec=7, nanosec=9)))
     assert data[:2] == b"\x00\x01" and struct.unpack_from("<iI", data, 4) == (7, 9)
+
+
+def test_bag_is_finished_even_when_the_last_take_fails(tmp_path, capsys):
+    """close() takes what is still queued; if the middleware refuses, the bag is finished anyway."""
+    import rclpy
+
+    from piano_recorder.recorder_node import RecorderNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=199)
+    try:
+        node = RecorderNode(context=context, parameter_overrides=[
+            rclpy.parameter.Parameter("output", value=str(tmp_path / "bag")),
+            rclpy.parameter.Parameter("topics", value=["/nothing"])])
+
+        def refuse() -> None:
+            raise RuntimeError("subscription is invalid")
+
+        node.take = refuse
+        node.close()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert (tmp_path / "bag" / "metadata.yaml").exists()
+    assert "the messages still queued were not taken: subscription is invalid" in capsys.readouterr().err

@@ -262,7 +262,10 @@ class RecorderNode(Node):
 
     def close(self) -> None:
         """Finish the bag (idempotent), with the messages still queued."""
-        self.take()
+        try:
+            self.take()
+        except Exception as err:  # noqa: BLE001 - the bag is finished whatever the middleware says
+            print(f"recorder_node: the messages still queued were not taken: {err}", file=sys.stderr)
         if self.episode_filter is not None and not self.failed:
             self._write_all(self.episode_filter.expire(0, -1))
         try:
