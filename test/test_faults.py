@@ -42,9 +42,13 @@ def _start(tmp_path: Path, *extra: str, episodes: int = 60) -> tuple[subprocess.
     return process, out, err
 
 
-def _bag_is_whole(bag: Path) -> dict[str, list]:
+def _bag_is_whole(bag: Path, sim_killed: bool = False) -> dict[str, list]:
     """The bag's messages by topic, after checking that both readers agree with metadata.yaml and
-    that the simulator's step records have no gap (each follows the one before)."""
+    that the simulator's step records have no gap (each follows the one before).
+
+    sim_killed: the simulator was SIGKILLed, maybe between two messages of one observation (it
+    publishes /clock, the scans, the pose, the record, the footprint): the last record and the
+    observation after it may be partial."""
     messages = _rosbags_messages(bag)
     counts = _meta_counts(bag)
     assert {t: len(m) for t, m in messages.items()} == counts
@@ -52,7 +56,13 @@ def _bag_is_whole(bag: Path) -> dict[str, list]:
     _contiguous(_records(messages))
     stamps = sorted(_stamp(m) for m in messages["/piano/step"])
     for topic in ("/piano/pose", "/piano/corner0/scan", "/piano/footprint"):  # one per step record
-        assert sorted(_stamp(m) for m in messages[topic]) == stamps, topic
+        got = sorted(_stamp(m) for m in messages[topic])
+        if not sim_killed:
+            assert got == stamps, topic
+            continue
+        assert [s for s in got if s < stamps[-1]] == stamps[:-1], topic
+        cut = [s for s in got if s >= stamps[-1]]
+        assert len(cut) == len(set(cut)) <= 2, (topic, cut)
     return messages
 
 
@@ -165,7 +175,7 @@ def test_killed_simulator_stops_cleanly_and_resumes(tmp_path):
     record = json.loads((out / "interrupted.json").read_text())
     assert record["episodes_done"] >= 10 and "piano_sim" in record["error"]
     assert (out / "bag" / "metadata.yaml").exists()  # the recorder finished the bag on SIGINT
-    messages = _bag_is_whole(out / "bag")
+    messages = _bag_is_whole(out / "bag", sim_killed=True)
     assert max(e for e, _ in _records(messages)) >= record["episodes_done"] - 1
     for i in range(4):  # the survivors saved their tables on SIGINT
         assert (out / "nodes" / f"corner{i}_q.npy").exists()
