@@ -28,7 +28,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_check_compatible
 
-from piano_interfaces import health
+from piano_interfaces import codec, health
 
 from .bag import BagError, BagWriter, DiskFullError
 from .episode_filter import EpisodeFilter
@@ -139,7 +139,7 @@ class RecorderNode(Node):
                              max_bag_duration_ns=int(max_bag_duration * 1e9))
         self.failed: str | None = None
         self._recorded: dict[str, object] = {}  # topic -> subscription, in the _Taken group
-        self._stamped: dict[str, bool] = {}  # topic -> its type starts with a std_msgs/Header
+        self._stamped: dict[str, bool] = {}  # topic -> its type starts with a stamp (leading_stamp)
         self._taken_group = _Taken()
         clock = self.get_clock()
         # receive time: the middleware's (system clock), or the ROS clock with use_sim_time
@@ -332,8 +332,7 @@ def main(args: list[str] | None = None) -> int:
         # the SingleThreadedExecutor, whose wait set skips groups that cannot execute.
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.2)
+        codec.spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, BagError) as err:
