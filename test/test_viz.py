@@ -130,6 +130,28 @@ def test_path_every_period_and_at_the_end(context):
         node.destroy_node()
 
 
+def test_a_long_path_is_thinned_evenly_and_keeps_its_ends(context):
+    """Past path_max_points every other point goes and the spacing doubles: the points stay evenly
+    spread (newer ones are not denser than older ones), first and last record kept."""
+    node, _ = _viz(context, scenario="open", path_period=1000, path_spacing=1.0, path_max_points=10)
+    paths = []
+    node.path_pub.publish = lambda m: paths.append([(p.pose.position.x, p.header.stamp.nanosec)
+                                                    for p in m.poses])
+    writer = codec.StepRecordWriter()
+    try:
+        steps = 200
+        for k in range(steps + 1):  # 1 unit to the right per record
+            final = k == steps
+            node._on_step(writer.fill(k * 1_000_000, 0, k, 10.0 + k, 50.0, 0.0, False, True, False, False,
+                                      final, True, final, 0.0, 0))
+        xs = [x for x, _ in paths[-1]]
+        assert len(xs) <= 10 and xs[0] == 10.0 and xs[-1] == 10.0 + steps
+        gaps = np.diff(xs[:-1])  # the last point is the episode's end, wherever it fell
+        assert gaps.min() == gaps.max() == 32.0  # 200 records, halved 5 times: every 32nd
+    finally:
+        node.destroy_node()
+
+
 def test_patched_ray_bytes_equal_the_message_built_field_by_field():
     """The bytes the viz node publishes decode to the MarkerArray rclpy would serialize from the
     same stamp, vertices and colours (every field compared, not just the patched ones)."""

@@ -68,8 +68,9 @@ class Recording:
         # An outside simulator's (or a robot's) sensors are drawn from its scans; ours are cast again
         # by the viz node from the step record, with the same model: four deliveries less per step.
         rays_from = "scans" if options.external == names.SIM_NODE else "scenario"
+        # No sim time: its stamps are the records', and /clock would be one more delivery per step.
         viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
-                       {"scenario": str(scenario.path), "use_sim_time": True, "rays_from": rays_from})
+                       {"scenario": str(scenario.path), "use_sim_time": False, "rays_from": rays_from})
         plan.kinds[names.VIZ_NODE] = VIZ
         plan.kinds[names.RECORDER_NODE] = RECORDER
         recording = cls(folder, options.record_every, options.record_drain)

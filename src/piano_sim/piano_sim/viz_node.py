@@ -1,9 +1,10 @@
 """The viz node: what a person wants to see in Foxglove, made from the contract's topics.
 
-    viz_node --ros-args -p scenario:=mouse -p use_sim_time:=true
+    viz_node --ros-args -p scenario:=mouse
 
 It only listens to the graph (docs/interfaces.md) and publishes, in frame map, stamped with the
-sim time of the observation it shows:
+sim time of the observation it shows (the stamps of the records: it needs no /clock, and the
+bringup starts it without use_sim_time):
 
 * /piano/viz/rays (visualization_msgs/MarkerArray): one LINE_LIST marker per corner, the five
   rays from the corner to the hit point (or to range_max), each ray coloured by its level
@@ -19,8 +20,9 @@ sim time of the observation it shows:
   `scenario` parameter; without it nothing is published there);
 * /piano/viz/path (nav_msgs/Path): the centre's path so far in this episode, reset at each
   episode's first record; published every `path_period` records and on the episode's last one;
-  a point is added when the centre moved at least `path_spacing`, and past `path_max_points`
-  every other point is dropped (so a message stays small on 5,000-step episodes);
+  a point is added when the centre moved at least `path_spacing`; past `path_max_points` every
+  other point is dropped and the spacing doubles, so the points stay evenly spread and a message
+  small on 5,000-step episodes (and a point is built for about one record in four, not each);
 * /piano/episode_stats (sensor_msgs/JointState record, names.EPISODE_STATS_FIELDS): one per
   finished episode, for plots.
 
@@ -114,6 +116,8 @@ class VizNode(Node):
         self._path = Path()
         self._path.header.frame_id = names.MAP_FRAME
         self._episode = -1
+        self._spacing = self.path_spacing  # doubles each time the episode's path is halved
+        self._last_point = (0.0, 0.0)  # the path's last point (x, y)
         self._since_publish = 0
         self.published_rays = 0
         if world is not None:
@@ -187,19 +191,9 @@ class VizNode(Node):
         if r.episode != self._episode or r.step == 0:
             self._episode = r.episode
             self._path.poses = []
+            self._spacing = self.path_spacing
             self._since_publish = self.path_period  # publish the first point at once
-        poses = self._path.poses
-        if not poses or math.hypot(r.x - poses[-1].pose.position.x,
-                                   r.y - poses[-1].pose.position.y) >= self.path_spacing or r.final:
-            pose = PoseStamped()
-            pose.header.frame_id = names.MAP_FRAME
-            codec.set_stamp(pose.header.stamp, r.stamp)
-            pose.pose.position.x, pose.pose.position.y = float(r.x), float(r.y)
-            q = pose.pose.orientation
-            q.x, q.y, q.z, q.w = codec.yaw_to_quaternion(r.theta)
-            poses.append(pose)
-            if len(poses) > self.path_max_points:
-                self._path.poses = poses = poses[::2] if len(poses) % 2 else [*poses[:-1:2], poses[-1]]
+        self._extend_path(r)
         self._since_publish += 1
         final_episode = r.terminated or r.truncated
         if self._since_publish >= self.path_period or final_episode:
@@ -209,6 +203,24 @@ class VizNode(Node):
         if final_episode:
             values = [r.episode, r.step, r.collisions, float(r.reached), r.path_length, float(r.learning)]
             self.stats_pub.publish(self._stats.fill(r.stamp, values))
+
+    def _extend_path(self, r: codec.StepRecord) -> None:
+        """Add the record's pose to the path if it moved `_spacing` from the last point (or ends)."""
+        poses = self._path.poses
+        if poses and not r.final and math.hypot(r.x - self._last_point[0],
+                                                r.y - self._last_point[1]) < self._spacing:
+            return
+        self._last_point = (r.x, r.y)
+        pose = PoseStamped()
+        pose.header.frame_id = names.MAP_FRAME
+        codec.set_stamp(pose.header.stamp, r.stamp)
+        pose.pose.position.x, pose.pose.position.y = float(r.x), float(r.y)
+        q = pose.pose.orientation
+        q.x, q.y, q.z, q.w = codec.yaw_to_quaternion(r.theta)
+        poses.append(pose)
+        if len(poses) > self.path_max_points:  # halve it (first and last kept) and add half as often
+            self._path.poses = poses[::2] if len(poses) % 2 else [*poses[:-1:2], poses[-1]]
+            self._spacing *= 2.0
 
     def _goal_marker(self, goal) -> Marker:
         m = Marker()
