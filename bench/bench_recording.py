@@ -22,6 +22,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -29,6 +30,7 @@ from benchlib import descendants, machine, piano, write_section
 
 SECTION = "Recording"
 LIMIT = 0.20  # the issue's budget: recording may slow the graph by at most 20%
+SIDE_PROCESSES = ("piano_recorder", "piano_viz")
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -50,46 +52,89 @@ def _label(pid: int) -> str:
     return "bringup (piano)"
 
 
-def run_once(args: argparse.Namespace, composed: bool, record: bool, out: Path) -> dict:
+def _busy_loop(duty: float) -> None:
+    """Burn `duty` of one core (in 10 ms slices) until killed: the side load of the control runs."""
+    while True:
+        started = time.perf_counter()
+        while time.perf_counter() - started < 0.01 * duty:
+            pass
+        time.sleep(0.01 * (1.0 - duty))
+
+
+def run_once(args: argparse.Namespace, composed: bool, record: bool, out: Path,
+             side_load: float = 0.0) -> dict:
+    """One run; `side_load` > 0: a busy loop of that share of a core runs beside it (no recording)."""
     shutil.rmtree(out, ignore_errors=True)
     command = [piano(), "run", args.scenario, "--episodes", str(args.episodes), "--eval-episodes", "0",
                "--max-steps", str(args.max_steps), "--seed", str(args.seed), "--no-progress", "--no-pictures",
                "-o", str(out), *(["--composed"] if composed else []),
                *(["--record-every", "1"] if record else ["--no-record"])]
+    burner = (subprocess.Popen([sys.executable, __file__, "--busy-loop", f"{side_load:.3f}"])
+              if side_load > 0 else None)
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(process.stderr), daemon=True)
+    reader.start()
     cpu: dict[str, float] = {}
-    while process.poll() is None:
-        for pid in [process.pid, *descendants(process.pid)]:
-            seconds = _cpu_seconds(pid)
-            if seconds is not None:
-                cpu[_label(pid)] = seconds
-        time.sleep(0.3)
-    stderr = process.stderr.read() if process.stderr else ""
+    at_start: dict[str, float] | None = None  # CPU when the bringup announced the first step
+    try:
+        while process.poll() is None:
+            if at_start is None and any("; starting " in line for line in lines):
+                at_start = dict(cpu)
+            for pid in [process.pid, *descendants(process.pid)]:
+                seconds = _cpu_seconds(pid)
+                if seconds is not None:
+                    cpu[_label(pid)] = seconds
+            time.sleep(0.3)
+    finally:
+        if burner is not None:
+            burner.kill()
+            burner.wait()
+    reader.join(timeout=5.0)
     if process.returncode != 0:
         raise SystemExit(f"bench_recording: {' '.join(command)} failed ({process.returncode}): "
-                         f"{stderr[-500:]}")
+                         f"{''.join(lines)[-500:]}")
     summary = json.loads((out / "summary.json").read_text())
     bag = out / "bag"
     bag_bytes = sum(p.stat().st_size for p in bag.iterdir()) if record else 0
+    during = {name: seconds - (at_start or {}).get(name, 0.0) for name, seconds in cpu.items()}
     return {"steps_per_s": summary["steps_per_s"], "steps": summary["total_steps"], "bag_bytes": bag_bytes,
-            "cpu": cpu}
+            "cpu": cpu, "cpu_run": during, "wall": summary["total_steps"] / summary["steps_per_s"]}
+
+
+def _side_share(result: dict) -> float:
+    """The share of a core the recorder and the viz node used during a recorded run's steps."""
+    side = sum(seconds for name, seconds in result["cpu_run"].items() if name in SIDE_PROCESSES)
+    return min(1.0, side / result["wall"])
 
 
 def measure(args: argparse.Namespace, composed: bool, tmp: Path) -> dict:
     runs: dict[bool, list[dict]] = {False: [], True: []}
+    mode = "composed" if composed else "separate"
+    control: list[dict] = []  # without recording, a busy loop of the recorded run's side CPU beside it
     for rep in range(args.repeats):
         for record in (False, True):
-            result = run_once(args, composed, record, tmp / f"{'c' if composed else 's'}{rep}{int(record)}")
+            result = run_once(args, composed, record, tmp / f"{mode[0]}{rep}{int(record)}")
             runs[record].append(result)
-            print(f"{'composed' if composed else 'separate'} {'with' if record else 'without'} recording: "
+            print(f"{mode} {'with' if record else 'without'} recording: {result['steps_per_s']:.1f} steps/s",
+                  file=sys.stderr)
+        if args.control:
+            share = _side_share(runs[True][-1])
+            result = run_once(args, composed, False, tmp / f"{mode[0]}{rep}b", side_load=share)
+            result["side_load"] = share
+            control.append(result)
+            print(f"{mode} without recording, busy loop of {share:.0%} of a core beside it: "
                   f"{result['steps_per_s']:.1f} steps/s", file=sys.stderr)
     without = statistics.median(r["steps_per_s"] for r in runs[False])
     with_ = statistics.median(r["steps_per_s"] for r in runs[True])
     recorded = runs[True][-1]
-    return {"mode": "composed" if composed else "separate", "without": without, "with": with_,
+    return {"mode": mode, "without": without, "with": with_,
             "slowdown": 1.0 - with_ / without, "runs": runs, "bag_bytes": recorded["bag_bytes"],
             "bytes_per_step": recorded["bag_bytes"] / max(1, recorded["steps"] + args.episodes),
-            "cpu_with": recorded["cpu"], "cpu_without": runs[False][-1]["cpu"]}
+            "cpu_with": recorded["cpu"], "cpu_without": runs[False][-1]["cpu"],
+            "cpu_run_with": recorded["cpu_run"], "cpu_run_without": runs[False][-1]["cpu_run"],
+            "control": control,
+            "control_median": statistics.median(r["steps_per_s"] for r in control) if control else None}
 
 
 def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
@@ -121,14 +166,29 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
             f"| {r['mode']} | **{r['without']:.0f}** ({each(False)}) | **{r['with']:.0f}** ({each(True)}) | "
             f"**-{r['slowdown']:.0%}** | {'yes' if r['slowdown'] <= LIMIT else 'no'} | {r['bag_bytes']:,} | "
             f"{r['bytes_per_step']:,.0f} |")
-    lines += ["", "CPU seconds of each process in the last recorded run and the last one without (start-up "
-              "of about 1 to 2 s per process included):", "",
-              "| mode | process | with recording (s) | without (s) |", "|---|---|---|---|"]
+    if any(r["control"] for r in results):
+        lines += ["", "Control: the same run without recording, with a busy loop beside it that burns the "
+                  "share of a core the recorder and the viz node used during the last recorded run's steps "
+                  "(it shares nothing with the graph but the machine):", "",
+                  "| mode | busy loop (share of a core) | steps/s | slow-down against without recording |",
+                  "|---|---|---|---|"]
+        for r in results:
+            if r["control"]:
+                shares = ", ".join(f"{c['side_load']:.0%}" for c in r["control"])
+                each = ", ".join(f"{c['steps_per_s']:.0f}" for c in r["control"])
+                lines.append(f"| {r['mode']} | {shares} | **{r['control_median']:.0f}** ({each}) | "
+                             f"**-{1.0 - r['control_median'] / r['without']:.0%}** |")
+    lines += ["", "CPU seconds of each process in the last recorded run and the last one without: the whole "
+              "run, and from the first step on (start-up excluded):", "",
+              "| mode | process | with recording (s) | during the steps | without (s) | during the steps |",
+              "|---|---|---|---|---|---|"]
     for r in results:
         for name in sorted(r["cpu_with"], key=lambda n: -r["cpu_with"][n]):
-            without = r["cpu_without"].get(name)
+            without, during = r["cpu_without"].get(name), r["cpu_run_without"].get(name)
             lines.append(f"| {r['mode']} | {name} | {r['cpu_with'][name]:.1f} | "
-                         f"{'-' if without is None else f'{without:.1f}'} |")
+                         f"{r['cpu_run_with'][name]:.1f} | "
+                         f"{'-' if without is None else f'{without:.1f}'} | "
+                         f"{'-' if during is None else f'{during:.1f}'} |")
     lines += ["", f"Machine: {where}. Date: {datetime.date.today().isoformat()}. "
               f"Python {platform.python_version()}.", ""]
     return "\n".join(lines)
@@ -143,12 +203,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--repeats", type=int, default=3, help="runs with and without recording, each")
     parser.add_argument("--modes", nargs="+", default=["separate", "composed"],
                         choices=["separate", "composed"])
+    parser.add_argument("--no-control", dest="control", action="store_false",
+                        help="skip the control runs (a busy loop beside the graph instead of recording)")
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
+    parser.add_argument("--busy-loop", type=float, help=argparse.SUPPRESS)  # the control's side load
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.busy_loop is not None:
+        _busy_loop(args.busy_loop)
     where = machine()
     with tempfile.TemporaryDirectory(prefix="bench_recording_") as tmp:
         results = [measure(args, mode == "composed", Path(tmp)) for mode in args.modes]
