@@ -324,6 +324,12 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
     assert first is None, f"first differing step (graph, train): {first}"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == ("composed" if mode == "composed" else "graph")
+    # recorded and composed: the graph keeps a CPU apart from the recorder's (the same trace all the same)
+    from piano_bringup import affinity
+
+    split = affinity.plan_split(os.sched_getaffinity(0)) if mode == "composed" else None
+    assert summary["graph"]["cpu_split"] == (split.as_dict() if split else None)
+    assert ("CPU affinity: graph on CPU" in done.stderr) == (split is not None)
     for key in ("episodes", "successes", "first_success_episode", "eval_steps", "eval_path_length",
                 "total_steps"):
         assert summary[key] == train_summary[key], key

@@ -26,7 +26,7 @@ import numpy as np
 
 from piano_interfaces import names
 
-from . import faults
+from . import affinity, faults
 from .composed import compose, make_executor
 from .launcher import Launcher, LaunchError, NodeSpec, ros_environment
 from .recording import Recording
@@ -321,6 +321,7 @@ class GraphOptions:
     record_every: int = 1  # step-rate topics of every N-th episode only (per-episode topics always)
     record_replace: bool = False  # an old bag in `record` is replaced (the default <output>/bag)
     record_drain: float = 1.0  # s the recorder gets, once the others stopped, to take what is in flight
+    cpu_affinity: str = "auto"  # auto: a recorded composed run keeps a CPU for the graph (affinity.py); off
 
 
 def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Path | None = None,
@@ -345,6 +346,12 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
         os.environ[key] = env[key]  # this process's own node joins the same domain
     mode = "composed" if options.composed else "graph"
+    if options.cpu_affinity not in ("auto", "off"):
+        raise GraphError(f"cpu_affinity must be auto or off, got {options.cpu_affinity!r}")
+    split = None  # a recorded composed run: the graph's CPU apart from the recorder's (affinity.py)
+    before_split = affinity.available_cpus()
+    if options.composed and recording is not None and options.cpu_affinity == "auto":
+        split = affinity.plan_split(before_split)
     launch: Launcher | None = None
     composed_nodes: list = []
     context = rclpy.Context()
@@ -356,7 +363,11 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
     try:
         executor = SignalSafeExecutor(make_executor(context))
         if recording is not None:  # first, so that it records from the first message on
-            recording.start(out=out, env=env, grace=options.grace)
+            recording.start(out=out, env=env, grace=options.grace, cpus=split.side if split else None)
+        if split is not None:
+            affinity.pin_this_process(split.graph)
+            if options.announce:
+                options.announce(f"CPU affinity: {split.describe()}")
         if options.composed:
             composed_nodes = compose(plan, context)
             for node in composed_nodes:
@@ -416,6 +427,8 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                 pass
         if recording is not None:
             recording.stop()  # last of all, so that the bag holds everything
+        if split is not None:
+            affinity.pin_this_process(before_split)  # a caller's own process (tests) gets its CPUs back
         if bringup is not None:
             bringup.node.destroy_node()
         if executor is not None:
@@ -429,7 +442,8 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                "init_scenario": (plan.init_meta or {}).get("scenario"),
                "graph": {"ros_domain_id": int(env["ROS_DOMAIN_ID"]),
                          "discovery_range": env["ROS_AUTOMATIC_DISCOVERY_RANGE"],
-                         "startup_s": round(startup_s, 3), "step_period": options.step_period},
+                         "startup_s": round(startup_s, 3), "step_period": options.step_period,
+                         "cpu_split": split.as_dict() if split else None},
                "bag": str(recording.folder) if recording is not None else None,
                "faults": supervisor.events if supervisor else [], "external": options.external}
     write_outputs(out, scenario, config, q_tables, training, follower.results, summary, trace_rows,

@@ -3,7 +3,8 @@
 The recorder (piano_recorder's RecorderNode) runs as its own process, started before every other
 node; the viz node (piano_sim's viz_node) joins the graph's nodes as a process of its own. With
 --composed both still run as their own processes (with the recorder's launcher): on the composed
-executor they took its one thread and the graph ran at less than half speed (docs/BENCHMARKS.md).
+executor they took its one thread and the graph ran at less than half speed (docs/BENCHMARKS.md);
+and the graph's process keeps one CPU while they run on the others (affinity.py).
 Before /piano/start the bringup waits until the
 recorder has a compatible subscription to every topic of the graph (`wait_until_recording`),
 then lets the matching settle, so that no message of the run is missing. At the end, and on
@@ -14,12 +15,14 @@ metadata.yaml).
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import time
 from pathlib import Path
 
 from piano_interfaces import names
 
+from . import affinity
 from .launcher import Launcher, NodeSpec
 
 
@@ -83,14 +86,16 @@ class Recording:
     def parameters(self) -> dict:
         return {"output": str(self.folder), "record_every": int(self.record_every), "flush_period": 1.0}
 
-    def start(self, *, out: Path, env, grace: float) -> None:
-        """The recorder, before any other node (so that it sees the latched map as it is published)."""
+    def start(self, *, out: Path, env, grace: float, cpus: frozenset[int] | None = None) -> None:
+        """The recorder, before any other node (so that it sees the latched map as it is published);
+        `cpus`: the CPUs its processes run on (affinity.py), None: any."""
         from .graph_run import RECORDER
 
         spec = NodeSpec(names.RECORDER_NODE, RECORDER.package, RECORDER.executable, self.parameters())
         self.launch = Launcher([spec, *self.side_nodes], out, env=env, grace=grace,
                                params_file=out / "recorder_params.yaml")
-        self.launch.start()
+        with affinity.spawning_on(cpus) if cpus else contextlib.nullcontext():
+            self.launch.start()
 
     def check(self) -> None:
         if self.launch is not None:

@@ -48,6 +48,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_run_options(run)
     run.add_argument("--composed", action="store_true",
                      help="all nodes in this process on one executor (faster), instead of one process each")
+    run.add_argument("--cpu-affinity", choices=["auto", "off"], default="auto",
+                     help="auto (default): a recorded --composed run keeps one CPU for the graph and runs "
+                     "the recorder and the viz node on the others (docs/recording.md); off: the "
+                     "scheduler's choice")
     run.add_argument("--startup-timeout", type=_positive_float, default=60.0,
                      help="seconds to wait for every node and every topic match (default 60)")
     run.add_argument("--step-timeout", type=_positive_float, default=30.0,
@@ -106,7 +110,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                            step_timeout=args.step_timeout, progress=not args.no_progress, trace=args.trace,
                            step_period=args.step_period or DEFAULT_STEP_PERIOD, announce=_announce,
                            record=None if args.no_record else (args.record or Path(output) / "bag"),
-                           record_every=args.record_every, record_replace=args.record is None)
+                           record_every=args.record_every, record_replace=args.record is None,
+                           cpu_affinity=args.cpu_affinity)
     options.respawn, options.external = args.respawn, external  # docs/faults.md
     previous = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, _on_sigterm)
