@@ -2,10 +2,10 @@
 
 Composed, every node of the graph runs on this process's one executor thread. A recorded run adds
 two processes, the recorder and the viz node, that take about a third of a CPU between them. Left
-to the scheduler, their threads and the graph's thread share CPUs and move between them, and on
-2 cores the graph ran 25-35% slower with recording. With this process on one CPU and the two on
-the others, the same runs lose much less (docs/BENCHMARKS.md, "Recording"). Separate processes are
-left to the scheduler: the graph's seven processes need both CPUs.
+to the scheduler, their threads and the graph's thread share CPUs and move between them; with
+this process on one CPU and the two on the others, recorded composed runs made 212-263 steps/s
+against 140-228 unpinned, alternating on 2 cores (docs/BENCHMARKS.md, "Recording"). Separate
+processes are left to the scheduler: the graph's seven processes need both CPUs.
 
 Affinity is per thread on Linux, and a child process starts with the mask of the thread that forked
 it: the recorder's launcher is started from this thread while the thread holds the other CPUs

@@ -21,8 +21,8 @@ bringup starts it without use_sim_time):
 * /piano/viz/path (nav_msgs/Path): the centre's path so far in this episode, reset at each
   episode's first record; published every `path_period` records and on the episode's last one;
   a point is added when the centre moved at least `path_spacing`; past `path_max_points` every
-  other point is dropped and the spacing doubles, so the points stay evenly spread and a message
-  small on 5,000-step episodes (and a point is built for about one record in four, not each);
+  other point is dropped and the spacing doubles, so the points stay evenly spread, a message
+  small on 5,000-step episodes, and fewer points are built on long episodes (not one per record);
 * /piano/episode_stats (sensor_msgs/JointState record, names.EPISODE_STATS_FIELDS): one per
   finished episode, for plots.
 
