@@ -46,7 +46,7 @@ affinity.pin_this_process(target)
 late_masks = []
 late = threading.Thread(target=lambda: late_masks.append(sorted(os.sched_getaffinity(0))))
 late.start(); late.join()
-masks = [sorted(m) for m in affinity.thread_affinities(os.getpid())]
+masks = [sorted(os.sched_getaffinity(int(tid))) for tid in os.listdir("/proc/self/task")]
 stop.set(); early.join()
 print(json.dumps({{"target": sorted(target), "threads": masks, "late": late_masks[0]}}))
 """

@@ -72,17 +72,3 @@ def pin_this_process(cpus: frozenset[int]) -> None:
         except OSError:  # the thread ended meanwhile
             pass
 
-
-def thread_affinities(pid: int) -> list[frozenset[int]]:
-    """The CPU mask of every thread of process `pid` (empty when it is gone)."""
-    masks = []
-    try:
-        tids = os.listdir(f"/proc/{pid}/task")
-    except OSError:
-        return []
-    for tid in tids:
-        try:
-            masks.append(frozenset(os.sched_getaffinity(int(tid))))
-        except OSError:
-            pass
-    return masks

@@ -117,7 +117,6 @@ class VizNode(Node):
         self._path.header.frame_id = names.MAP_FRAME
         self._episode = -1
         self._spacing = self.path_spacing  # doubles each time the episode's path is halved
-        self._last_point = (0.0, 0.0)  # the path's last point (x, y)
         self._since_publish = 0
         self.published_rays = 0
         if world is not None:
@@ -207,10 +206,9 @@ class VizNode(Node):
     def _extend_path(self, r: codec.StepRecord) -> None:
         """Add the record's pose to the path if it moved `_spacing` from the last point (or ends)."""
         poses = self._path.poses
-        if poses and not r.final and math.hypot(r.x - self._last_point[0],
-                                                r.y - self._last_point[1]) < self._spacing:
+        if poses and not r.final and math.hypot(r.x - poses[-1].pose.position.x,
+                                                r.y - poses[-1].pose.position.y) < self._spacing:
             return
-        self._last_point = (r.x, r.y)
         pose = PoseStamped()
         pose.header.frame_id = names.MAP_FRAME
         codec.set_stamp(pose.header.stamp, r.stamp)
