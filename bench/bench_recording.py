@@ -127,8 +127,13 @@ def measure(args: argparse.Namespace, composed: bool, tmp: Path) -> dict:
                   f"{result['steps_per_s']:.1f} steps/s", file=sys.stderr)
     without = statistics.median(r["steps_per_s"] for r in runs[False])
     with_ = statistics.median(r["steps_per_s"] for r in runs[True])
+    # Each repetition's recorded run against the run just before it: the machine's drift over the
+    # benchmark (it can halve the steps/s here) then falls on both sides of each pair.
+    paired = [1.0 - on["steps_per_s"] / off["steps_per_s"]
+              for off, on in zip(runs[False], runs[True], strict=True)]
     recorded = runs[True][-1]
-    return {"mode": mode, "without": without, "with": with_,
+    return {"mode": mode, "without": without, "with": with_, "paired": paired,
+            "paired_slowdown": statistics.median(paired),
             "slowdown": 1.0 - with_ / without, "runs": runs, "bag_bytes": recorded["bag_bytes"],
             "bytes_per_step": recorded["bag_bytes"] / max(1, recorded["steps"] + args.episodes),
             "cpu_with": recorded["cpu"], "cpu_without": runs[False][-1]["cpu"],
@@ -153,18 +158,22 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
         f"{args.max_steps}` with `--no-record` and with `--record-every 1` (the recorder and the viz node), "
         f"alternating, {args.repeats} times each, as separate processes and `--composed` (where the "
         "recorder and the viz node still run as their own processes). Steps/s: the run's own, the median "
-        f"of the repetitions. The issue's budget: at most {LIMIT:.0%} slower.",
+        "of the repetitions. Slow-down: of the medians; paired: the median of each repetition's recorded "
+        "run against its run without, just before it (the machine's drift during the benchmark falls on "
+        f"both sides of a pair), which decides. The issue's budget: at most {LIMIT:.0%} slower.",
         "",
-        "| mode | without recording (steps/s) | with recording (steps/s) | slow-down | within 20% | "
-        "bag (bytes) | bytes per step |",
-        "|---|---|---|---|---|---|---|",
+        "| mode | without recording (steps/s) | with recording (steps/s) | slow-down | paired (each) | "
+        "within 20% | bag (bytes) | bytes per step |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         def each(record: bool, r: dict = r) -> str:
             return ", ".join(f"{x['steps_per_s']:.0f}" for x in r["runs"][record])
         lines.append(
             f"| {r['mode']} | **{r['without']:.0f}** ({each(False)}) | **{r['with']:.0f}** ({each(True)}) | "
-            f"**-{r['slowdown']:.0%}** | {'yes' if r['slowdown'] <= LIMIT else 'no'} | {r['bag_bytes']:,} | "
+            f"-{r['slowdown']:.0%} | **{-r['paired_slowdown']:+.0%}** "
+            f"({', '.join(f'{-x:+.0%}' for x in r['paired'])}) | "
+            f"{'yes' if r['paired_slowdown'] <= LIMIT else 'no'} | {r['bag_bytes']:,} | "
             f"{r['bytes_per_step']:,.0f} |")
     if any(r["control"] for r in results):
         lines += ["", "Control: the same run without recording, with a busy loop beside it that burns the "
@@ -200,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--max-steps", type=int, default=3000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--repeats", type=int, default=3, help="runs with and without recording, each")
+    parser.add_argument("--repeats", type=int, default=5, help="runs with and without recording, each")
     parser.add_argument("--modes", nargs="+", default=["separate", "composed"],
                         choices=["separate", "composed"])
     parser.add_argument("--no-control", dest="control", action="store_false",
@@ -221,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     if args.write:
         write_section(SECTION, text)
-    return 0 if all(r["slowdown"] <= LIMIT for r in results) else 1
+    return 0 if all(r["paired_slowdown"] <= LIMIT for r in results) else 1
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
 """What a recorder pays per message received: a callback per message (rclpy's EventsExecutor, raw
-subscriptions) against the recorder node's batched take (its `_Taken` callback group, a timer that
+subscriptions) against the recorder node's batched take (its `TakenByTimer` callback group, a timer that
 takes every queued message each `take_period`). --write updates the "Taking messages" section of
 docs/BENCHMARKS.md.
 

@@ -61,16 +61,26 @@ def descendants(pid: int, recursive: bool = True) -> list[int]:
     return found
 
 
+# In a section, what follows this line is written by hand (the history of earlier runs, what they
+# showed) and kept when a benchmark rewrites the section.
+NOTES_MARKER = "<!-- written by hand below: kept when the benchmark rewrites this section -->"
+
+
 def write_section(heading: str, text: str, doc: Path = DOC) -> None:
     """Replace the `## heading` section of doc with text, or append it; text may start with the
-    `## heading` line or not. A missing doc is started with HEADER."""
+    `## heading` line or not. A missing doc is started with HEADER. The section's hand-written
+    part, from NOTES_MARKER on, is kept after the new text."""
     title = f"## {heading}"
     body = text.strip() + "\n"
     if not body.startswith(title + "\n"):
         body = f"{title}\n\n{body}"
     current = doc.read_text() if doc.exists() else HEADER
     pattern = re.compile(rf"^{re.escape(title)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(current):
+    found = pattern.search(current)
+    if found:
+        old = found.group(0)
+        if NOTES_MARKER in old and NOTES_MARKER not in body:
+            body = f"{body}\n{NOTES_MARKER}{old.split(NOTES_MARKER, 1)[1].rstrip()}\n"
         current = pattern.sub(lambda _: body + "\n", current, count=1)
     else:
         current = current.rstrip() + "\n\n" + body

@@ -48,6 +48,15 @@ def test_write_section_takes_subsections_along(doc: Path) -> None:
     assert doc.read_text() == "# Benchmarks\n\nIntro text.\n\n## Alpha\n\nnew alpha\n\n" + MIDDLE + AFTER
 
 
+def test_write_section_keeps_the_hand_written_part(doc: Path) -> None:
+    """What follows NOTES_MARKER in the section survives a rewrite (twice: it is not doubled)."""
+    notes = f"{benchlib.NOTES_MARKER}\n\nEarlier runs: 153 -> 110 steps/s.\n"
+    doc.write_text(BEFORE + "## Beta\n\nold table\n\n" + notes + "\n" + AFTER)
+    for _ in range(2):
+        benchlib.write_section("Beta", "new table\n", doc=doc)
+        assert doc.read_text() == BEFORE + "## Beta\n\nnew table\n\n" + notes + "\n" + AFTER
+
+
 def test_write_section_last_section(doc: Path) -> None:
     benchlib.write_section("Gamma", "new gamma\n", doc=doc)
     assert doc.read_text() == BEFORE + MIDDLE + "## Betamax\n\nnot beta\n\n## Gamma\n\nnew gamma\n"

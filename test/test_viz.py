@@ -8,6 +8,7 @@ Callbacks are driven directly with the messages the simulator would publish (no 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -224,3 +225,53 @@ def test_a_recorded_run_draws_an_outside_simulators_rays_from_its_scans(tmp_path
     Recording.prepare(options, plan, SimpleNamespace(path=tmp_path / "open.yaml"))
     (viz,) = [spec for spec in plan.nodes if spec.name == names.VIZ_NODE]
     assert viz.parameters["rays_from"] == rays_from
+
+
+@pytest.mark.parametrize("take_period", [0.05, 0.0])
+def test_step_records_are_taken_by_the_timer_in_batches(context, take_period):
+    """Through the middleware, on the SingleThreadedExecutor: with take_period > 0 every record is
+    drawn inside the take timer (the executor never dispatches them one by one), in order; with 0
+    the executor calls back per record. Either way every record's rays are published."""
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    from piano_sim.viz_node import VizNode
+
+    node = VizNode(context=context, parameter_overrides=[Parameter("scenario", value="open"),
+                                                         Parameter("take_period", value=take_period)])
+    rays = []
+    node.rays_pub.publish = lambda data: rays.append(_rays(data).markers[0].header.stamp.nanosec)
+    in_take, drawn = [False], []
+    step_subscription = node._inputs[-1]
+    draw = step_subscription.callback
+    step_subscription.callback = lambda msg: (drawn.append(in_take[0]), draw(msg))
+    def take_marked(take=node.take):
+        in_take[0] = True
+        take()
+        in_take[0] = False
+
+    for timer in node.timers:  # the take timer holds the bound method: wrap it there
+        if timer.callback == node.take:
+            timer.callback = take_marked
+    feeder = rclpy.create_node("feeder", context=context)
+    pub = feeder.create_publisher(JointState, names.STEP_TOPIC, codec.STEP_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    for n in (node, feeder):
+        executor.add_node(n)
+    try:
+        while pub.get_subscription_count() < 1:
+            executor.spin_once(timeout_sec=0.05)
+        writer = codec.StepRecordWriter()
+        stamps = [codec.observation_stamp_ns(k, codec.period_ns(0.01)) for k in range(12)]
+        for k, stamp in enumerate(stamps):
+            pub.publish(writer.fill(stamp, 0, k, 10.0 + k, 10.0, 0.0, False, True, False, False, False,
+                                    True, False, 0.0, 0))
+        deadline = time.monotonic() + 10.0
+        while len(rays) < len(stamps) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        feeder.destroy_node()
+        node.destroy_node()
+    assert rays == [s % 1_000_000_000 for s in stamps]
+    assert drawn == [take_period > 0] * len(stamps)

@@ -474,12 +474,13 @@ def spin(executor, context=None) -> None:
         executor.spin_once(timeout_sec=0.2)
 
 
-def run_node(factory, name: str, args=None) -> int:
+def run_node(factory, name: str, args=None, executor_factory=None) -> int:
     """The body of every node executable's main(): init, build the node, spin, shut down.
 
     A ParameterError is one fatal line and exit status 2; Ctrl-C and an external shutdown end
     quietly. A node may offer `save()` (called before it is destroyed: tables are saved at
     shutdown) and `exit_code` (the status it wants, e.g. after refusing a tables file).
+    `executor_factory`: the executor to spin it on (default make_executor(): the EventsExecutor).
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -489,7 +490,7 @@ def run_node(factory, name: str, args=None) -> int:
     code = 0
     try:
         node = factory()
-        executor = make_executor()
+        executor = (executor_factory or make_executor)()
         executor.add_node(node)
         spin(executor)
     except ParameterError as exc:

@@ -22,13 +22,13 @@ from collections.abc import Iterable
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.callback_groups import CallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_check_compatible
 
 from piano_interfaces import codec, health
+from piano_interfaces.batching import TakenByTimer, take_all
 
 from .bag import BagError, BagWriter, DiskFullError
 from .episode_filter import EpisodeFilter
@@ -57,19 +57,6 @@ def request_qos(publisher_profiles: list[QoSProfile]) -> QoSProfile:
         history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-
-
-class _Taken(CallbackGroup):
-    """The recorded subscriptions: never waited on by the executor (RecorderNode.take reads them)."""
-
-    def can_execute(self, entity) -> bool:
-        return False
-
-    def beginning_execution(self, entity) -> bool:
-        return False
-
-    def ending_execution(self, entity) -> None:
-        pass
 
 
 class RecorderNode(Node):
@@ -138,9 +125,9 @@ class RecorderNode(Node):
         self.bag = BagWriter(output, max_bag_size=max_bag_size,
                              max_bag_duration_ns=int(max_bag_duration * 1e9))
         self.failed: str | None = None
-        self._recorded: dict[str, object] = {}  # topic -> subscription, in the _Taken group
+        self._recorded: dict[str, object] = {}  # topic -> subscription, in the TakenByTimer group
         self._stamped: dict[str, bool] = {}  # topic -> its type starts with a stamp (leading_stamp)
-        self._taken_group = _Taken()
+        self._taken_group = TakenByTimer()
         clock = self.get_clock()
         # receive time: the middleware's (system clock), or the ROS clock with use_sim_time
         self._sim_now = (lambda: clock.now().nanoseconds) if get("use_sim_time").value else None
@@ -194,13 +181,7 @@ class RecorderNode(Node):
             return
         batch = []
         for topic, subscription in self._recorded.items():
-            handle = subscription.handle
-            for _ in range(SUBSCRIPTION_DEPTH):  # bounded: a queue refilled as fast as it is taken
-                with handle:
-                    taken = handle.take_message(subscription.msg_type, True)
-                if taken is None:
-                    break
-                data, info = taken
+            for data, info in take_all(subscription, SUBSCRIPTION_DEPTH, raw=True):
                 batch.append((info["received_timestamp"], topic, data))
         batch.sort(key=lambda message: message[0])
         received_now = self._sim_now() if self._sim_now is not None else None

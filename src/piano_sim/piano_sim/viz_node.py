@@ -26,6 +26,11 @@ bringup starts it without use_sim_time):
 * /piano/episode_stats (sensor_msgs/JointState record, names.EPISODE_STATS_FIELDS): one per
   finished episode, for plots.
 
+Its input messages are taken in batches, every `take_period` s (default 0.05), by a timer and not
+one executor callback per message (piano_interfaces.batching): nothing waits for the viz node,
+and a wake-up per step record cost about four times the CPU of drawing it (docs/BENCHMARKS.md,
+"Taking messages"). `take_period` 0: one callback per message.
+
 The training agent's direction needs no marker: /piano/direction is a PoseStamped at the
 object's centre, which Foxglove's 3D panel draws as an arrow.
 """
@@ -43,7 +48,8 @@ from sensor_msgs.msg import JointState, LaserScan
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from piano_interfaces import codec, names
+from piano_interfaces import codec, health, names
+from piano_interfaces.batching import TakenByTimer, take_all
 
 from .ray_markers import RayMarkerBytes, ray_vertices
 
@@ -71,8 +77,11 @@ class VizNode(Node):
         if rays_from == "scenario" and not scenario:
             raise codec.ParameterError("parameter rays_from = 'scenario' refused: the scenario parameter is "
                                        "empty")
+        take_period = d(self, "take_period", 0.05, "Take the queued input messages every this many "
+                        "seconds (steady clock); 0: one executor callback per message.",
+                        float_range=(0.0, 10.0))
         codec.refuse_changes(self, ["scenario", "path_period", "path_spacing", "path_max_points",
-                                    "rays_from"])
+                                    "rays_from", "take_period"])
         self.rejects = codec.Rejects(self.get_logger())
         # Not in lockstep: the viz node may fall behind the graph for a while (a busy machine); deep
         # reader queues (compatible with the step publishers) keep it from losing observations.
@@ -99,13 +108,22 @@ class VizNode(Node):
             self._body_corners = [(float(bx), float(by)) for bx, by in corner_positions(world.object)]
             if rays_from != "scans":
                 self._sensors = PianoEnv(world)  # SimParams() as the sim node's: range 30, 5 rays
+        # The executor runs these callbacks only when take_period is 0 (or it is an EventsExecutor,
+        # which ignores callback groups); else the take timer calls them.
+        group = TakenByTimer() if take_period > 0 else None
+        self._inputs = []
         if self._sensors is None:
             for i in range(4):
-                self.create_subscription(LaserScan, names.scan_topic(i), self._scan_callback(i), qos)
+                self._inputs.append(self.create_subscription(
+                    LaserScan, names.scan_topic(i), self._scan_callback(i), qos, callback_group=group))
         self.rays_from = "scans" if self._sensors is None else "scenario"
         if self._body_corners is None:
-            self.create_subscription(PolygonStamped, names.FOOTPRINT_TOPIC, self._on_footprint, qos)
-        self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
+            self._inputs.append(self.create_subscription(
+                PolygonStamped, names.FOOTPRINT_TOPIC, self._on_footprint, qos, callback_group=group))
+        self._inputs.append(self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos,
+                                                     callback_group=group))
+        if take_period > 0:
+            self.create_timer(take_period, self.take, clock=health.steady_clock())
 
         # stamp -> what has arrived of that observation: corner i -> (ranges, range_max), "theta" and
         # "corners" (topics arrive in any order, and the next observation's may overtake this one's)
@@ -121,6 +139,12 @@ class VizNode(Node):
         self.published_rays = 0
         if world is not None:
             self.goal_pub.publish(self._goal_marker(world.goal))
+
+    def take(self) -> None:
+        """Every queued input message, through its subscription's callback (each topic in order)."""
+        for subscription in self._inputs:
+            for msg, _info in take_all(subscription, limit=1000):
+                subscription.callback(msg)
 
     # -- rays ----------------------------------------------------------------------------------
     def _scan_callback(self, corner: int):
@@ -234,7 +258,10 @@ class VizNode(Node):
 
 
 def main(args=None) -> int:
-    return codec.run_node(VizNode, names.VIZ_NODE, args)
+    from rclpy.executors import SingleThreadedExecutor
+
+    # The SingleThreadedExecutor skips the TakenByTimer group: it wakes for the take timer only.
+    return codec.run_node(VizNode, names.VIZ_NODE, args, executor_factory=SingleThreadedExecutor)
 
 
 if __name__ == "__main__":
