@@ -186,7 +186,7 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
                 shares = ", ".join(f"{c['side_load']:.0%}" for c in r["control"])
                 each = ", ".join(f"{c['steps_per_s']:.0f}" for c in r["control"])
                 lines.append(f"| {r['mode']} | {shares} | **{r['control_median']:.0f}** ({each}) | "
-                             f"**-{1.0 - r['control_median'] / r['without']:.0%}** |")
+                             f"**{r['control_median'] / r['without'] - 1.0:+.0%}** |")
     lines += ["", "CPU seconds of each process in the last recorded run and the last one without: the whole "
               "run, and from the first step on (start-up excluded):", "",
               "| mode | process | with recording (s) | during the steps | without (s) | during the steps |",

@@ -28,8 +28,8 @@ bringup starts it without use_sim_time):
 
 Its input messages are taken in batches, every `take_period` s (default 0.05), by a timer and not
 one executor callback per message (piano_interfaces.batching): nothing waits for the viz node,
-and a wake-up per step record cost about four times the CPU of drawing it (docs/BENCHMARKS.md,
-"Taking messages"). `take_period` 0: one callback per message.
+and a callback per step record cost 657 us of CPU per record against 507 batched, of which drawing
+is about 150 (docs/BENCHMARKS.md, "Viz node"). `take_period` 0: one callback per message.
 
 The training agent's direction needs no marker: /piano/direction is a PoseStamped at the
 object's centre, which Foxglove's 3D panel draws as an arrow.
