@@ -275,3 +275,43 @@ def test_step_records_are_taken_by_the_timer_in_batches(context, take_period):
         node.destroy_node()
     assert rays == [s % 1_000_000_000 for s in stamps]
     assert drawn == [take_period > 0] * len(stamps)
+
+
+def test_a_take_of_many_observations_keeps_each_observations_parts_together(context):
+    """rays_from scans: 80 observations (4 scans and a record each) queued before one take. Taken
+    in the order received they draw 80 rays; taken topic by topic, the first corner's 80 scans
+    would overflow the 64 observations `_add` keeps waiting for their other parts."""
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState, LaserScan
+
+    from piano_sim.viz_node import VizNode
+
+    node = VizNode(context=context, parameter_overrides=[Parameter("scenario", value="open"),
+                                                         Parameter("rays_from", value="scans")])
+    rays = []
+    node.rays_pub.publish = lambda data: rays.append(_rays(data).markers[0].header.stamp.nanosec)
+    feeder = rclpy.create_node("feeder", context=context)
+    scan_pubs = [feeder.create_publisher(LaserScan, names.scan_topic(i), codec.STEP_QOS) for i in range(4)]
+    step_pub = feeder.create_publisher(JointState, names.STEP_TOPIC, codec.STEP_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + 10.0
+        publishers = [*scan_pubs, step_pub]
+        while any(p.get_subscription_count() < 1 for p in publishers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        observations = _observations(79)
+        writer, scans = codec.StepRecordWriter(), [codec.ScanWriter(i) for i in range(4)]
+        for stamp, obs, _corners, k, final in observations:  # nothing is taken meanwhile: not spun
+            for i in range(4):
+                scan_pubs[i].publish(scans[i].fill(stamp, obs.ranges[i]))
+            step_pub.publish(writer.fill(stamp, 0, k, obs.x, obs.y, obs.theta, False, True, False, False,
+                                         final, True, final, 0.0, 0))
+        time.sleep(0.5)  # delivered into the viz node's queues
+        while len(rays) < len(observations) and time.monotonic() < deadline + 10.0:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        feeder.destroy_node()
+        node.destroy_node()
+    assert rays == [stamp % 1_000_000_000 for stamp, *_ in observations]

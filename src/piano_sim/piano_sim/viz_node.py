@@ -141,10 +141,15 @@ class VizNode(Node):
             self.goal_pub.publish(self._goal_marker(world.goal))
 
     def take(self) -> None:
-        """Every queued input message, through its subscription's callback (each topic in order)."""
-        for subscription in self._inputs:
-            for msg, _info in take_all(subscription, limit=1000):
-                subscription.callback(msg)
+        """Every queued input message, through its subscription's callback, in the order received
+        (as callbacks per message would have run: an observation's parts come in together, and
+        `_add` keeps only the 64 newest observations that are still missing parts)."""
+        taken = [(info["received_timestamp"], n, subscription.callback, msg)
+                 for subscription in self._inputs
+                 for n, (msg, info) in enumerate(take_all(subscription, limit=1000))]
+        taken.sort(key=lambda message: message[:2])
+        for _received, _n, callback, msg in taken:
+            callback(msg)
 
     # -- rays ----------------------------------------------------------------------------------
     def _scan_callback(self, corner: int):
