@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
 import platform
 import shutil
 import statistics
@@ -26,19 +25,11 @@ import threading
 import time
 from pathlib import Path
 
-from benchlib import descendants, machine, piano, write_section
+from benchlib import cpu_seconds, descendants, machine, piano, write_section
 
 SECTION = "Recording"
 LIMIT = 0.20  # the budget: recording may slow the graph by at most 20%
 SIDE_PROCESSES = ("piano_recorder", "piano_viz")
-
-
-def _cpu_seconds(pid: int) -> float | None:
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _label(pid: int) -> str:
@@ -82,7 +73,7 @@ def run_once(args: argparse.Namespace, composed: bool, record: bool, out: Path,
             if at_start is None and any("; starting " in line for line in lines):
                 at_start = dict(cpu)
             for pid in [process.pid, *descendants(process.pid)]:
-                seconds = _cpu_seconds(pid)
+                seconds = cpu_seconds(pid)
                 if seconds is not None:
                     cpu[_label(pid)] = seconds
             time.sleep(0.3)

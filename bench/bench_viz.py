@@ -24,20 +24,12 @@ import sys
 import time
 from pathlib import Path
 
-from benchlib import machine, write_section
+from benchlib import cpu_seconds, machine, write_section
 
 SECTION = "Viz node"
 ARMS = {"batched (take_period 0.05 s)": ["-p", "take_period:=0.05"],
         "callback per record (take_period 0)": ["-p", "take_period:=0.0"],
         "callback per record, EventsExecutor": ["-p", "take_period:=0.0", "--events-executor"]}
-
-
-def _cpu_seconds(pid: int) -> float:
-    total = 0.0
-    for tid in os.listdir(f"/proc/{pid}/task"):
-        fields = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
-        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    return total
 
 
 def _events_viz() -> int:
@@ -92,7 +84,7 @@ def feed(records: int, rate: float, viz_args: list[str], domain: int) -> float:
                 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.1)
         time.sleep(2.0)  # start-up done
-        before, started = _cpu_seconds(viz.pid), time.monotonic()
+        before, started = cpu_seconds(viz.pid), time.monotonic()
         for i, message in enumerate(messages):
             pub.publish(message)
             rclpy.spin_once(node, timeout_sec=0)
@@ -102,7 +94,7 @@ def feed(records: int, rate: float, viz_args: list[str], domain: int) -> float:
             rclpy.spin_once(node, timeout_sec=0.05)
         if rays[0] < records:
             raise SystemExit(f"bench_viz: {rays[0]} rays of {records} records arrived")
-        return (_cpu_seconds(viz.pid) - before) / records * 1e6
+        return (cpu_seconds(viz.pid) - before) / records * 1e6
     finally:
         viz.kill()
         viz.wait()

@@ -40,6 +40,15 @@ def piano() -> str:
     return str(Path(get_package_prefix("piano_bringup")) / "lib" / "piano_bringup" / "piano")
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU of process `pid` so far, all its threads (None when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def descendants(pid: int, recursive: bool = True) -> list[int]:
     """Every process below `pid` (children, their children, ...), from /proc; only the direct
     children with recursive=False."""

@@ -13,6 +13,7 @@ node is right on either executor.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
 from rclpy.callback_groups import CallbackGroup
@@ -45,3 +46,15 @@ def take_all(subscription, limit: int, raw: bool | None = None) -> list[tuple[An
             break
         taken_messages.append(taken)
     return taken_messages
+
+
+def take_in_order(labelled: Iterable[tuple[Any, Any]], limit: int,
+                  raw: bool | None = None) -> list[tuple[int, Any, Any]]:
+    """The queued messages of every `(label, subscription)`, as `(received ns, label, message)` in
+    the order the middleware received them (the order callbacks per message would have run; ties
+    keep each subscription's own order). `limit` and `raw` as in take_all, per subscription."""
+    taken = [(info["received_timestamp"], label, message)
+             for label, subscription in labelled
+             for message, info in take_all(subscription, limit, raw)]
+    taken.sort(key=lambda entry: entry[0])
+    return taken

@@ -28,7 +28,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_check_compatible
 
 from piano_interfaces import codec, health
-from piano_interfaces.batching import TakenByTimer, take_all
+from piano_interfaces.batching import TakenByTimer, take_in_order
 
 from .bag import BagError, BagWriter, DiskFullError
 from .episode_filter import EpisodeFilter
@@ -179,11 +179,7 @@ class RecorderNode(Node):
         """Every message queued on the recorded topics, written in the order they were received."""
         if self.failed:
             return
-        batch = []
-        for topic, subscription in self._recorded.items():
-            for data, info in take_all(subscription, SUBSCRIPTION_DEPTH, raw=True):
-                batch.append((info["received_timestamp"], topic, data))
-        batch.sort(key=lambda message: message[0])
+        batch = take_in_order(self._recorded.items(), SUBSCRIPTION_DEPTH, raw=True)
         received_now = self._sim_now() if self._sim_now is not None else None
         for received, topic, data in batch:
             self._on_message(topic, data, received if received_now is None else received_now)

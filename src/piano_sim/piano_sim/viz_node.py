@@ -49,7 +49,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from piano_interfaces import codec, health, names
-from piano_interfaces.batching import TakenByTimer, take_all
+from piano_interfaces.batching import TakenByTimer, take_in_order
 
 from .ray_markers import RayMarkerBytes, ray_vertices
 
@@ -144,11 +144,8 @@ class VizNode(Node):
         """Every queued input message, through its subscription's callback, in the order received
         (as callbacks per message would have run: an observation's parts come in together, and
         `_add` keeps only the 64 newest observations that are still missing parts)."""
-        taken = [(info["received_timestamp"], n, subscription.callback, msg)
-                 for subscription in self._inputs
-                 for n, (msg, info) in enumerate(take_all(subscription, limit=1000))]
-        taken.sort(key=lambda message: message[:2])
-        for _received, _n, callback, msg in taken:
+        depth = self._inputs[0].qos_profile.depth  # every input has this queue depth
+        for _received, callback, msg in take_in_order(((s.callback, s) for s in self._inputs), depth):
             callback(msg)
 
     # -- rays ----------------------------------------------------------------------------------
