@@ -25,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from benchlib import cpu_seconds, descendants, machine, piano, write_section
+from benchlib import cpu_seconds, descendants, machine, piano, thread_cpu_seconds, write_section
 
 SECTION = "Recording"
 LIMIT = 0.20  # the issue's budget: recording may slow the graph by at most 20%
@@ -53,8 +53,9 @@ def _busy_loop(duty: float) -> None:
 
 
 def run_once(args: argparse.Namespace, composed: bool, record: bool, out: Path,
-             side_load: float = 0.0) -> dict:
-    """One run; `side_load` > 0: a busy loop of that share of a core runs beside it (no recording)."""
+             side_load: float = 0.0, env: dict[str, str] | None = None) -> dict:
+    """One run; `side_load` > 0: a busy loop of that share of a core runs beside it (no recording);
+    `env`: the run's environment (default: this one's)."""
     shutil.rmtree(out, ignore_errors=True)
     command = [piano(), "run", args.scenario, "--episodes", str(args.episodes), "--eval-episodes", "0",
                "--max-steps", str(args.max_steps), "--seed", str(args.seed), "--no-progress", "--no-pictures",
@@ -62,16 +63,20 @@ def run_once(args: argparse.Namespace, composed: bool, record: bool, out: Path,
                *(["--record-every", "1"] if record else ["--no-record"])]
     burner = (subprocess.Popen([sys.executable, __file__, "--busy-loop", f"{side_load:.3f}"])
               if side_load > 0 else None)
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(process.stderr), daemon=True)
     reader.start()
     cpu: dict[str, float] = {}
+    threads: dict[str, float] = {}  # the bringup process's threads (the graph's own, composed)
     at_start: dict[str, float] | None = None  # CPU when the bringup announced the first step
     try:
         while process.poll() is None:
             if at_start is None and any("; starting " in line for line in lines):
                 at_start = dict(cpu)
+            # the most each thread reached: threads that end at shutdown take their CPU with them
+            for name, seconds in thread_cpu_seconds(process.pid).items():
+                threads[name] = max(seconds, threads.get(name, 0.0))
             for pid in [process.pid, *descendants(process.pid)]:
                 seconds = cpu_seconds(pid)
                 if seconds is not None:
@@ -90,7 +95,8 @@ def run_once(args: argparse.Namespace, composed: bool, record: bool, out: Path,
     bag_bytes = sum(p.stat().st_size for p in bag.iterdir()) if record else 0
     during = {name: seconds - (at_start or {}).get(name, 0.0) for name, seconds in cpu.items()}
     return {"steps_per_s": summary["steps_per_s"], "steps": summary["total_steps"], "bag_bytes": bag_bytes,
-            "cpu": cpu, "cpu_run": during, "wall": summary["total_steps"] / summary["steps_per_s"]}
+            "cpu": cpu, "cpu_run": during, "threads": threads,
+            "wall": summary["total_steps"] / summary["steps_per_s"]}
 
 
 def _side_share(result: dict) -> float:

@@ -330,6 +330,10 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
     split = affinity.plan_split(os.sched_getaffinity(0)) if mode == "composed" else None
     assert summary["graph"]["cpu_split"] == (split.as_dict() if split else None)
     assert ("CPU affinity: graph on CPU" in done.stderr) == (split is not None)
+    # with the graph's Fast DDS profile (piano_interfaces.middleware), and the same trace all the same
+    from piano_interfaces.middleware import profile_path
+
+    assert summary["graph"]["fastdds_profile"] == str(profile_path())
     for key in ("episodes", "successes", "first_success_episode", "eval_steps", "eval_path_length",
                 "total_steps"):
         assert summary[key] == train_summary[key], key

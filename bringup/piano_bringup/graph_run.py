@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from piano_interfaces import names
+from piano_interfaces.middleware import PROFILE_ENV, ProfileError
 
 from . import affinity, faults
 from .composed import compose, make_executor
@@ -342,9 +343,17 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
     plan.nodes = [spec for spec in plan.nodes if spec.name != options.external]
     supervisor = None
     recording = Recording.prepare(options, plan, scenario)  # None: not recorded
-    env = ros_environment()
+    try:
+        env = ros_environment()
+    except ProfileError as exc:
+        raise GraphError(str(exc)) from None
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
         os.environ[key] = env[key]  # this process's own node joins the same domain
+    # and its participant (the composed graph's) runs with the same middleware profile
+    if PROFILE_ENV in env:
+        os.environ[PROFILE_ENV] = env[PROFILE_ENV]
+    else:
+        os.environ.pop(PROFILE_ENV, None)
     mode = "composed" if options.composed else "graph"
     if options.cpu_affinity not in ("auto", "off"):
         raise GraphError(f"cpu_affinity must be auto or off, got {options.cpu_affinity!r}")
@@ -442,6 +451,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                "init_scenario": (plan.init_meta or {}).get("scenario"),
                "graph": {"ros_domain_id": int(env["ROS_DOMAIN_ID"]),
                          "discovery_range": env["ROS_AUTOMATIC_DISCOVERY_RANGE"],
+                         "fastdds_profile": env.get(PROFILE_ENV),
                          "startup_s": round(startup_s, 3), "step_period": options.step_period,
                          "cpu_split": split.as_dict() if split else None},
                "bag": str(recording.folder) if recording is not None else None,

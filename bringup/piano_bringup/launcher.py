@@ -13,7 +13,9 @@ in /proc so that no process of theirs is left behind.
 The ROS environment of a run (`ros_environment`): a random ROS_DOMAIN_ID in 1..101 whose
 discovery port is free on this machine, unless the user set ROS_DOMAIN_ID, and
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the user set it, so that runs on one machine
-(tests, several users) do not see each other and never leave the machine.
+(tests, several users) do not see each other and never leave the machine; and
+FASTRTPS_DEFAULT_PROFILES_FILE naming the graph's Fast DDS profile unless the user set it
+(piano_interfaces/middleware.py).
 """
 
 from __future__ import annotations
@@ -118,8 +120,11 @@ def pick_domain_id(rng: random.Random | None = None) -> int:
 
 
 def ros_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
-    """`base` (default os.environ) with ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE set for a run."""
-    env = dict(os.environ if base is None else base)
+    """`base` (default os.environ) with ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE set for a
+    run, and the graph's Fast DDS profile (piano_interfaces.middleware.with_profile)."""
+    from piano_interfaces.middleware import with_profile
+
+    env = with_profile(os.environ if base is None else base)
     if not env.get("ROS_DOMAIN_ID"):
         env["ROS_DOMAIN_ID"] = str(pick_domain_id())
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -1,0 +1,25 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!--
+  The Fast DDS tuning of the piano mover's graph (piano_interfaces/middleware.py; docs/interfaces.md,
+  "Middleware"). `piano run` points FASTRTPS_DEFAULT_PROFILES_FILE here unless it is set already.
+
+  Only Fast DDS's own timing; every ROS QoS (reliability, history, depth, durability) still comes
+  from the nodes' code, so a process without this file still speaks the graph's contract.
+
+  nackSupressionDuration: after a writer sends a sample to a reliable reader in another process, it
+  arms a timer of this length per reader (Fast DDS's default is 0 s, which wakes the writer's event
+  thread once for every sample and reader). At 100 ms the timer is still running when the next
+  sample comes, so the wake-ups nearly vanish (docs/BENCHMARKS.md, "Middleware profile"). The cost:
+  a NACK for a sample that arrives within 100 ms of sending it is ignored, and the reader asks again
+  at the next heartbeat. Over shared memory, which the graph uses on one machine, samples are not lost.
+-->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <data_writer profile_name="piano_default_writer" is_default_profile="true">
+    <times>
+      <nackSupressionDuration>
+        <sec>0</sec>
+        <nanosec>100000000</nanosec>
+      </nackSupressionDuration>
+    </times>
+  </data_writer>
+</profiles>

@@ -1,0 +1,65 @@
+"""The graph's Fast DDS profile: the rule that puts it in a run's environment, and that Fast DDS
+reads the shipped file without complaint (a broken copy shows the check can fail)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from piano_bringup import launcher
+from piano_interfaces import middleware
+from piano_interfaces.middleware import PROFILE_ENV
+
+NS = "{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}"
+
+# A node with a reliable publisher and a reliable subscription: the data_writer profile applies.
+PUBLISHER = """
+import rclpy
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node("profile_check")
+node.create_publisher(String, "/profile_check", 10)
+node.create_subscription(String, "/profile_check", lambda m: None, 10)
+node.destroy_node()
+rclpy.shutdown()
+print("ok")
+"""
+
+
+def test_a_run_gets_the_shipped_profile_unless_the_user_set_one(tmp_path):
+    shipped = str(middleware.profile_path())
+    assert launcher.ros_environment({"PATH": "/bin"})[PROFILE_ENV] == shipped
+    own = str(tmp_path / "mine.xml")
+    assert launcher.ros_environment({PROFILE_ENV: own})[PROFILE_ENV] == own
+    assert PROFILE_ENV not in launcher.ros_environment({PROFILE_ENV: ""})  # empty: Fast DDS defaults
+
+
+def test_the_shipped_profile_sets_the_nack_suppression_of_every_writer():
+    root = ET.parse(middleware.profile_path()).getroot()
+    writers = root.findall(f"{NS}data_writer")
+    assert [w.get("is_default_profile") for w in writers] == ["true"]
+    duration = writers[0].find(f"{NS}times/{NS}nackSupressionDuration")
+    seconds = int(duration.findtext(f"{NS}sec")) + int(duration.findtext(f"{NS}nanosec")) * 1e-9
+    assert seconds == pytest.approx(0.1)
+    # nothing of the contract's QoS: those come from the nodes' code
+    assert writers[0].find(f"{NS}qos") is None and writers[0].find(f"{NS}topic") is None
+
+
+def _run_with_profile(path) -> subprocess.CompletedProcess:
+    env = {**launcher.ros_environment(), PROFILE_ENV: str(path)}
+    return subprocess.run([sys.executable, "-c", PUBLISHER], env=env, capture_output=True, text=True,
+                          timeout=60)
+
+
+def test_fast_dds_reads_the_shipped_profile_without_error(tmp_path):
+    done = _run_with_profile(middleware.profile_path())
+    output = done.stdout + done.stderr  # Fast DDS logs its errors to stdout
+    assert done.returncode == 0 and output.strip() == "ok", output[-2000:]
+
+    broken = tmp_path / "broken.xml"
+    broken.write_text(middleware.profile_path().read_text().replace("<nanosec>", "<nanosecs>", 1))
+    done = _run_with_profile(broken)
+    assert "XMLPARSER" in done.stdout + done.stderr, "a malformed profile should be reported by Fast DDS"
