@@ -8,7 +8,7 @@ every node of the graph runs). --write updates the "Viz node" section of docs/BE
 A feeder process publishes the step records of a random walk on mouse, about as fast as the graph
 makes them (150 a second), and subscribes to the rays as a recorder would (raw). CPU seconds of the
 viz node's process (all its threads), from the first record to the last rays, divided by the
-records. Each run on a private ROS domain.
+records. Each run on a private ROS domain, with the graph's Fast DDS profile (as `piano run`).
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 
 from benchlib import cpu_seconds, machine, write_section
+
+from piano_interfaces.middleware import with_profile
 
 SECTION = "Viz node"
 ARMS = {"batched (take_period 0.05 s)": ["-p", "take_period:=0.05"],
@@ -133,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         for i, (arm, viz_args) in enumerate(ARMS.items()):
             code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import bench_viz; "
                     f"print(bench_viz.feed({args.records}, {args.rate}, {viz_args!r}, {90 + i}))")
-            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False,
+                                 env=with_profile(os.environ))  # the Fast DDS profile of `piano run`
             if out.returncode != 0:
                 raise SystemExit(f"bench_viz: {arm} failed: {out.stderr.strip()[-400:]}")
             results[arm].append(float(out.stdout.strip().splitlines()[-1]))
