@@ -32,9 +32,36 @@ print("ok")
 def test_a_run_gets_the_shipped_profile_unless_the_user_set_one(tmp_path):
     shipped = str(middleware.profile_path())
     assert launcher.ros_environment({"PATH": "/bin"})[PROFILE_ENV] == shipped
-    own = str(tmp_path / "mine.xml")
+    own = tmp_path / "mine.xml"
+    own.write_text(middleware.profile_path().read_text())
+    own = str(own)
     assert launcher.ros_environment({PROFILE_ENV: own})[PROFILE_ENV] == own
     assert PROFILE_ENV not in launcher.ros_environment({PROFILE_ENV: ""})  # empty: Fast DDS defaults
+
+
+def test_a_profile_that_is_not_there_is_refused_with_its_name(tmp_path, monkeypatch):
+    missing = tmp_path / "nowhere.xml"
+    with pytest.raises(middleware.ProfileError, match=f"{PROFILE_ENV}={missing}: no such file"):
+        middleware.with_profile({PROFILE_ENV: str(missing)})
+    # the shipped one missing from the install: named, with what to do
+    import ament_index_python.packages as packages
+
+    monkeypatch.setattr(packages, "get_package_share_directory", lambda _name: str(tmp_path))
+    with pytest.raises(middleware.ProfileError, match="fastdds_profile.xml is missing: rebuild"):
+        middleware.with_profile({})
+
+
+def test_piano_run_refuses_a_missing_profile_in_one_line(tmp_path):
+    from piano_bringup.launcher import executable_path
+
+    env = {**launcher.ros_environment(), PROFILE_ENV: str(tmp_path / "nowhere.xml")}
+    done = subprocess.run([str(executable_path("piano_bringup", "piano")), "run", "open", "--episodes", "1",
+                           "--no-record", "-o", str(tmp_path / "run")], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode != 0
+    errors = [line for line in done.stderr.splitlines() if "nowhere.xml" in line]
+    assert len(errors) == 1 and "no such file" in errors[0], done.stderr[-2000:]
+    assert "Traceback" not in done.stderr
 
 
 def test_the_shipped_profile_sets_the_nack_suppression_of_every_writer():

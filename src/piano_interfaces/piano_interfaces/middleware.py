@@ -37,11 +37,15 @@ def profile_path() -> Path:
 
 
 def with_profile(env: Mapping[str, str]) -> dict[str, str]:
-    """`env` with PROFILE_ENV naming the shipped profile; a value the user set is kept, and an
-    empty one is removed (Fast DDS then runs with its defaults, as without this project)."""
+    """`env` with PROFILE_ENV naming the shipped profile; a value the user set is kept (ProfileError
+    if it names no file: Fast DDS would only log it and run without), and an empty one is removed
+    (Fast DDS then runs with its defaults, as without this project)."""
     result = dict(env)
     if PROFILE_ENV not in result:
         result[PROFILE_ENV] = str(profile_path())
     elif not result[PROFILE_ENV]:
         del result[PROFILE_ENV]  # empty: Fast DDS would complain about the path ""
+    elif not Path(result[PROFILE_ENV]).is_file():
+        raise ProfileError(f"{PROFILE_ENV}={result[PROFILE_ENV]}: no such file (unset it for the "
+                           "graph's own profile, or set it empty for Fast DDS's defaults)")
     return result
