@@ -14,17 +14,15 @@ from /proc/<pid>/status of every process of the run, sampled every 0.2 s until i
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from benchlib import DOC, ROOT, descendants, machine, piano, write_section
+from benchlib import DOC, ROOT, descendants, machine, piano, provenance, write_section
 
 HEADING = "Node graph"
 SECTION = f"## {HEADING}"
@@ -188,7 +186,7 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
         "",
         "Sum of the peaks: " + ", ".join(f"{m} {v:.0f} MiB" for m, v in total.items()) + ".",
         "",
-        f"Machine: {where}. Date: {datetime.date.today().isoformat()}. Python {platform.python_version()}.",
+        provenance(where),
         "",
     ]
     if notes:

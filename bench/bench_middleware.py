@@ -14,16 +14,14 @@ threads that the profile's nack suppression keeps asleep.
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
-import platform
 import statistics
 import sys
 import tempfile
 from pathlib import Path
 
-from bench_recording import run_once
-from benchlib import machine, write_section
+from bench_recording import add_run_arguments, run_once
+from benchlib import machine, provenance, write_section
 
 from piano_interfaces.middleware import PROFILE_ENV, profile_path
 
@@ -93,20 +91,14 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
                 f"({each(row['each_without'])}) | **{row['with']:.0f}** ({each(row['each_with'])}) | "
                 f"**{-row['paired_slowdown']:+.0%}** "
                 f"({', '.join(f'{-x:+.0%}' for x in row['paired'])}) | {threads} |")
-    lines += ["", f"Machine: {where}. Date: {datetime.date.today().isoformat()}. "
-              f"Python {platform.python_version()}.", ""]
+    lines += ["", provenance(where), ""]
     return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="mouse")
-    parser.add_argument("--episodes", type=int, default=1)
-    parser.add_argument("--max-steps", type=int, default=3000)
-    parser.add_argument("--seed", type=int, default=0)
+    add_run_arguments(parser, ["composed", "separate"])
     parser.add_argument("--repeats", type=int, default=3, help="runs of each of the four kinds, per mode")
-    parser.add_argument("--modes", nargs="+", default=["composed", "separate"],
-                        choices=["separate", "composed"])
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
     return parser
 

@@ -21,7 +21,6 @@ import argparse
 import array
 import datetime
 import os
-import platform
 import random
 import re
 import signal
@@ -34,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from benchlib import DOC, machine, write_section
+from benchlib import DOC, machine, provenance, write_section
 
 HEADING = "rclpy floor"
 AFTER = "Node graph"  # the section this one follows
@@ -329,7 +328,7 @@ def section(results: dict[str, dict], count: int, reps: int, where: str, started
         f"messages {ev['cpu_us']:.0f} µs over {cores} cores, leaving little or nothing for the nodes' own "
         "callbacks (message building, decoding, bookkeeping, the algorithm).",
         "",
-        f"Machine: {where}. Date: {started.isoformat()}. Python {platform.python_version()}.",
+        provenance(where, started),
     ])
 
 

@@ -13,9 +13,7 @@ process (utime + stime from /proc, start-up included) are sampled until the run 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import platform
 import shutil
 import statistics
 import subprocess
@@ -25,7 +23,7 @@ import threading
 import time
 from pathlib import Path
 
-from benchlib import cpu_seconds, descendants, machine, piano, thread_cpu_seconds, write_section
+from benchlib import cpu_seconds, descendants, machine, piano, provenance, thread_cpu_seconds, write_section
 
 SECTION = "Recording"
 LIMIT = 0.20  # the issue's budget: recording may slow the graph by at most 20%
@@ -195,20 +193,23 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
                          f"{r['cpu_run_with'][name]:.1f} | "
                          f"{'-' if without is None else f'{without:.1f}'} | "
                          f"{'-' if during is None else f'{during:.1f}'} |")
-    lines += ["", f"Machine: {where}. Date: {datetime.date.today().isoformat()}. "
-              f"Python {platform.python_version()}.", ""]
+    lines += ["", provenance(where), ""]
     return "\n".join(lines)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_run_arguments(parser: argparse.ArgumentParser, modes: list[str]) -> None:
+    """What run_once reads of its `args` (the run timed), and the modes to time, in this order."""
     parser.add_argument("--scenario", default="mouse")
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--max-steps", type=int, default=3000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--modes", nargs="+", default=modes, choices=["separate", "composed"])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_run_arguments(parser, ["separate", "composed"])
     parser.add_argument("--repeats", type=int, default=5, help="runs with and without recording, each")
-    parser.add_argument("--modes", nargs="+", default=["separate", "composed"],
-                        choices=["separate", "composed"])
     parser.add_argument("--no-control", dest="control", action="store_false",
                         help="skip the control runs (a busy loop beside the graph instead of recording)")
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")

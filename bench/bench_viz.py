@@ -15,16 +15,14 @@ from __future__ import annotations
 
 import argparse
 import copy
-import datetime
 import os
-import platform
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from benchlib import cpu_seconds, machine, write_section
+from benchlib import cpu_seconds, machine, provenance, write_section
 
 from piano_interfaces.middleware import with_profile
 
@@ -115,8 +113,7 @@ def section(results: dict[str, list[float]], args: argparse.Namespace) -> str:
     for arm, values in results.items():
         lines.append(f"| {arm} | **{statistics.median(values):.0f}** "
                      f"({', '.join(f'{v:.0f}' for v in values)}) |")
-    lines += ["", f"Machine: {machine()}. Date: {datetime.date.today().isoformat()}. "
-              f"Python {platform.python_version()}.", ""]
+    lines += ["", provenance(machine()), ""]
     return "\n".join(lines)
 
 

@@ -3,6 +3,7 @@ executable, and rewriting one section of docs/BENCHMARKS.md. No rclpy."""
 
 from __future__ import annotations
 
+import datetime
 import os
 import platform
 import re
@@ -31,6 +32,12 @@ def cpu_model() -> str:
 def machine() -> str:
     """CPU model, cores, and the load average now (benchmarks on a busy machine say so)."""
     return f"{cpu_model()}, {os.cpu_count()} cores; load avg {os.getloadavg()[0]:.2f} at the start"
+
+
+def provenance(where: str, date: datetime.date | None = None) -> str:
+    """The closing line of a section: the machine (`machine()` at the start), the date, Python."""
+    return (f"Machine: {where}. Date: {(date or datetime.date.today()).isoformat()}. "
+            f"Python {platform.python_version()}.")
 
 
 def piano() -> str:

@@ -347,13 +347,12 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         env = ros_environment()
     except ProfileError as exc:
         raise GraphError(str(exc)) from None
-    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
-        os.environ[key] = env[key]  # this process's own node joins the same domain
-    # and its participant (the composed graph's) runs with the same middleware profile
-    if PROFILE_ENV in env:
-        os.environ[PROFILE_ENV] = env[PROFILE_ENV]
-    else:
-        os.environ.pop(PROFILE_ENV, None)
+    # this process's own participant (the composed graph's) joins the same domain, same profile
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", PROFILE_ENV):
+        if key in env:
+            os.environ[key] = env[key]
+        else:
+            os.environ.pop(key, None)  # the profile set empty by the user: none
     mode = "composed" if options.composed else "graph"
     if options.cpu_affinity not in ("auto", "off"):
         raise GraphError(f"cpu_affinity must be auto or off, got {options.cpu_affinity!r}")

@@ -37,6 +37,8 @@ from typing import Any
 
 import yaml
 
+from piano_interfaces.middleware import with_profile
+
 DOMAIN_RANGE = (1, 101)
 _PR_SET_PDEATHSIG = 1
 
@@ -122,8 +124,6 @@ def pick_domain_id(rng: random.Random | None = None) -> int:
 def ros_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
     """`base` (default os.environ) with ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE set for a
     run, and the graph's Fast DDS profile (piano_interfaces.middleware.with_profile)."""
-    from piano_interfaces.middleware import with_profile
-
     env = with_profile(os.environ if base is None else base)
     if not env.get("ROS_DOMAIN_ID"):
         env["ROS_DOMAIN_ID"] = str(pick_domain_id())
