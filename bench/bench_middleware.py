@@ -1,4 +1,4 @@
-"""What the graph's Fast DDS profile (piano_interfaces/config/fastdds_profile.xml) does: steps/s with
+"""What the graph's Fast DDS profile (piano_contract/config/fastdds_profile.xml) does: steps/s with
 and without recording, composed and as separate processes, with the profile and without it (Fast
 DDS's defaults); --write updates the "Middleware profile" section of docs/BENCHMARKS.md.
 
@@ -23,7 +23,7 @@ from pathlib import Path
 from bench_recording import add_run_arguments, run_once
 from benchlib import machine, provenance, write_section
 
-from piano_interfaces.middleware import PROFILE_ENV, profile_path
+from piano_contract.middleware import PROFILE_ENV, profile_path
 
 SECTION = "Middleware profile"
 PROFILES = ("none", "shipped")

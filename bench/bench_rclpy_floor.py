@@ -5,7 +5,7 @@ targets (1,000 steps/s as separate processes, 4,000 composed) require of the mid
     . scripts/setup.sh && .venv/bin/python bench/bench_rclpy_floor.py --write
 
 Timed, for the EventsExecutor and the SingleThreadedExecutor, spinning with spin_once(timeout) as
-our nodes do (piano_interfaces.codec.spin):
+our nodes do (piano_contract.runtime.spin):
 - in one process: publish of a reused sensor_msgs/JointState (4 names/positions) with no
   subscriber; publish -> callback rounds with 1, 3 and 7 subscriptions (publish, then spin_once
   until every callback ran); the same for a LaserScan with 5 ranges (0 and 1 subscriptions);

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from benchlib import cpu_seconds, machine, provenance, write_section
 
-from piano_interfaces.middleware import with_profile
+from piano_contract.middleware import with_profile
 
 SECTION = "Viz node"
 ARMS = {"batched (take_period 0.05 s)": ["-p", "take_period:=0.05"],
@@ -34,11 +34,11 @@ ARMS = {"batched (take_period 0.05 s)": ["-p", "take_period:=0.05"],
 
 def _events_viz() -> int:
     """The viz node on the EventsExecutor (a callback per record): the arm to compare against."""
-    from piano_interfaces import codec, names
+    from piano_contract import codec, names, runtime
     from piano_sim.viz_node import VizNode
 
     sys.argv.remove("--events-executor")
-    return codec.run_node(VizNode, names.VIZ_NODE)
+    return runtime.run_node(VizNode, names.VIZ_NODE)
 
 
 def feed(records: int, rate: float, viz_args: list[str], domain: int) -> float:
@@ -48,7 +48,7 @@ def feed(records: int, rate: float, viz_args: list[str], domain: int) -> float:
     from sensor_msgs.msg import JointState
     from visualization_msgs.msg import MarkerArray
 
-    from piano_interfaces import codec, names
+    from piano_contract import codec, names
     from piano_sim.env import PianoEnv
     from piano_sim.world import load
 

@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>piano_contract</exec_depend>
   <exec_depend>piano_interfaces</exec_depend>
   <exec_depend>piano_sim</exec_depend>
   <exec_depend>learning_agents</exec_depend>

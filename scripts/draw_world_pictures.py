@@ -66,7 +66,7 @@ def draw(name: str, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    for package in ("piano_sim", "piano_interfaces"):
+    for package in ("piano_sim", "piano_contract"):
         sys.path.insert(0, str(ROOT / "src" / package))
     from piano_sim.world import SHIPPED_WORLDS
 

@@ -326,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "src" / "piano_sim" / "worlds")
     parser.add_argument("--no-verify", action="store_true", help="skip the configuration-space search")
     args = parser.parse_args(argv)
-    for package in ("piano_sim", "piano_interfaces"):
+    for package in ("piano_sim", "piano_contract"):
         sys.path.insert(0, str(ROOT / "src" / package))
     from piano_sim.check import check_scenario, format_report
     from piano_sim.world import load_scenario

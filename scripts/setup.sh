@@ -16,15 +16,22 @@ _piano_setup() (
     python3 -m venv "$VENV"
     "$VENV/bin/pip" install -r requirements.txt >log/pip-install.txt 2>&1 \
       || { echo "setup: pip install failed, see log/pip-install.txt" >&2; tail -20 log/pip-install.txt >&2; exit 1; }
+    # The rosidl wheels' CMake files name their builder's Python; point them at this venv's.
+    "$VENV/bin/python" scripts/fix_wheel_cmake.py "$VENV"
     echo "$req_hash" > "$VENV/.requirements.sha256"
   fi
   src_hash=$(find src bringup -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' \
-             -o -name '*.pgm' -o -name '*.png' -o -name '*.json' -o -name 'piano*' -o -path '*/resource/*' \) \
+             -o -name '*.pgm' -o -name '*.png' -o -name '*.json' -o -name '*.msg' -o -name 'CMakeLists.txt' \
+             -o -name 'piano*' -o -path '*/resource/*' \) \
              -not -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)
   if [ ! -f install/setup.bash ] || [ "$(cat install/.source.sha256 2>/dev/null)" != "$src_hash" ]; then
     echo "setup: colcon build" >&2
     # Built in place (no rm -rf): commands running from install/ meanwhile keep working.
-    PATH="$VENV/bin:$PATH" "$VENV/bin/colcon" --log-base log build --base-paths src bringup \
+    command -v cmake >/dev/null && command -v cc >/dev/null \
+      || { echo "setup: the message package needs cmake and a C compiler (apt-get install cmake g++)" >&2; exit 1; }
+    # ament_cmake and the rosidl generators are wheels in the venv: CMake finds them there.
+    PATH="$VENV/bin:$PATH" CMAKE_PREFIX_PATH="$VENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}" \
+      AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}" "$VENV/bin/colcon" --log-base log build --base-paths src bringup \
       --build-base build --install-base install >log/colcon-build.txt 2>&1 \
       || { echo "setup: colcon build failed, see log/colcon-build.txt" >&2; tail -20 log/colcon-build.txt >&2; exit 1; }
     echo "$src_hash" > install/.source.sha256

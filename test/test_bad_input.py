@@ -170,7 +170,7 @@ def _node(kind: str, context):
 
 
 def _record(ns=0, **values):
-    from piano_interfaces import codec
+    from piano_contract import codec, runtime
 
     v = dict(
         episode=0,
@@ -197,7 +197,7 @@ def _message_case(case_id: str):
     """-> (node kind, callback name or (callback factory, arg), message, topic counted)."""
     from sensor_msgs.msg import JointState
 
-    from piano_interfaces import codec, names
+    from piano_contract import codec, names
 
     if case_id == "scan-length":
         msg = codec.ScanWriter(0).fill(0, [1.0] * 5)
@@ -283,7 +283,7 @@ def test_bad_message_is_dropped_and_counted(case, ros_context):
 def test_bad_parameter_is_refused_in_one_line(case, ros_context, tmp_path):
     from rclpy.parameter import Parameter
 
-    from piano_interfaces import codec
+    from piano_contract import codec
 
     if case[0] == "param-range":
         kind, overrides = "corner", [Parameter("corner", value=7)]
@@ -300,7 +300,7 @@ def test_bad_parameter_is_refused_in_one_line(case, ros_context, tmp_path):
         "intermediate": ("intermediate_agent.intermediate_node", "IntermediateNode"),
     }[kind]
     module = __import__(cls[0], fromlist=[cls[1]])
-    with pytest.raises(codec.ParameterError) as info:
+    with pytest.raises(runtime.ParameterError) as info:
         getattr(module, cls[1])(context=ros_context, parameter_overrides=overrides)
     message = str(info.value)
     assert "\n" not in message

@@ -172,7 +172,7 @@ def test_missing_package_and_executable_named(tmp_path, monkeypatch):
 
 def _record(k, episode, step, x, *, learning=True, terminated=False, truncated=False, done=False,
             reached=False, collisions=0, path_length=0.0):
-    from piano_interfaces.codec import StepRecord
+    from piano_contract.codec import StepRecord
 
     return StepRecord(k * 10, episode, step, x, 2.0 * x, 0.5, False, True, reached, terminated, truncated,
                       learning, done, path_length, collisions)
@@ -330,8 +330,8 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
     split = affinity.plan_split(os.sched_getaffinity(0)) if mode == "composed" else None
     assert summary["graph"]["cpu_split"] == (split.as_dict() if split else None)
     assert ("CPU affinity: graph on CPU" in done.stderr) == (split is not None)
-    # with the graph's Fast DDS profile (piano_interfaces.middleware), and the same trace all the same
-    from piano_interfaces.middleware import profile_path
+    # with the graph's Fast DDS profile (piano_contract.middleware), and the same trace all the same
+    from piano_contract.middleware import profile_path
 
     assert summary["graph"]["fastdds_profile"] == str(profile_path())
     for key in ("episodes", "successes", "first_success_episode", "eval_steps", "eval_path_length",

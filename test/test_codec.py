@@ -1,4 +1,4 @@
-"""piano_interfaces.codec: round trips of every contract message and rejection of malformed ones."""
+"""piano_contract.codec: round trips of every contract message and rejection of malformed ones."""
 
 import math
 
@@ -8,7 +8,7 @@ import pytest
 pytest.importorskip("rclpy")
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from piano_interfaces import codec, names  # noqa: E402
+from piano_contract import codec, names  # noqa: E402
 
 
 def test_stamps_are_exact_multiples_of_the_period():

@@ -245,7 +245,7 @@ def test_intermediate_decides_without_a_silent_corner(ros_context):
     from rclpy.parameter import Parameter
 
     from intermediate_agent.intermediate_node import IntermediateNode
-    from piano_interfaces import codec
+    from piano_contract import codec
 
     node = IntermediateNode(context=ros_context,
                             parameter_overrides=[Parameter("proposal_timeout", value=0.2)])
@@ -285,6 +285,6 @@ def test_intermediate_decides_without_a_silent_corner(ros_context):
 
 
 def codec_level(name: str) -> bytes:
-    from piano_interfaces import health
+    from piano_contract import health
 
     return getattr(health, name)

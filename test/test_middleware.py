@@ -10,8 +10,8 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from piano_bringup import launcher
-from piano_interfaces import middleware
-from piano_interfaces.middleware import PROFILE_ENV
+from piano_contract import middleware
+from piano_contract.middleware import PROFILE_ENV
 
 NS = "{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}"
 

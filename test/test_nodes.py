@@ -25,7 +25,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState, LaserScan  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from piano_interfaces import codec, names  # noqa: E402
+from piano_contract import codec, names  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PERIOD = codec.period_ns(0.1)

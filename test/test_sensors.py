@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from piano_interfaces.encoding import (
+from piano_contract.encoding import (
     RAY_OFFSETS,
     SENSOR_RANGE,
     obstacle_bit,

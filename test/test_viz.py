@@ -16,8 +16,8 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
 
-from piano_interfaces import codec, names  # noqa: E402
-from piano_interfaces.encoding import RAY_OFFSETS  # noqa: E402
+from piano_contract import codec, names, runtime  # noqa: E402
+from piano_contract.encoding import RAY_OFFSETS  # noqa: E402
 
 
 @pytest.fixture
@@ -199,7 +199,7 @@ def test_ray_fields_are_found_when_stale_bytes_repeat_a_sentinel():
 def test_bad_rays_from_is_refused_with_the_reason(context, params, reason):
     from piano_sim.viz_node import VizNode
 
-    with pytest.raises(codec.ParameterError, match=reason):
+    with pytest.raises(runtime.ParameterError, match=reason):
         VizNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
 
 

@@ -42,7 +42,7 @@ def step_records(folder: Path):
     """The /piano/step records of a bag in log-time order: (episode, step, x, y, theta, learning) rows."""
     from mcap_ros2.reader import read_ros2_messages
 
-    from piano_interfaces import names
+    from piano_contract import names
     from piano_recorder.repair import bag_files
 
     index = {name: i for i, name in enumerate(names.STEP_FIELDS)}

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from piano_interfaces import names
+from piano_contract import names
 
 from .launcher import Launcher, LaunchError
 

@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from piano_interfaces import names
-from piano_interfaces.middleware import PROFILE_ENV, ProfileError
+from piano_contract import names
+from piano_contract.middleware import PROFILE_ENV, ProfileError
 
 from . import affinity, faults
 from .composed import compose, make_executor
@@ -224,7 +224,7 @@ class StepFollower:
 
     # records
     def on_record(self, rec) -> None:
-        """rec: a piano_interfaces.codec.StepRecord."""
+        """rec: a piano_contract.codec.StepRecord."""
         now = self.clock()
         self.last_record_time = now
         self.records += 1
@@ -565,7 +565,7 @@ class _BringupNode:
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
 
-        from piano_interfaces import codec
+        from piano_contract import codec
 
         self.codec = codec
         self.options = options

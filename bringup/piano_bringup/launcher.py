@@ -15,7 +15,7 @@ discovery port is free on this machine, unless the user set ROS_DOMAIN_ID, and
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the user set it, so that runs on one machine
 (tests, several users) do not see each other and never leave the machine; and
 FASTRTPS_DEFAULT_PROFILES_FILE naming the graph's Fast DDS profile unless the user set it
-(piano_interfaces/middleware.py).
+(piano_contract/middleware.py).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from typing import Any
 
 import yaml
 
-from piano_interfaces.middleware import with_profile
+from piano_contract.middleware import with_profile
 
 DOMAIN_RANGE = (1, 101)
 _PR_SET_PDEATHSIG = 1
@@ -123,7 +123,7 @@ def pick_domain_id(rng: random.Random | None = None) -> int:
 
 def ros_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
     """`base` (default os.environ) with ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE set for a
-    run, and the graph's Fast DDS profile (piano_interfaces.middleware.with_profile)."""
+    run, and the graph's Fast DDS profile (piano_contract.middleware.with_profile)."""
     env = with_profile(os.environ if base is None else base)
     if not env.get("ROS_DOMAIN_ID"):
         env["ROS_DOMAIN_ID"] = str(pick_domain_id())

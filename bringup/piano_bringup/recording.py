@@ -20,7 +20,7 @@ import shutil
 import time
 from pathlib import Path
 
-from piano_interfaces import names
+from piano_contract import names
 
 from . import affinity
 from .launcher import Launcher, NodeSpec

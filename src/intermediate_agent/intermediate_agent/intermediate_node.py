@@ -16,7 +16,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from piano_interfaces import codec, health, names
+from piano_contract import codec, health, names, runtime
 from piano_sim.physics import joint_action_table
 from piano_sim.world import ObjectSpec, WorldError, load
 
@@ -29,7 +29,7 @@ BIG = 2**31 - 1
 class IntermediateNode(Node):
     def __init__(self, **kwargs):
         super().__init__(kwargs.pop("node_name", names.INTERMEDIATE_NODE), **kwargs)
-        d = codec.declare
+        d = runtime.declare
         self.seed = d(self, "seed", 0, "Run seed (the same as the simulator's).", int_range=(0, BIG))
         self.force = d(self, "force", 1.0, "Force magnitude f of each corner's push (effort of the command).",
                        float_range=(1e-9, 1e9))
@@ -47,16 +47,16 @@ class IntermediateNode(Node):
         self.tables_out = d(self, "tables_out", "", "Where to save the agent's tables (.npz) on the done "
                             "record and at shutdown; empty = do not save.")
         if mode not in INTERMEDIATE_AGENTS:
-            raise codec.ParameterError(f"parameter mode = {mode!r} refused: must be one of "
+            raise runtime.ParameterError(f"parameter mode = {mode!r} refused: must be one of "
                                        f"{', '.join(INTERMEDIATE_AGENTS)}")
-        codec.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout",
+        runtime.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout",
                                     "tables_in", "tables_out"])
         spec = ObjectSpec()
         if scenario:
             try:
                 spec = load(scenario).object
             except WorldError as exc:
-                raise codec.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
+                raise runtime.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
         params = IntermediateParams()
         if literal:
             params = replace(params, deadlock_rule=False)
@@ -65,11 +65,11 @@ class IntermediateNode(Node):
         self.agent = make_intermediate_agent(mode, table, params, self.seed)
         if self.tables_in:
             try:
-                self.agent.load_tables(codec.read_tables_parameter("tables_in", self.tables_in))
+                self.agent.load_tables(runtime.read_tables_parameter("tables_in", self.tables_in))
             except ValueError as exc:
-                if isinstance(exc, codec.ParameterError):
+                if isinstance(exc, runtime.ParameterError):
                     raise
-                raise codec.ParameterError(f"parameter tables_in = {self.tables_in!r} refused: "
+                raise runtime.ParameterError(f"parameter tables_in = {self.tables_in!r} refused: "
                                            f"{exc}") from None
         self.saved = False
         self.rejects = codec.Rejects(self.get_logger())
@@ -222,12 +222,12 @@ class IntermediateNode(Node):
             return
         if not self.saved:  # logged first: the bringup stops the node once the file is there
             self.get_logger().info(f"saving the intermediate agent's tables to {self.tables_out}")
-        codec.save_tables_file(self.tables_out, self.agent.tables())
+        runtime.save_tables_file(self.tables_out, self.agent.tables())
         self.saved = True
 
 
 def main(args=None) -> int:
-    return codec.run_node(IntermediateNode, names.INTERMEDIATE_NODE, args)
+    return runtime.run_node(IntermediateNode, names.INTERMEDIATE_NODE, args)
 
 
 if __name__ == "__main__":

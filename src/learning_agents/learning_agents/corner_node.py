@@ -15,7 +15,7 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, LaserScan
 
-from piano_interfaces import codec, health, names
+from piano_contract import codec, health, names, runtime
 
 from .params import LearnerParams
 from .qlearning import CornerLearner
@@ -27,7 +27,7 @@ class CornerNode(Node):
     def __init__(self, corner: int | None = None, **kwargs):
         # The node name carries the corner, so read it before naming: from kwargs' overrides or args.
         super().__init__(kwargs.pop("node_name", None) or _default_name(corner, kwargs), **kwargs)
-        d = codec.declare
+        d = runtime.declare
         self.corner = d(self, "corner", 0 if corner is None else corner, "Index of this corner, 0..3 "
                         "(counter-clockwise from (+a, +b)).", int_range=(0, 3))
         max_steps = d(self, "max_steps", 5000, "Max steps of an episode: the collision penalty is "
@@ -43,7 +43,7 @@ class CornerNode(Node):
                              "taking it as 0, or for a missed command before not learning from that step "
                              "(docs/faults.md; below the intermediate's proposal_timeout).",
                              float_range=(0.01, 3600.0))
-        codec.refuse_changes(self, ["corner", "max_steps", "tables_in", "tables_out", "checkpoint_every",
+        runtime.refuse_changes(self, ["corner", "max_steps", "tables_in", "tables_out", "checkpoint_every",
                                     "bit_timeout"])
         self.learner = CornerLearner(self.corner, LearnerParams(penalty=-1.0 / max_steps))
         if self.tables_in:
@@ -253,16 +253,16 @@ def _load_q(learner: CornerLearner, path: str) -> None:
     try:
         table = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
-        raise codec.ParameterError(f"parameter tables_in = {path!r} refused: cannot read a .npy table "
+        raise runtime.ParameterError(f"parameter tables_in = {path!r} refused: cannot read a .npy table "
                                    f"({type(exc).__name__}: {exc})") from None
     try:
         learner.load_table(np.asarray(table, dtype=np.float64))
     except ValueError as exc:
-        raise codec.ParameterError(f"parameter tables_in = {path!r} refused: {exc}") from None
+        raise runtime.ParameterError(f"parameter tables_in = {path!r} refused: {exc}") from None
 
 
 def main(args=None) -> int:
-    return codec.run_node(CornerNode, "corner_node", args)
+    return runtime.run_node(CornerNode, "corner_node", args)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from piano_interfaces.encoding import obstacle_bit, quantise
+from piano_contract.encoding import obstacle_bit, quantise
 
 from .params import LearnerParams
 

@@ -27,8 +27,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_check_compatible
 
-from piano_interfaces import codec, health
-from piano_interfaces.batching import TakenByTimer, take_in_order
+from piano_contract import codec, health, runtime
+from piano_contract.batching import TakenByTimer, take_in_order
 
 from .bag import BagError, BagWriter, DiskFullError
 from .episode_filter import EpisodeFilter
@@ -309,7 +309,7 @@ def main(args: list[str] | None = None) -> int:
         # the SingleThreadedExecutor, whose wait set skips groups that cannot execute.
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        codec.spin(executor)
+        runtime.spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, BagError) as err:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piano_interfaces.encoding import RAY_OFFSETS
+from piano_contract.encoding import RAY_OFFSETS
 
 from . import collision
 from .params import SimParams

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from piano_interfaces.encoding import SENSOR_LEVELS, SENSOR_RANGE
+from piano_contract.encoding import SENSOR_LEVELS, SENSOR_RANGE
 
 
 @dataclass(frozen=True)

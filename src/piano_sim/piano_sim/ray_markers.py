@@ -21,8 +21,8 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from piano_interfaces import names
-from piano_interfaces.encoding import RAY_OFFSETS, SENSOR_LEVELS, quantise
+from piano_contract import names
+from piano_contract.encoding import RAY_OFFSETS, SENSOR_LEVELS, quantise
 
 from .physics import PUSH_ANGLES
 

@@ -18,7 +18,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, LaserScan
 from std_srvs.srv import Trigger
 
-from piano_interfaces import codec, health, names
+from piano_contract import codec, health, names, runtime
 
 from .env import PianoEnv
 from .params import SimParams
@@ -31,7 +31,7 @@ BIG = 2**31 - 1
 class SimNode(Node):
     def __init__(self, **kwargs):
         super().__init__(names.SIM_NODE, **kwargs)
-        d = codec.declare
+        d = runtime.declare
         scenario = d(self, "scenario", "", "Scenario YAML path, or a shipped world name (open, room, mouse, "
                      "pteranodon, rooms). Required.")
         self.episodes = d(self, "episodes", 1000, "Training episodes (learning on).", int_range=(0, BIG))
@@ -45,16 +45,16 @@ class SimNode(Node):
         step_length = d(self, "step_length", 4.0, "Centre translation of a unanimous push (world units).",
                         float_range=(1e-6, 1e6))
         if not scenario:
-            raise codec.ParameterError("parameter scenario refused: empty (give a scenario YAML or a shipped "
+            raise runtime.ParameterError("parameter scenario refused: empty (give a scenario YAML or a shipped "
                                        "world name)")
         if self.episodes + self.eval_episodes < 1:
-            raise codec.ParameterError("parameters episodes and eval_episodes refused: the run needs at "
+            raise runtime.ParameterError("parameters episodes and eval_episodes refused: the run needs at "
                                        "least one episode")
         try:
             self.scenario = load(scenario)
         except WorldError as exc:
-            raise codec.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
-        codec.refuse_changes(self, ["scenario", "episodes", "eval_episodes", "max_steps", "seed",
+            raise runtime.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
+        runtime.refuse_changes(self, ["scenario", "episodes", "eval_episodes", "max_steps", "seed",
                                     "step_period", "step_length"])
         self.env = PianoEnv(self.scenario, SimParams(step_length=step_length, max_steps=max_steps))
         self.period = codec.period_ns(step_period)
@@ -147,7 +147,7 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
-    return codec.run_node(SimNode, names.SIM_NODE, args)
+    return runtime.run_node(SimNode, names.SIM_NODE, args)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ bringup starts it without use_sim_time):
   finished episode, for plots.
 
 Its input messages are taken in batches, every `take_period` s (default 0.05), by a timer and not
-one executor callback per message (piano_interfaces.batching): nothing waits for the viz node,
+one executor callback per message (piano_contract.batching): nothing waits for the viz node,
 and a callback per step record cost 657 us of CPU per record against 507 batched, of which drawing
 is about 150 (docs/BENCHMARKS.md, "Viz node"). `take_period` 0: one callback per message.
 
@@ -48,8 +48,8 @@ from sensor_msgs.msg import JointState, LaserScan
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from piano_interfaces import codec, health, names
-from piano_interfaces.batching import TakenByTimer, take_in_order
+from piano_contract import codec, health, names, runtime
+from piano_contract.batching import TakenByTimer, take_in_order
 
 from .ray_markers import RayMarkerBytes, ray_vertices
 
@@ -59,7 +59,7 @@ BIG = 2**31 - 1
 class VizNode(Node):
     def __init__(self, **kwargs):
         super().__init__(kwargs.pop("node_name", names.VIZ_NODE), **kwargs)
-        d = codec.declare
+        d = runtime.declare
         scenario = d(self, "scenario", "", "Scenario YAML path or shipped world name, for the goal square "
                      "(empty: no goal marker).")
         self.path_period = d(self, "path_period", 50, "Publish the path every this many step records "
@@ -72,15 +72,15 @@ class VizNode(Node):
                       "record's pose with the simulator's sensor model; needs scenario), scans (the four "
                       "corner scans), auto (scenario when one is given, else scans).")
         if rays_from not in ("auto", "scenario", "scans"):
-            raise codec.ParameterError(f"parameter rays_from = {rays_from!r} refused: choose auto, scenario "
+            raise runtime.ParameterError(f"parameter rays_from = {rays_from!r} refused: choose auto, scenario "
                                        "or scans")
         if rays_from == "scenario" and not scenario:
-            raise codec.ParameterError("parameter rays_from = 'scenario' refused: the scenario parameter is "
+            raise runtime.ParameterError("parameter rays_from = 'scenario' refused: the scenario parameter is "
                                        "empty")
         take_period = d(self, "take_period", 0.05, "Take the queued input messages every this many "
                         "seconds (steady clock); 0: one executor callback per message.",
                         float_range=(0.0, 10.0))
-        codec.refuse_changes(self, ["scenario", "path_period", "path_spacing", "path_max_points",
+        runtime.refuse_changes(self, ["scenario", "path_period", "path_spacing", "path_max_points",
                                     "rays_from", "take_period"])
         self.rejects = codec.Rejects(self.get_logger())
         # Not in lockstep: the viz node may fall behind the graph for a while (a busy machine); deep
@@ -104,7 +104,7 @@ class VizNode(Node):
             try:
                 world = load(scenario)
             except WorldError as exc:
-                raise codec.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
+                raise runtime.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
             self._body_corners = [(float(bx), float(by)) for bx, by in corner_positions(world.object)]
             if rays_from != "scans":
                 self._sensors = PianoEnv(world)  # SimParams() as the sim node's: range 30, 5 rays
@@ -263,7 +263,7 @@ def main(args=None) -> int:
     from rclpy.executors import SingleThreadedExecutor
 
     # The SingleThreadedExecutor skips the TakenByTimer group: it wakes for the take timer only.
-    return codec.run_node(VizNode, names.VIZ_NODE, args, executor_factory=SingleThreadedExecutor)
+    return runtime.run_node(VizNode, names.VIZ_NODE, args, executor_factory=SingleThreadedExecutor)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from piano_interfaces import codec, health, names
+from piano_contract import codec, health, names, runtime
 
 from .params import TrainingParams
 from .registry import TRAINING_AGENTS, make_training_agent
@@ -30,7 +30,7 @@ BIG = 2**31 - 1
 class TrainingNode(Node):
     def __init__(self, **kwargs):
         super().__init__(kwargs.pop("node_name", names.TRAINING_NODE), **kwargs)
-        d = codec.declare
+        d = runtime.declare
         self.mode = d(self, "mode", "paper", f"Training agent ({', '.join(TRAINING_AGENTS)}).")
         self.seed = d(self, "seed", 0, "Run seed (the same as the simulator's).", int_range=(0, BIG))
         max_steps = d(self, "max_steps", 5000, "Max steps of an episode: the blocked-step penalty is "
@@ -44,13 +44,13 @@ class TrainingNode(Node):
         self.tables_out = d(self, "tables_out", "", "Where to save the agent's tables (.npz) on the done "
                             "record and at shutdown; empty = do not save.")
         if self.mode not in TRAINING_AGENTS:
-            raise codec.ParameterError(f"parameter mode = {self.mode!r} refused: unknown training agent "
+            raise runtime.ParameterError(f"parameter mode = {self.mode!r} refused: unknown training agent "
                                        f"(choose from {', '.join(TRAINING_AGENTS)})")
         self.params = TrainingParams(blocked_penalty=-1.0 / max_steps, cell_size=cell_size)
         if literal:
             self.params = replace(self.params, blocked_target_update=False)
-        self.initial = codec.read_tables_parameter("tables_in", self.tables_in) if self.tables_in else None
-        codec.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "tables_in",
+        self.initial = runtime.read_tables_parameter("tables_in", self.tables_in) if self.tables_in else None
+        runtime.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "tables_in",
                                     "tables_out"])
         self.agent = None  # made when the map (the grid's extent) arrives
         self.rejects = codec.Rejects(self.get_logger())
@@ -135,7 +135,7 @@ class TrainingNode(Node):
     def save(self) -> None:
         if not self.tables_out or self.agent is None:
             return
-        codec.save_tables_file(self.tables_out, self.agent.tables())
+        runtime.save_tables_file(self.tables_out, self.agent.tables())
         if not self.saved:
             self.get_logger().info(f"saved the training agent's tables to {self.tables_out}")
         self.saved = True
@@ -155,7 +155,7 @@ def value_cells(tables: dict[str, np.ndarray], floor: float = 1e-12) -> np.ndarr
 
 
 def main(args=None) -> int:
-    return codec.run_node(TrainingNode, names.TRAINING_NODE, args)
+    return runtime.run_node(TrainingNode, names.TRAINING_NODE, args)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """The Fast DDS profile that the graph's processes run with (no rclpy here).
 
-The profile (share/piano_interfaces/config/fastdds_profile.xml) tunes Fast DDS's own timing and
+The profile (share/piano_contract/config/fastdds_profile.xml) tunes Fast DDS's own timing and
 nothing of the contract: the QoS of every topic is set by the nodes' code. Fast DDS reads it from
 the file named by FASTRTPS_DEFAULT_PROFILES_FILE when a process creates its participant, so the
 variable must be in a node's environment before rclpy.init.
@@ -27,9 +27,9 @@ def profile_path() -> Path:
     from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
     try:
-        path = Path(get_package_share_directory("piano_interfaces")) / "config" / PROFILE_NAME
+        path = Path(get_package_share_directory("piano_contract")) / "config" / PROFILE_NAME
     except (PackageNotFoundError, LookupError, OSError) as err:
-        raise ProfileError(f"cannot find piano_interfaces' {PROFILE_NAME} (is the workspace "
+        raise ProfileError(f"cannot find piano_contract' {PROFILE_NAME} (is the workspace "
                            f"sourced? `. scripts/setup.sh`): {err}") from None
     if not path.is_file():
         raise ProfileError(f"{path} is missing: rebuild the workspace (`. scripts/setup.sh`)")

@@ -1,6 +1,6 @@
 from setuptools import find_packages, setup
 
-package_name = 'piano_interfaces'
+package_name = 'piano_contract'
 
 setup(
     name=package_name,
@@ -15,7 +15,7 @@ setup(
     zip_safe=True,
     maintainer='Piano mover developers',
     maintainer_email='piano-mover@example.com',
-    description="The piano mover's interface contract: topic names, QoS profiles, message encodings.",
+    description="The piano mover's contract in Python: topic names, QoS profiles, encodings of the piano_interfaces messages, node plumbing.",
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!--
-  The Fast DDS tuning of the piano mover's graph (piano_interfaces/middleware.py; docs/interfaces.md,
+  The Fast DDS tuning of the piano mover's graph (piano_contract/middleware.py; docs/interfaces.md,
   "Middleware"). `piano run` points FASTRTPS_DEFAULT_PROFILES_FILE here unless it is set already.
 
   Only Fast DDS's own timing; every ROS QoS (reliability, history, depth, durability) still comes

@@ -1,0 +1,405 @@
+"""Encoding and decoding of the contract's messages (docs/interfaces.md), shared by every node.
+
+The step messages are piano_interfaces' typed messages, each holding a batch of copies of the
+world. Here they become numpy arrays one row per copy (`ObservationBatch`, `ProposalBatch`, ...);
+writers keep one message object and refill it (array fields are set from bytes, without rclpy's
+per-element conversion). Decoders check what comes in and raise CodecError with a one-line reason;
+a node drops such a message, counts it (Rejects) and warns, throttled.
+Also here: the QoS profiles, stamps <-> integer nanoseconds, yaw <-> quaternion, the map.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+from nav_msgs.msg import OccupancyGrid
+from piano_interfaces.msg import Command, Direction, EpisodeStats, Observation, Proposal
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+from . import names
+from .encoding import RAYS_PER_CORNER, SENSOR_RANGE
+
+# -- QoS ---------------------------------------------------------------------------------------
+# Depth 100, not 10: the lockstep nodes never have more than one message in flight, but the recorder
+# and the viz node are not held in lockstep; on a busy machine (load 10 on 2 cores) a reliable writer
+# keeping only 10 samples lost records for a starved recorder (docs/recording.md).
+STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+PUSH_ANGLES = (math.pi / 4, 3 * math.pi / 4, -3 * math.pi / 4, -math.pi / 4)  # body frame, actions 0..3
+N_CORNERS = 4
+N_ACTIONS = 4
+RAYS = N_CORNERS * RAYS_PER_CORNER  # ranges per copy
+MAX_COPIES = 65535  # copy indices are uint16
+_QUARTER = math.pi / 4
+
+
+class CodecError(ValueError):
+    """A message that does not follow the contract; str() is the one-line reason."""
+
+
+class Rejects:
+    """Counts dropped messages by topic; `total` is the number dropped so far. With a logger,
+    `reject` also says why, at most every 5 s (a flood of bad messages must not flood the log)."""
+
+    def __init__(self, logger=None) -> None:
+        self.by_topic: Counter[str] = Counter()
+        self._logger = logger
+
+    @property
+    def total(self) -> int:
+        return sum(self.by_topic.values())
+
+    def add(self, topic: str) -> int:
+        self.by_topic[topic] += 1
+        return self.by_topic[topic]
+
+    def reject(self, topic: str, reason: str) -> None:
+        """Count a message dropped on topic, and log the reason (throttled)."""
+        count = self.add(topic)
+        if self._logger is not None:
+            self._logger.warning(f"dropped a message on {topic} ({count} so far): {reason}",
+                                 throttle_duration_sec=5.0)
+
+
+# -- time ------------------------------------------------------------------------------------------
+def period_ns(step_period: float) -> int:
+    """One step of sim time in integer nanoseconds (stamps are exact multiples of it)."""
+    return int(round(step_period * 1e9))
+
+
+def stamp_ns(stamp) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds: the key nodes match messages by."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def set_stamp(stamp, ns: int) -> None:
+    stamp.sec, stamp.nanosec = divmod(int(ns), 1_000_000_000)
+
+
+def clock_message() -> Clock:
+    return Clock()
+
+
+# -- yaw -----------------------------------------------------------------------------------------
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by yaw about +z."""
+    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Yaw of a rotation about +z (2 atan2(z, w), in (-2 pi, 2 pi]). A value within 1e-12 of a
+    multiple of pi/4 is snapped to k * (pi / 4), so the paper's eight directions travel exactly."""
+    for v in (x, y, z, w):
+        if not math.isfinite(v):
+            raise CodecError("orientation is not finite")
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if abs(norm - 1.0) > 1e-6:
+        raise CodecError(f"orientation is not a unit quaternion (norm {norm:g})")
+    if abs(x) > 1e-6 or abs(y) > 1e-6:
+        raise CodecError("orientation is not a rotation about +z")
+    yaw = 2.0 * math.atan2(z, w)
+    k = round(yaw / _QUARTER)
+    snapped = k * _QUARTER
+    return snapped if abs(yaw - snapped) < 1e-12 else yaw
+
+
+# -- arrays ----------------------------------------------------------------------------------------
+def _put(values: np.ndarray, dtype, typecode: str) -> array.array:
+    """numpy -> the array.array a message field holds, by bytes (no per-element conversion)."""
+    out = array.array(typecode)
+    out.frombytes(np.ascontiguousarray(values, dtype=dtype).tobytes())
+    return out
+
+
+def _get(field, dtype, length: int, what: str) -> np.ndarray:
+    """A message's array field as numpy (a copy), checked for its length."""
+    values = np.array(field, dtype=dtype) if not isinstance(field, array.array) else \
+        np.frombuffer(field, dtype=dtype).copy() if len(field) else np.zeros(0, dtype=dtype)
+    if len(values) != length:
+        raise CodecError(f"{what} has {len(values)} values, expected {length}")
+    return values
+
+
+def _flags(field, length: int, what: str) -> np.ndarray:
+    values = _get(field, np.uint8, length, what)
+    if (values > 1).any():
+        raise CodecError(f"{what} must hold 0 or 1, got {int(values.max())}")
+    return values.astype(bool)
+
+
+def _finite(values: np.ndarray, what: str) -> np.ndarray:
+    if not np.isfinite(values).all():
+        raise CodecError(f"{what} holds NaN or infinite values")
+    return values
+
+
+def _copies(field) -> np.ndarray:
+    copy = _get(field, np.uint16, len(field), "copy").astype(np.int64)
+    if len(copy) == 0:
+        raise CodecError("copy is empty: a message holds at least one copy of the world")
+    if len(copy) > 1 and not (np.diff(copy) > 0).all():
+        raise CodecError("copy must be strictly ascending")
+    return copy
+
+
+# -- observation -----------------------------------------------------------------------------------
+@dataclass(slots=True)
+class ObservationBatch:
+    """One observation of N copies (row c = copy[c]); flags as bool arrays, ranges (N, 4, 5) float32."""
+
+    stamp: int  # nanoseconds
+    done: bool
+    copy: np.ndarray  # (N,) int64
+    episode: np.ndarray  # (N,) int64
+    step: np.ndarray  # (N,) int64
+    x: np.ndarray  # (N,) float64
+    y: np.ndarray
+    theta: np.ndarray
+    collided: np.ndarray  # (N,) bool
+    moved: np.ndarray
+    reached: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    learning: np.ndarray
+    path_length: np.ndarray  # (N,) float64
+    collisions: np.ndarray  # (N,) int64
+    ranges: np.ndarray  # (N, 4, 5) float32
+    range_max: float = SENSOR_RANGE
+
+    def __len__(self) -> int:
+        return len(self.copy)
+
+    @property
+    def final(self) -> np.ndarray:
+        """(N,) bool: copies whose episode ended here (no push answers them; the simulator resets them)."""
+        return self.terminated | self.truncated
+
+
+class ObservationWriter:
+    """One reusable piano_interfaces/Observation."""
+
+    def __init__(self, range_max: float = SENSOR_RANGE) -> None:
+        self.msg = Observation()
+        self.msg.header.frame_id = names.MAP_FRAME
+        self.msg.range_max = float(range_max)
+
+    def fill(self, batch: ObservationBatch) -> Observation:
+        m = self.msg
+        set_stamp(m.header.stamp, batch.stamp)
+        m.done = bool(batch.done)
+        m.copy = _put(batch.copy, np.uint16, "H")
+        m.episode = _put(batch.episode, np.uint32, "I")
+        m.step = _put(batch.step, np.uint32, "I")
+        m.x, m.y, m.theta = (_put(v, np.float64, "d") for v in (batch.x, batch.y, batch.theta))
+        m.collided, m.moved, m.reached = (_put(v, np.uint8, "B") for v in
+                                          (batch.collided, batch.moved, batch.reached))
+        m.terminated, m.truncated, m.learning = (_put(v, np.uint8, "B") for v in
+                                                 (batch.terminated, batch.truncated, batch.learning))
+        m.path_length = _put(batch.path_length, np.float64, "d")
+        m.collisions = _put(batch.collisions, np.uint32, "I")
+        m.ranges = _put(batch.ranges, np.float32, "f")
+        return m
+
+
+def decode_observation(msg: Observation) -> ObservationBatch:
+    copy = _copies(msg.copy)
+    n = len(copy)
+    x, y, theta = (_finite(_get(getattr(msg, f), np.float64, n, f), f) for f in ("x", "y", "theta"))
+    flags = {f: _flags(getattr(msg, f), n, f) for f in
+             ("collided", "moved", "reached", "terminated", "truncated", "learning")}
+    ranges = _get(msg.ranges, np.float32, n * RAYS, "ranges")
+    if np.isnan(ranges).any() or (ranges < 0).any():
+        raise CodecError("ranges holds NaN or negative values")
+    range_max = float(msg.range_max)
+    if not (math.isfinite(range_max) and range_max > 0):
+        raise CodecError(f"range_max must be a positive number, got {range_max:g}")
+    path_length = _finite(_get(msg.path_length, np.float64, n, "path_length"), "path_length")
+    return ObservationBatch(
+        stamp_ns(msg.header.stamp), bool(msg.done), copy,
+        _get(msg.episode, np.uint32, n, "episode").astype(np.int64),
+        _get(msg.step, np.uint32, n, "step").astype(np.int64), x, y, theta, **flags,
+        path_length=path_length, collisions=_get(msg.collisions, np.uint32, n, "collisions").astype(np.int64),
+        ranges=ranges.reshape(n, N_CORNERS, RAYS_PER_CORNER), range_max=range_max)
+
+
+# -- proposal --------------------------------------------------------------------------------------
+@dataclass(slots=True)
+class ProposalBatch:
+    stamp: int
+    corner: int
+    copy: np.ndarray  # (N,) int64
+    obstacle_near: np.ndarray  # (N,) bool: the corner's bit
+    q_clear: np.ndarray  # (N, 4) float64: Q-values with the peers' bit 0
+    q_near: np.ndarray  # (N, 4) float64: with the peers' bit 1
+
+    def rows(self, peer_bit: np.ndarray) -> np.ndarray:
+        """(N, 4): the Q-values of the state the corner is in, given the OR of its peers' bits."""
+        return np.where(np.asarray(peer_bit, dtype=bool)[:, None], self.q_near, self.q_clear)
+
+
+class ProposalWriter:
+    """One reusable piano_interfaces/Proposal of one corner."""
+
+    def __init__(self, corner: int) -> None:
+        self.msg = Proposal()
+        self.msg.header.frame_id = names.corner_frame(corner)
+        self.msg.corner = int(corner)
+
+    def fill(self, ns: int, copy: np.ndarray, obstacle_near: np.ndarray, q_clear: np.ndarray,
+             q_near: np.ndarray) -> Proposal:
+        m = self.msg
+        set_stamp(m.header.stamp, ns)
+        m.copy = _put(copy, np.uint16, "H")
+        m.obstacle_near = _put(obstacle_near, np.uint8, "B")
+        m.q_clear = _put(q_clear, np.float64, "d")
+        m.q_near = _put(q_near, np.float64, "d")
+        return m
+
+
+def decode_proposal(msg: Proposal) -> ProposalBatch:
+    corner = int(msg.corner)
+    if not 0 <= corner < N_CORNERS:
+        raise CodecError(f"corner must be 0, 1, 2 or 3, got {corner}")
+    copy = _copies(msg.copy)
+    n = len(copy)
+    q = [_finite(_get(getattr(msg, f), np.float64, n * N_ACTIONS, f), f).reshape(n, N_ACTIONS)
+         for f in ("q_clear", "q_near")]
+    return ProposalBatch(stamp_ns(msg.header.stamp), corner, copy,
+                         _flags(msg.obstacle_near, n, "obstacle_near"), q[0], q[1])
+
+
+# -- direction -------------------------------------------------------------------------------------
+@dataclass(slots=True)
+class DirectionBatch:
+    stamp: int
+    copy: np.ndarray  # (N,) int64
+    direction: np.ndarray  # (N,) float64, rad; NaN for a copy whose episode ended
+
+
+class DirectionWriter:
+    def __init__(self) -> None:
+        self.msg = Direction()
+        self.msg.header.frame_id = names.MAP_FRAME
+
+    def fill(self, ns: int, copy: np.ndarray, direction: np.ndarray) -> Direction:
+        set_stamp(self.msg.header.stamp, ns)
+        self.msg.copy = _put(copy, np.uint16, "H")
+        self.msg.direction = _put(direction, np.float64, "d")
+        return self.msg
+
+
+def decode_direction(msg: Direction) -> DirectionBatch:
+    copy = _copies(msg.copy)
+    direction = _get(msg.direction, np.float64, len(copy), "direction")
+    if np.isinf(direction).any():
+        raise CodecError("direction holds infinite values")
+    return DirectionBatch(stamp_ns(msg.header.stamp), copy, direction)
+
+
+# -- command ---------------------------------------------------------------------------------------
+@dataclass(slots=True)
+class CommandBatch:
+    stamp: int
+    copy: np.ndarray  # (N,) int64
+    push: np.ndarray  # (N, 4) int64: each corner's action 0..3
+    obstacle_near: np.ndarray  # (N, 4) bool: the bit each corner told
+    force: float
+
+    def peer_bits(self) -> np.ndarray:
+        """(N, 4) bool: what each corner heard, the OR of the other three corners' bits."""
+        near = self.obstacle_near.astype(np.int64)
+        return (near.sum(axis=1, keepdims=True) - near) > 0
+
+
+class CommandWriter:
+    def __init__(self, force: float = 1.0) -> None:
+        self.msg = Command()
+        self.msg.header.frame_id = names.MAP_FRAME
+        self.msg.force = float(force)
+
+    def fill(self, ns: int, copy: np.ndarray, push: np.ndarray, obstacle_near: np.ndarray) -> Command:
+        set_stamp(self.msg.header.stamp, ns)
+        self.msg.copy = _put(copy, np.uint16, "H")
+        self.msg.push = _put(push, np.uint8, "B")
+        self.msg.obstacle_near = _put(obstacle_near, np.uint8, "B")
+        return self.msg
+
+
+def decode_command(msg: Command) -> CommandBatch:
+    copy = _copies(msg.copy)
+    n = len(copy)
+    push = _get(msg.push, np.uint8, n * N_CORNERS, "push").astype(np.int64).reshape(n, N_CORNERS)
+    if (push >= N_ACTIONS).any():
+        bad = int(np.flatnonzero(push.ravel() >= N_ACTIONS)[0])
+        raise CodecError(f"push of corner {bad % N_CORNERS} (copy {int(copy[bad // N_CORNERS])}) must be "
+                         f"0, 1, 2 or 3, got {int(push.ravel()[bad])}")
+    near = _flags(msg.obstacle_near, n * N_CORNERS, "obstacle_near").reshape(n, N_CORNERS)
+    force = float(msg.force)
+    if not math.isfinite(force) or force < 0:
+        raise CodecError(f"force must be a finite number >= 0, got {force:g}")
+    return CommandBatch(stamp_ns(msg.header.stamp), copy, push, near, force)
+
+
+def joint_actions(push: np.ndarray) -> np.ndarray:
+    """(N, 4) corner actions -> (N,) joint action indices sum a_i 4^i (piano_sim.physics)."""
+    push = np.asarray(push, dtype=np.int64)
+    return push[:, 0] + 4 * push[:, 1] + 16 * push[:, 2] + 64 * push[:, 3]
+
+
+# -- episode statistics ----------------------------------------------------------------------------
+@dataclass(slots=True)
+class EpisodeStatsRecord:
+    stamp: int
+    copy: int
+    episode: int
+    steps: int
+    collisions: int
+    reached: bool
+    learning: bool
+    path_length: float
+
+
+def episode_stats_message(record: EpisodeStatsRecord) -> EpisodeStats:
+    msg = EpisodeStats()
+    msg.header.frame_id = names.MAP_FRAME
+    set_stamp(msg.header.stamp, record.stamp)
+    msg.copy, msg.episode, msg.steps, msg.collisions = (int(record.copy), int(record.episode),
+                                                        int(record.steps), int(record.collisions))
+    msg.reached, msg.learning, msg.path_length = bool(record.reached), bool(record.learning), \
+        float(record.path_length)
+    return msg
+
+
+# -- map -------------------------------------------------------------------------------------------
+def map_message(world, ns: int = 0) -> OccupancyGrid:
+    """nav_msgs/OccupancyGrid of a piano_sim OccupancyMap (row 0 = lowest y, as the message wants)."""
+    msg = OccupancyGrid()
+    msg.header.frame_id = names.MAP_FRAME
+    set_stamp(msg.header.stamp, ns)
+    set_stamp(msg.info.map_load_time, ns)
+    msg.info.resolution = float(world.resolution)
+    msg.info.width, msg.info.height = int(world.cols), int(world.rows)
+    msg.info.origin.position.x, msg.info.origin.position.y = float(world.origin_x), float(world.origin_y)
+    msg.info.origin.orientation.w = 1.0
+    msg.data = array.array("b", np.ascontiguousarray(world.occupancy_values(), dtype=np.int8).tobytes())
+    return msg
+
+
+def map_extent(msg: OccupancyGrid) -> tuple[float, float, float, float, float]:
+    """-> (origin_x, origin_y, width, height, resolution) in world units."""
+    info = msg.info
+    res = info.resolution
+    values = (info.origin.position.x, info.origin.position.y, res)
+    if not all(math.isfinite(v) for v in values) or not res > 0 or info.width < 1 or info.height < 1:
+        raise CodecError("map info is not a usable grid (resolution, size or origin)")
+    if len(msg.data) != info.width * info.height:
+        raise CodecError(f"map data has {len(msg.data)} cells, expected {info.width * info.height}")
+    return values[0], values[1], info.width * res, info.height * res, res
