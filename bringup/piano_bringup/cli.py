@@ -74,6 +74,9 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=_positive_int, default=5000,
                         help="steps per episode (default 5000)")
     parser.add_argument("--seed", type=_count, default=0, help="seed of the tie-breaking generators")
+    parser.add_argument("--envs", type=_positive_int, default=1,
+                        help="copies of the world stepped together, all learning into the same tables; each "
+                             "trains --episodes episodes, copy 0 then evaluates (default 1: the paper's piano)")
     parser.add_argument("--output", "-o", type=Path, help="output folder (default runs/<scenario>)")
     parser.add_argument("--training-agent", default="paper",
                         help="training agent: paper, planner (default paper)")
@@ -112,7 +115,7 @@ def run_config(args: argparse.Namespace):
         training = replace(training, blocked_target_update=False)
         intermediate = replace(intermediate, deadlock_rule=False)
     return RunConfig(episodes=args.episodes, eval_episodes=args.eval_episodes, max_steps=args.max_steps,
-                     seed=args.seed, training_agent=args.training_agent,
+                     seed=args.seed, envs=args.envs, training_agent=args.training_agent,
                      intermediate_agent=args.intermediate_agent,
                      learner=LearnerParams(penalty=penalty), training=training, intermediate=intermediate)
 

@@ -38,7 +38,7 @@ from training_agent.td import Grid
 
 from .tables import TablesError, load_intermediate_tables, load_tables, save_tables
 
-METRIC_FIELDS = ["phase", "episode", "steps", "collisions", "reached", "path_length", "wall_time_s",
+METRIC_FIELDS = ["phase", "copy", "episode", "steps", "collisions", "reached", "path_length", "wall_time_s",
                  "steps_per_s"]
 
 
@@ -55,10 +55,15 @@ class RunConfig:
     intermediate: IntermediateParams = field(default_factory=IntermediateParams)
     step_length: float = 4.0
     path_every: int = 50  # keep the path of every n-th training episode (for pictures)
+    envs: int = 1  # copies of the world stepped together, learning into the same tables (each trains `episodes`)
 
     def validate(self) -> None:
         if self.episodes < 0 or self.eval_episodes < 0:
             raise ValueError("episodes and eval_episodes must be >= 0")
+        if self.episodes + self.eval_episodes < 1:
+            raise ValueError("the run needs at least one episode")
+        if not 1 <= self.envs <= 65535:
+            raise ValueError(f"envs must be in 1..65535, got {self.envs}")
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
 
@@ -81,10 +86,11 @@ class EpisodeResult:
     wall_time_s: float
     path: np.ndarray | None = None  # (steps + 1, 3) poses, when kept
     actions: np.ndarray | None = None  # (steps,) joint actions, when kept
+    copy: int = 0  # which copy of the world (piano train --envs)
 
     def row(self) -> dict[str, Any]:
         sps = self.steps / self.wall_time_s if self.wall_time_s > 0 else 0.0
-        return {"phase": self.phase, "episode": self.episode, "steps": self.steps,
+        return {"phase": self.phase, "copy": self.copy, "episode": self.episode, "steps": self.steps,
                 "collisions": self.collisions, "reached": int(self.reached),
                 "path_length": round(self.path_length, 6), "wall_time_s": round(self.wall_time_s, 6),
                 "steps_per_s": round(sps, 1)}
@@ -249,13 +255,18 @@ def train(scenario: Scenario, config: RunConfig, output: str | Path | None = Non
           init: str | Path | None = None, init_parts: str = "all", progress: bool = True,
           trace: bool = False) -> dict[str, Any]:
     """`piano train`: train, evaluate, and write metrics, summary, tables and paths to output."""
+    if config.envs > 1:
+        from .batch_run import train_batch
+
+        return train_batch(scenario, config, output, init=init, init_parts=init_parts, progress=progress,
+                           trace=trace)
     run = InProcessRun(scenario, config)
     init_meta = run.agents.load(init, parts=init_parts) if init else None
     out = Path(output) if output else None
     if out:
         out.mkdir(parents=True, exist_ok=True)
     trace_rows: list[tuple] = []
-    on_step = (lambda e, k, pose, joint: trace_rows.append((e, k, *pose, joint))) if trace else None
+    on_step = (lambda e, k, pose, joint: trace_rows.append((0, e, k, *pose, joint))) if trace else None
     results: list[EpisodeResult] = []
     started = time.perf_counter()
     bar = _progress_bar(config.episodes + config.eval_episodes, progress, scenario.name)
@@ -276,7 +287,7 @@ def train(scenario: Scenario, config: RunConfig, output: str | Path | None = Non
             bar.close()
     wall = time.perf_counter() - started
     summary = {"scenario": scenario.name, "scenario_path": scenario.path, "seed": config.seed,
-               "mode": "in-process", "training_agent": config.training_agent,
+               "mode": "in-process", "envs": config.envs, "training_agent": config.training_agent,
                **summarise(results, wall, run.total_steps), "config": config.to_dict(),
                "init": str(init) if init else None, "init_scenario": (init_meta or {}).get("scenario")}
     if out:
@@ -307,7 +318,7 @@ def write_outputs(out: Path, scenario: Scenario, config: RunConfig, q_tables: li
     if trace_rows is not None:
         with open(out / "trace.csv", "w", newline="") as f:
             writer = csv.writer(f)
-            writer.writerow(["episode", "step", "x", "y", "theta", "joint_action"])
+            writer.writerow(["copy", "episode", "step", "x", "y", "theta", "joint_action"])
             writer.writerows(trace_rows)
 
 

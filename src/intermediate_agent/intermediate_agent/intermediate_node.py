@@ -1,9 +1,10 @@
 """The intermediate agent as a node: from the four proposals and the direction, the command.
 
-A thin adapter of the intermediate agents (intermediate_agent.registry) to docs/interfaces.md: when it
-has the four corners' proposals, the training agent's direction and the step record of t_k, it
-chooses the joint action and publishes /piano/command (the four corners' actions, their push
-angles and force), stamped t_k. It learns of the outcome from the next record (moved).
+A thin adapter of intermediate_agent.batch.IntermediateBatch to docs/interfaces.md: when it has the
+observation of t_k, the four corners' proposals and the training agent's direction of t_k, it takes
+each corner's Q-values of the state it is in (its levels and the OR of its peers' bits), chooses the
+joint action of every copy and publishes /piano/command (each corner's push and the bits it heard),
+stamped t_k. It learns of the outcome from the next observation (moved).
 """
 
 from __future__ import annotations
@@ -12,16 +13,16 @@ import sys
 from dataclasses import replace
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
+from piano_interfaces.msg import Command, Direction, Observation, Proposal
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 
 from piano_contract import codec, health, names, runtime
 from piano_sim.physics import joint_action_table
 from piano_sim.world import ObjectSpec, WorldError, load
 
 from .params import IntermediateParams
-from .registry import INTERMEDIATE_AGENTS, make_intermediate_agent
+from .batch import IntermediateBatch
+from .registry import INTERMEDIATE_AGENTS
 
 BIG = 2**31 - 1
 
@@ -42,6 +43,8 @@ class IntermediateNode(Node):
         self.proposal_timeout = d(self, "proposal_timeout", 2.0, "Wall seconds to wait for a corner's "
                                   "proposal before deciding without it (docs/faults.md).",
                                   float_range=(0.01, 3600.0))
+        self.envs = d(self, "envs", 1, "Copies of the world in the batch (as the simulator's envs).",
+                      int_range=(1, codec.MAX_COPIES))
         self.tables_in = d(self, "tables_in", "", "Tables (.npz of the agent's tables(); mode heading learns "
                            "some) to start from; empty = nothing learned yet.")
         self.tables_out = d(self, "tables_out", "", "Where to save the agent's tables (.npz) on the done "
@@ -49,8 +52,8 @@ class IntermediateNode(Node):
         if mode not in INTERMEDIATE_AGENTS:
             raise runtime.ParameterError(f"parameter mode = {mode!r} refused: must be one of "
                                        f"{', '.join(INTERMEDIATE_AGENTS)}")
-        runtime.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout",
-                                    "tables_in", "tables_out"])
+        runtime.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout", "envs",
+                                      "tables_in", "tables_out"])
         spec = ObjectSpec()
         if scenario:
             try:
@@ -61,11 +64,11 @@ class IntermediateNode(Node):
         if literal:
             params = replace(params, deadlock_rule=False)
         table = joint_action_table(spec)
-        self.corner_actions = table.corner_actions
-        self.agent = make_intermediate_agent(mode, table, params, self.seed)
+        self.batch = IntermediateBatch(mode, table, params, self.seed, self.envs)
+        self.agent = self.batch.agent
         if self.tables_in:
             try:
-                self.agent.load_tables(runtime.read_tables_parameter("tables_in", self.tables_in))
+                self.batch.load_tables(runtime.read_tables_parameter("tables_in", self.tables_in))
             except ValueError as exc:
                 if isinstance(exc, runtime.ParameterError):
                     raise
@@ -75,23 +78,22 @@ class IntermediateNode(Node):
         self.rejects = codec.Rejects(self.get_logger())
 
         qos = codec.STEP_QOS
-        self.command_pub = self.create_publisher(JointState, names.COMMAND_TOPIC, qos)
+        self.command_pub = self.create_publisher(Command, names.COMMAND_TOPIC, qos)
         for i in range(4):
-            self.create_subscription(JointState, names.proposal_topic(i), self._proposal_callback(i), qos)
-        self.create_subscription(PoseStamped, names.DIRECTION_TOPIC, self._on_direction, qos)
-        self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
+            self.create_subscription(Proposal, names.proposal_topic(i), self._proposal_callback(i), qos)
+        self.create_subscription(Direction, names.DIRECTION_TOPIC, self._on_direction, qos)
+        self.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_observation, qos)
         self._command = codec.CommandWriter(self.force)
-        self.proposals: dict[int, np.ndarray] = {}  # stamp -> (4, 4), rows filled as they come
+        self.proposals: dict[int, list] = {}  # stamp -> [ProposalBatch or None] * 4
         self.heard: dict[int, int] = {}  # stamp -> bit mask of corners heard
-        self.directions: dict[int, float] = {}
-        self.records: list[codec.StepRecord] = []
-        self.prev_joint: int | None = None
+        self.directions: dict[int, codec.DirectionBatch] = {}
+        self.observations: list[codec.ObservationBatch] = []
         # Faults (docs/faults.md): a corner silent for proposal_timeout is decided without, until it speaks.
         self.health = health.Health(self, self.rejects)
         self.steady = health.steady_clock()
         self.silent: set[int] = set()
-        self.last_decided = -1  # stamp of the last record answered (or passed): older messages are stale
-        self.waiting_since: int | None = None  # steady ns since the head record waits for proposals
+        self.last_decided = -1  # stamp of the last observation answered: older messages are stale
+        self.waiting_since: int | None = None  # steady ns since the head observation waits for proposals
         self.create_timer(0.05, self._check_timeout, clock=self.steady)
 
     # -- inputs ----------------------------------------------------------------------------------
@@ -99,87 +101,97 @@ class IntermediateNode(Node):
         topic = names.proposal_topic(corner)
         bit = 1 << corner
 
-        def callback(msg: JointState) -> None:
+        def callback(msg: Proposal) -> None:
             try:
-                ns, values = codec.decode_proposal(msg)
+                proposal = codec.decode_proposal(msg)
             except codec.CodecError as exc:
                 return self.rejects.reject(topic, str(exc))
+            if proposal.corner != corner:
+                return self.rejects.reject(topic, f"corner {proposal.corner} on corner {corner}'s topic")
             if corner in self.silent:
                 self.silent.discard(corner)
                 self._report_silent()
+            ns = proposal.stamp
             if ns <= self.last_decided:
                 return self.rejects.reject(topic,
                                            f"stamp {ns * 1e-9:.9f} s is of an observation already decided")
-            rows = self.proposals.get(ns)
-            if rows is None:
-                rows = self.proposals[ns] = np.zeros((4, 4))
-            rows[corner] = values
+            self.proposals.setdefault(ns, [None] * 4)[corner] = proposal
             self.heard[ns] = self.heard.get(ns, 0) | bit
             self._advance()
 
         return callback
 
-    def _on_direction(self, msg: PoseStamped) -> None:
+    def _on_direction(self, msg: Direction) -> None:
         try:
-            ns, _, _, yaw = codec.decode_pose(msg)
+            direction = codec.decode_direction(msg)
         except codec.CodecError as exc:
             return self.rejects.reject(names.DIRECTION_TOPIC, str(exc))
-        if ns <= self.last_decided:
-            return self.rejects.reject(names.DIRECTION_TOPIC, f"stamp {ns * 1e-9:.9f} s is of an observation "
-                                       "already decided")
-        self.directions[ns] = yaw
+        if direction.stamp <= self.last_decided:
+            return self.rejects.reject(names.DIRECTION_TOPIC, f"stamp {direction.stamp * 1e-9:.9f} s is of an "
+                                       "observation already decided")
+        self.directions[direction.stamp] = direction
         self._advance()
 
-    def _on_step(self, msg: JointState) -> None:
+    def _on_observation(self, msg: Observation) -> None:
+        topic = names.OBSERVATION_TOPIC
         try:
-            record = codec.decode_step(msg)
+            obs = codec.decode_observation(msg)
         except codec.CodecError as exc:
-            return self.rejects.reject(names.STEP_TOPIC, str(exc))
-        self.records.append(record)
+            return self.rejects.reject(topic, str(exc))
+        if obs.copy[-1] >= self.envs:
+            return self.rejects.reject(topic, f"copy {int(obs.copy[-1])} is outside the batch of envs = "
+                                       f"{self.envs}")
+        self.observations.append(obs)
         self._advance()
 
     # -- one observation -------------------------------------------------------------------------
     def _advance(self) -> None:
-        agent = self.agent
-        while self.records:
-            r = self.records[0]
-            ns = r.stamp
+        while self.observations:
+            o = self.observations[0]
+            ns = o.stamp
             if ns <= self.last_decided:
-                self.records.pop(0)
-                self.rejects.reject(names.STEP_TOPIC,
-                                    f"stamp {ns * 1e-9:.9f} s is not after the last record's")
+                self.observations.pop(0)
+                self.rejects.reject(names.OBSERVATION_TOPIC,
+                                    f"stamp {ns * 1e-9:.9f} s is not after the last observation's")
                 continue
             live = 0b1111 & ~sum(1 << c for c in self.silent)
-            if not r.final and ((self.heard.get(ns, 0) & live) != live or ns not in self.directions):
+            if (self.heard.get(ns, 0) & live) != live or ns not in self.directions:
                 if self.waiting_since is None:
                     self.waiting_since = self.steady.now().nanoseconds
                 return
+            direction = self.directions.pop(ns)
+            proposals = self.proposals.pop(ns, [None] * 4)
+            self.heard.pop(ns, None)
+            if not all(np.array_equal(x.copy, o.copy) for x in [direction, *proposals] if x is not None):
+                self.rejects.reject(names.DIRECTION_TOPIC, f"the answers to the observation at {ns * 1e-9:.9f} s "
+                                    "do not hold its copies")
+                return
             self.waiting_since = None
-            self.records.pop(0)
+            self.observations.pop(0)
             self.last_decided = ns
             self._forget_before(ns)
-            if r.step == 0:
-                agent.learning = r.learning
-                agent.begin_episode()
-            elif self.prev_joint is not None:
-                agent.observe(self.prev_joint, r.moved)
-            self.prev_joint = None
-            if r.final:
-                if r.done:
-                    self.save()
-                continue
-            agent.set_pose(r.x, r.y, r.theta)
-            # A silent corner's row is all zeros: every action of its equal, its push chosen by the others.
-            rows = self.proposals.pop(ns, None)
-            if rows is None:
-                rows = np.zeros((4, 4))
-            heard = self.heard.pop(ns, 0)
-            for c in range(4):
-                if not heard & (1 << c):
-                    rows[c] = 0.0
-            joint = agent.choose(rows, self.directions.pop(ns), r.theta)
-            self.prev_joint = joint
-            self.command_pub.publish(self._command.fill(ns, self.corner_actions[joint].tolist()))
+            self._decide(o, direction, proposals)
+
+    def _decide(self, o: codec.ObservationBatch, direction: codec.DirectionBatch, proposals: list) -> None:
+        final = o.final
+        self.batch.observe(o.copy, o.step, o.moved, o.x, o.y, o.theta, final, o.learning)
+        n = len(o.copy)
+        # A silent corner: bit 0 and all-equal Q-values, its push chosen by the others.
+        near = np.zeros((n, 4), dtype=bool)
+        for c, p in enumerate(proposals):
+            if p is not None:
+                near[:, c] = p.obstacle_near
+        heard = (near.sum(axis=1, keepdims=True) - near) > 0
+        rows = np.zeros((n, 4, 4))
+        for c, p in enumerate(proposals):
+            if p is not None:
+                rows[:, c, :] = p.rows(heard[:, c])
+        joints = self.batch.choose(o.copy, rows, direction.direction, o.theta, final)
+        pushes = self.batch.pushes(joints)
+        pushes[final] = 0
+        self.command_pub.publish(self._command.fill(o.stamp, o.copy, pushes, near))
+        if o.done:
+            self.save()
 
     def _forget_before(self, ns: int) -> None:
         for table in (self.proposals, self.heard, self.directions):
@@ -187,11 +199,11 @@ class IntermediateNode(Node):
                 del table[stamp]
 
     def _check_timeout(self) -> None:
-        """Wall-clock timer: the head record waited proposal_timeout s with the direction in: decide."""
-        if self.waiting_since is None or not self.records:
+        """Wall-clock timer: the head observation waited proposal_timeout s with the direction in: decide."""
+        if self.waiting_since is None or not self.observations:
             return
         waited = (self.steady.now().nanoseconds - self.waiting_since) * 1e-9
-        r = self.records[0]
+        r = self.observations[0]
         if waited < self.proposal_timeout or r.stamp not in self.directions:
             return
         heard = self.heard.get(r.stamp, 0)
@@ -222,7 +234,7 @@ class IntermediateNode(Node):
             return
         if not self.saved:  # logged first: the bringup stops the node once the file is there
             self.get_logger().info(f"saving the intermediate agent's tables to {self.tables_out}")
-        runtime.save_tables_file(self.tables_out, self.agent.tables())
+        runtime.save_tables_file(self.tables_out, self.batch.tables())
         self.saved = True
 
 

@@ -1,28 +1,28 @@
 """The simulator node: owns sim time, publishes observations, steps in lockstep with /piano/command.
 
-A thin adapter of piano_sim.env.PianoEnv to the contract of docs/interfaces.md. It publishes the
-map once (transient local), waits for /piano/start, then publishes observation 0 and, each time
-the command stamped with the current observation arrives, steps the environment and publishes
-the next observation. Episodes follow one another (training, then evaluation); the last record
-of the run has done = 1.
+A thin adapter of piano_sim.vec_env.VecPianoEnv (N copies of piano_sim.env.PianoEnv) to the
+contract of docs/interfaces.md. It publishes the map once (transient local), waits for /piano/start,
+then publishes observation 0 of every copy in one piano_interfaces/Observation and, each time the
+command stamped with the current observation arrives, steps the copies and publishes the next one.
+Episodes follow one another per copy (training on every copy, then evaluation on copy 0); the last
+observation of the run has done = true. /clock advances every clock_period of sim time.
 """
 
 from __future__ import annotations
 
 import sys
 
-from geometry_msgs.msg import PolygonStamped, PoseStamped
+import numpy as np
 from nav_msgs.msg import OccupancyGrid
+from piano_interfaces.msg import Command, Observation
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState, LaserScan
 from std_srvs.srv import Trigger
 
 from piano_contract import codec, health, names, runtime
 
-from .env import PianoEnv
 from .params import SimParams
-from .physics import encode_joint_action
+from .vec_env import VecPianoEnv
 from .world import WorldError, load
 
 BIG = 2**31 - 1
@@ -39,111 +39,107 @@ class SimNode(Node):
                                int_range=(0, BIG))
         max_steps = d(self, "max_steps", 5000, "Steps after which an episode is truncated.",
                       int_range=(1, BIG))
-        self.seed = d(self, "seed", 0, "Run seed; episode e is reset with seed + e.", int_range=(0, BIG))
+        self.seed = d(self, "seed", 0, "Run seed; episode e of copy c is reset with seed + c * (episodes + "
+                      "eval_episodes) + e.", int_range=(0, BIG))
         step_period = d(self, "step_period", 0.1, "Sim time of one step in seconds: observation k is "
                         "stamped k * step_period.", float_range=(1e-6, 3600.0))
         step_length = d(self, "step_length", 4.0, "Centre translation of a unanimous push (world units).",
                         float_range=(1e-6, 1e6))
+        self.envs = d(self, "envs", 1, "Copies of the world stepped together (the batch); each trains "
+                      "`episodes` episodes, copy 0 then evaluates.", int_range=(1, codec.MAX_COPIES))
+        clock_period = d(self, "clock_period", 1.0, "Sim time between two /clock messages, s (0 = one per "
+                         "observation): /clock is for logs and timers, nodes match messages by stamp.",
+                         float_range=(0.0, 3600.0))
         if not scenario:
             raise runtime.ParameterError("parameter scenario refused: empty (give a scenario YAML or a shipped "
-                                       "world name)")
+                                         "world name)")
         if self.episodes + self.eval_episodes < 1:
             raise runtime.ParameterError("parameters episodes and eval_episodes refused: the run needs at "
-                                       "least one episode")
+                                         "least one episode")
         try:
             self.scenario = load(scenario)
         except WorldError as exc:
             raise runtime.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
         runtime.refuse_changes(self, ["scenario", "episodes", "eval_episodes", "max_steps", "seed",
-                                    "step_period", "step_length"])
-        self.env = PianoEnv(self.scenario, SimParams(step_length=step_length, max_steps=max_steps))
+                                      "step_period", "step_length", "envs", "clock_period"])
+        self.vec = VecPianoEnv(self.scenario, SimParams(step_length=step_length, max_steps=max_steps),
+                               self.envs, self.episodes, self.eval_episodes, self.seed)
         self.period = codec.period_ns(step_period)
+        self.clock_every = codec.period_ns(clock_period)
         self.rejects = codec.Rejects(self.get_logger())
         self.health = health.Health(self, self.rejects)  # drop counts on /diagnostics (docs/faults.md)
 
         qos = codec.STEP_QOS
         self.map_pub = self.create_publisher(OccupancyGrid, names.MAP_TOPIC, codec.MAP_QOS)
         self.clock_pub = self.create_publisher(Clock, names.CLOCK_TOPIC, qos)
-        self.scan_pubs = [self.create_publisher(LaserScan, names.scan_topic(i), qos) for i in range(4)]
-        self.pose_pub = self.create_publisher(PoseStamped, names.POSE_TOPIC, qos)
-        self.step_pub = self.create_publisher(JointState, names.STEP_TOPIC, qos)
-        self.footprint_pub = self.create_publisher(PolygonStamped, names.FOOTPRINT_TOPIC, qos)
-        self.create_subscription(JointState, names.COMMAND_TOPIC, self._on_command, qos)
+        self.observation_pub = self.create_publisher(Observation, names.OBSERVATION_TOPIC, qos)
+        self.create_subscription(Command, names.COMMAND_TOPIC, self._on_command, qos)
         self.create_service(Trigger, names.START_SERVICE, self._on_start)
 
-        self._clock = Clock()
-        self._scans = [codec.ScanWriter(i, self.env.params.sensor_range) for i in range(4)]
-        self._pose = codec.PoseWriter()
-        self._record = codec.StepRecordWriter()
-        self._footprint = codec.FootprintWriter()
-
+        self._clock_msg = Clock()  # not `_clock`: rclpy's Node keeps its clock there
+        self._observation = codec.ObservationWriter(self.vec.envs[0].params.sensor_range)
         self.k = -1  # index of the last observation published
-        self.episode = -1
+        self.last_clock = -1
+        self.last = None  # the last observation (piano_sim.vec_env.Batch)
         self.started = False
-        self.done = False
-        self.awaiting = False  # a command for observation k is expected
+        self.finished = False  # the command answering the run's last observation came
         self.map_pub.publish(codec.map_message(self.scenario.map))
-        self.get_logger().info(f"scenario {self.scenario.name}: {self.episodes} training + "
-                               f"{self.eval_episodes} evaluation episodes, waiting for {names.START_SERVICE}")
+        self.get_logger().info(f"scenario {self.scenario.name}: {self.envs} cop{'y' if self.envs == 1 else 'ies'}"
+                               f", {self.episodes} training + {self.eval_episodes} evaluation episodes, "
+                               f"waiting for {names.START_SERVICE}")
 
     # -- run -----------------------------------------------------------------------------------
     @property
-    def total_episodes(self) -> int:
-        return self.episodes + self.eval_episodes
-
-    @property
     def current_stamp(self) -> int:
         return self.k * self.period
+
+    @property
+    def done(self) -> bool:
+        return self.last is not None and self.last.done
 
     def _on_start(self, request, response):
         if self.started:
             response.success, response.message = False, "already started"
             return response
         self.started = True
-        self._begin_episode()
+        self._publish(self.vec.start())
         response.success, response.message = True, f"started {self.scenario.name}"
         return response
 
-    def _begin_episode(self) -> None:
-        self.episode += 1
-        obs, _ = self.env.reset(seed=self.seed + self.episode)
-        self._publish(obs, False, False, False, False, False)
-
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, msg: Command) -> None:
         try:
-            ns, actions = codec.decode_command(msg)
+            command = codec.decode_command(msg)
         except codec.CodecError as exc:
             self.rejects.reject(names.COMMAND_TOPIC, str(exc))
             return
-        if not self.awaiting or ns != self.current_stamp:
-            reason = (f"stamp {ns * 1e-9:.9f} s is not the current observation's "
-                      f"({self.current_stamp * 1e-9:.9f} s)") if self.awaiting else "no command expected now"
+        awaiting = self.started and not self.finished
+        if not awaiting or command.stamp != self.current_stamp:
+            reason = (f"stamp {command.stamp * 1e-9:.9f} s is not the current observation's "
+                      f"({self.current_stamp * 1e-9:.9f} s)") if awaiting else "no command expected now"
             self.rejects.reject(names.COMMAND_TOPIC, reason)
             return
-        obs, _, terminated, truncated, info = self.env.step(encode_joint_action(actions))
-        self._publish(obs, info.collided, info.moved, info.reached, terminated, truncated)
-        if (terminated or truncated) and not self.done:
-            self._begin_episode()
+        if not np.array_equal(command.copy, self.last.copy):
+            self.rejects.reject(names.COMMAND_TOPIC, f"copies {command.copy.tolist()[:8]} are not the "
+                                f"observation's {self.last.copy.tolist()[:8]}")
+            return
+        if self.last.done:
+            self.finished = True
+            self.get_logger().info(f"run done: {self.k + 1} observations")
+            return
+        self._publish(self.vec.step(codec.joint_actions(command.push)))
 
-    def _publish(self, obs, collided: bool, moved: bool, reached: bool, terminated: bool,
-                 truncated: bool) -> None:
+    def _publish(self, batch) -> None:
         self.k += 1
         ns = self.k * self.period
-        final = terminated or truncated
-        self.done = final and self.episode == self.total_episodes - 1
-        self.awaiting = not final
-        codec.set_stamp(self._clock.clock, ns)
-        self.clock_pub.publish(self._clock)
-        for i in range(4):
-            self.scan_pubs[i].publish(self._scans[i].fill(ns, obs.ranges[i]))
-        self.pose_pub.publish(self._pose.fill(ns, obs.x, obs.y, obs.theta))
-        stats = self.env.stats
-        self.step_pub.publish(self._record.fill(
-            ns, self.episode, obs.step, obs.x, obs.y, obs.theta, collided, moved, reached, terminated,
-            truncated, self.episode < self.episodes, self.done, stats.path_length, stats.collisions))
-        self.footprint_pub.publish(self._footprint.fill(ns, self.env.footprint()))
-        if self.done:
-            self.get_logger().info(f"run done: {self.total_episodes} episodes, {self.k + 1} observations")
+        self.last = batch
+        if self.last_clock < 0 or ns - self.last_clock >= self.clock_every or batch.done:
+            self.last_clock = ns
+            codec.set_stamp(self._clock_msg.clock, ns)
+            self.clock_pub.publish(self._clock_msg)
+        self.observation_pub.publish(self._observation.fill(codec.ObservationBatch(
+            ns, batch.done, batch.copy, batch.episode, batch.step, batch.x, batch.y, batch.theta, batch.collided,
+            batch.moved, batch.reached, batch.terminated, batch.truncated, batch.learning, batch.path_length,
+            batch.collisions, batch.ranges)))
 
 
 def main(args=None) -> int:

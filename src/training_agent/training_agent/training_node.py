@@ -1,8 +1,8 @@
-"""The training agent as a node: learns V over the x-y grid from the step records, indicates a direction.
+"""The training agent as a node: learns over the x-y grid from the observations, indicates a direction.
 
-A thin adapter of training_agent.registry.make_training_agent to docs/interfaces.md. Its grid is
-the extent of /piano/map (transient local); on each step record it learns from the step that led
-there and, unless the record ends the episode, publishes /piano/direction (centre + yaw).
+A thin adapter of training_agent.batch.TrainingBatch to docs/interfaces.md. Its grid is the extent of
+/piano/map (transient local); on each observation it learns, copy by copy, from the step that led
+there and publishes /piano/direction: each copy's indicated direction (NaN where the episode ended).
 """
 
 from __future__ import annotations
@@ -13,15 +13,15 @@ import sys
 from dataclasses import replace
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
+from piano_interfaces.msg import Direction, Observation
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 
 from piano_contract import codec, health, names, runtime
 
 from .params import TrainingParams
-from .registry import TRAINING_AGENTS, make_training_agent
+from .batch import TrainingBatch
+from .registry import TRAINING_AGENTS
 from .td import Grid
 
 BIG = 2**31 - 1
@@ -39,6 +39,8 @@ class TrainingNode(Node):
                       float_range=(1e-6, 1e6))
         literal = d(self, "literal", False, "The paper as written: no update of the blocked target cell "
                     "(as piano train --literal).")
+        self.envs = d(self, "envs", 1, "Copies of the world in the batch (as the simulator's envs): they all "
+                      "learn into this agent's one set of tables.", int_range=(1, codec.MAX_COPIES))
         self.tables_in = d(self, "tables_in", "", "Tables (.npz of the agent's tables(), e.g. v) to start "
                            "from; empty = initial values.")
         self.tables_out = d(self, "tables_out", "", "Where to save the agent's tables (.npz) on the done "
@@ -50,20 +52,20 @@ class TrainingNode(Node):
         if literal:
             self.params = replace(self.params, blocked_target_update=False)
         self.initial = runtime.read_tables_parameter("tables_in", self.tables_in) if self.tables_in else None
-        runtime.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "tables_in",
-                                    "tables_out"])
+        runtime.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "envs", "tables_in",
+                                      "tables_out"])
         self.agent = None  # made when the map (the grid's extent) arrives
         self.rejects = codec.Rejects(self.get_logger())
         self.health = health.Health(self, self.rejects)  # drop counts on /diagnostics (docs/faults.md)
         self.exit_code = 0
         qos = codec.STEP_QOS
-        self.direction_pub = self.create_publisher(PoseStamped, names.DIRECTION_TOPIC, qos)
+        self.direction_pub = self.create_publisher(Direction, names.DIRECTION_TOPIC, qos)
         self.value_pub = self.create_publisher(OccupancyGrid, names.VALUE_TOPIC, codec.MAP_QOS)
         self.create_subscription(OccupancyGrid, names.MAP_TOPIC, self._on_map, codec.MAP_QOS)
-        self.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
-        self._direction = codec.PoseWriter()
-        self.pending: list[codec.StepRecord] = []
-        self.prev: codec.StepRecord | None = None
+        self.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_observation, qos)
+        self._direction = codec.DirectionWriter()
+        self.pending: list[codec.ObservationBatch] = []  # observations that came before the map
+        self.last_stamp = -1
         self.saved = False
 
     def _on_map(self, msg: OccupancyGrid) -> None:
@@ -74,47 +76,48 @@ class TrainingNode(Node):
         except codec.CodecError as exc:
             return self.rejects.reject(names.MAP_TOPIC, str(exc))
         grid = Grid(ox, oy, width, height, self.params.cell_size)
-        agent = make_training_agent(self.mode, grid, self.params, self.seed)
+        batch = TrainingBatch(self.mode, grid, self.params, self.seed, self.envs)
         if self.initial is not None:
             try:
-                agent.load_tables(self.initial)
+                batch.load_tables(self.initial)
             except ValueError as exc:
                 self.get_logger().fatal(f"parameter tables_in = {self.tables_in!r} refused: {exc}")
                 self.exit_code = 2
                 self.context.try_shutdown()
                 return
-        self.agent = agent
+        self.batch = batch
+        self.agent = batch.agent
         self.grid = grid
-        for record in self.pending:
-            self._handle(record)
+        for obs in self.pending:
+            self._handle(obs)
         self.pending.clear()
 
-    def _on_step(self, msg: JointState) -> None:
+    def _on_observation(self, msg: Observation) -> None:
+        topic = names.OBSERVATION_TOPIC
         try:
-            record = codec.decode_step(msg)
+            obs = codec.decode_observation(msg)
         except codec.CodecError as exc:
-            return self.rejects.reject(names.STEP_TOPIC, str(exc))
+            return self.rejects.reject(topic, str(exc))
+        if obs.copy[-1] >= self.envs:
+            return self.rejects.reject(topic, f"copy {int(obs.copy[-1])} is outside the batch of envs = "
+                                       f"{self.envs}")
+        if obs.stamp <= self.last_stamp:
+            return self.rejects.reject(topic, f"stamp {obs.stamp * 1e-9:.9f} s is not after the last "
+                                       "observation's")
+        self.last_stamp = obs.stamp
         if self.agent is None:
-            self.pending.append(record)
+            self.pending.append(obs)
         else:
-            self._handle(record)
+            self._handle(obs)
 
-    def _handle(self, r: codec.StepRecord) -> None:
-        agent, prev = self.agent, self.prev
-        if r.step == 0:
-            agent.learning = r.learning
-            agent.begin_episode()
-        elif prev is not None:
-            agent.update(prev.x, prev.y, r.x, r.y, reached=r.reached, collided=r.collided, moved=r.moved)
-        self.prev = r
-        if r.final:
-            agent.end_episode(r.reached)
-            if r.terminated or r.truncated:
-                self.publish_value(r.stamp)
-            if r.done:
-                self.save()
-            return
-        self.direction_pub.publish(self._direction.fill(r.stamp, r.x, r.y, agent.direction(r.x, r.y)))
+    def _handle(self, o: codec.ObservationBatch) -> None:
+        final = o.final
+        directions = self.batch.step(o.copy, o.step, o.x, o.y, o.reached, o.collided, o.moved, final, o.learning)
+        self.direction_pub.publish(self._direction.fill(o.stamp, o.copy, directions))
+        if final.any():
+            self.publish_value(o.stamp)
+        if o.done:
+            self.save()
 
     def publish_value(self, stamp: int) -> None:
         """/piano/value: what the agent has learned, as an OccupancyGrid on its own grid (0..100)."""

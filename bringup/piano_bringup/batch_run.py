@@ -1,0 +1,140 @@
+"""`piano train --envs N`: N copies of the world in one process, in the node graph's order.
+
+Each step of the batch is what the graph does with one observation (docs/interfaces.md):
+  1. every corner proposes, for every copy, its bit and the Q-values of both states it can be in
+     (learning_agents.batch.CornerBatch.observe, the corner node's code);
+  2. the training agent learns from the step that led here and indicates a direction per copy
+     (training_agent.batch.TrainingBatch.step, the training node's code);
+  3. the intermediate agent takes each corner's row by the OR of its peers' bits and chooses the
+     joint action per copy (intermediate_agent.batch.IntermediateBatch, the intermediate node's code);
+  4. the command reaches the corners, which learn (CornerBatch.command), and the simulator, which
+     steps the copies (piano_sim.vec_env.VecPianoEnv, the simulator node's code).
+With N = 1 this gives step for step what InProcessRun gives (test_batch.py).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from intermediate_agent.batch import IntermediateBatch
+from learning_agents.batch import CornerBatch, corner_inputs, peer_bits
+from learning_agents.qlearning import CornerLearner
+from piano_sim.vec_env import VecPianoEnv
+from piano_sim.world import Scenario
+from training_agent.batch import TrainingBatch
+from training_agent.td import Grid
+
+from .follower import RunFollower
+from .tables import TablesError, load_intermediate_tables, load_tables
+from .trainer import RunConfig, _progress_bar, summarise, write_outputs
+
+
+class BatchRun:
+    """The copies and the agents of a run with config.envs copies."""
+
+    def __init__(self, scenario: Scenario, config: RunConfig):
+        config.validate()
+        self.scenario, self.config = scenario, config
+        n = config.envs
+        self.vec = VecPianoEnv(scenario, config.sim_params(), n, config.episodes, config.eval_episodes,
+                               config.seed)
+        world = scenario.map
+        grid = Grid(world.origin_x, world.origin_y, world.width, world.height, config.training.cell_size)
+        self.learners = [CornerLearner(i, config.learner) for i in range(4)]
+        self.corners = [CornerBatch(learner, n) for learner in self.learners]
+        self.training = TrainingBatch(config.training_agent, grid, config.training, config.seed, n)
+        self.intermediate = IntermediateBatch(config.intermediate_agent, self.vec.table, config.intermediate,
+                                              config.seed, n)
+
+    def load(self, path: str | Path, *, parts: str = "all") -> dict[str, Any]:
+        """Start from a saved tables file; parts = 'all' or 'corners' (as Agents.load)."""
+        q_tables, training, meta = load_tables(path)
+        for learner, q in zip(self.learners, q_tables, strict=True):
+            try:
+                learner.load_table(q)
+            except ValueError as exc:
+                raise TablesError(f"{path}: {exc}") from None
+        if parts == "all":
+            try:
+                self.training.load_tables(training)
+            except ValueError as exc:
+                raise TablesError(f"{path}: {exc} (learned in {meta.get('scenario')!r}; "
+                                  "use --init-parts corners to load only the corners)") from None
+            intermediate = load_intermediate_tables(path)
+            if intermediate:
+                try:
+                    self.intermediate.load_tables(intermediate)
+                except ValueError as exc:
+                    raise TablesError(f"{path}: {exc}") from None
+        return meta
+
+    def run(self, follower: RunFollower) -> None:
+        """Every step of the run, each observation and command given to the follower."""
+        p = self.config.learner
+        obs = self.vec.start()
+        k = 0
+        while True:
+            follower.on_observation(obs, k)
+            final = obs.final
+            index, bits = corner_inputs(obs.ranges, p.sensor_range, p.sensor_levels)
+            proposals = [corner.observe(obs.copy, index[:, i], obs.step, obs.collided, obs.moved)
+                         for i, corner in enumerate(self.corners)]
+            directions = self.training.step(obs.copy, obs.step, obs.x, obs.y, obs.reached, obs.collided,
+                                            obs.moved, final, obs.learning)
+            self.intermediate.observe(obs.copy, obs.step, obs.moved, obs.x, obs.y, obs.theta, final,
+                                      obs.learning)
+            heard = peer_bits(bits)
+            rows = np.empty((len(obs), 4, 4))
+            for i, (clear, near) in enumerate(proposals):
+                rows[:, i, :] = np.where(heard[:, i, None] > 0, near, clear)
+            joints = self.intermediate.choose(obs.copy, rows, directions, obs.theta, final)
+            pushes = self.intermediate.pushes(joints)
+            for i, corner in enumerate(self.corners):
+                corner.command(pushes[:, i], heard[:, i], obs.learning, final)
+            follower.on_command(k, obs.copy, joints)
+            if obs.done:
+                return
+            obs = self.vec.step(joints)
+            k += 1
+
+
+def train_batch(scenario: Scenario, config: RunConfig, output: str | Path | None = None, *,
+                init: str | Path | None = None, init_parts: str = "all", progress: bool = True,
+                trace: bool = False) -> dict[str, Any]:
+    """`piano train --envs N`: as trainer.train, with N copies learning into the same tables."""
+    run = BatchRun(scenario, config)
+    init_meta = run.load(init, parts=init_parts) if init else None
+    out = Path(output) if output else None
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+    bar = _progress_bar(config.envs * config.episodes + config.eval_episodes, progress, scenario.name)
+    started = time.perf_counter()
+
+    def advance(result, successes: int, total_steps: int) -> None:
+        if bar is not None:
+            elapsed = max(1e-9, time.perf_counter() - started)
+            bar.set_postfix(copy=result.copy, ep=result.episode, steps=result.steps, ok=successes,
+                            sps=f"{total_steps / elapsed:.0f}", refresh=False)
+            bar.update(1)
+
+    follower = RunFollower(config, config.envs, trace=trace, on_episode=advance)
+    try:
+        run.run(follower)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - started
+    trace_rows = follower.finish()
+    summary = {"scenario": scenario.name, "scenario_path": scenario.path, "seed": config.seed,
+               "mode": "in-process", "envs": config.envs, "training_agent": config.training_agent,
+               **summarise(follower.results, wall, follower.total_steps), "config": config.to_dict(),
+               "init": str(init) if init else None, "init_scenario": (init_meta or {}).get("scenario")}
+    if out:
+        write_outputs(out, scenario, config, [c.q for c in run.learners], run.training.tables(),
+                      follower.results, summary, trace_rows, run.intermediate.tables())
+    summary["results"] = follower.results
+    return summary

@@ -1,0 +1,166 @@
+"""Per-episode results and the per-step trace of a run, from its observations and commands (no rclpy).
+
+Fed by the graph's bringup (from /piano/observation and /piano/command) and by the in-process
+trainer (from its own loop), so that both produce the same metrics and trace from the same steps.
+An observation of copy c (episode e, step k > 0) holds the pose after step k; the joint action of
+step k is the command of the observation of (c, e, k - 1). Commands and observations may arrive in
+either order: a row waits until its command is known.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .trainer import EpisodeResult, RunConfig
+
+
+class FollowError(RuntimeError):
+    """The observations do not follow the run's schedule (lost or repeated messages); one line."""
+
+
+@dataclass
+class _Episode:
+    copy: int
+    episode: int
+    learning: bool
+    started: float
+    poses: list[tuple[float, float, float]]
+    keep: bool
+    last_stamp: int = -1
+    last_step: int = 0
+    actions: dict[int, int] = field(default_factory=dict)  # step -> joint action (for kept paths)
+
+
+class RunFollower:
+    def __init__(self, config: RunConfig, copies: int = 1, *, trace: bool = False,
+                 on_episode: Callable[[EpisodeResult, int, int], None] | None = None,
+                 clock: Callable[[], float] = time.perf_counter):
+        self.config = config
+        self.copies = copies
+        self.trace = trace
+        self.on_episode = on_episode
+        self.clock = clock
+        self.results: list[EpisodeResult] = []
+        self.total_steps = 0
+        self.successes = 0
+        self.done = False
+        self.records = 0  # observations seen
+        self.last_record_time = clock()
+        self._commands: dict[tuple[int, int], int] = {}  # (stamp, copy) -> joint action, not yet used
+        self._waiting: dict[tuple[int, int], tuple[_Episode | None, tuple]] = {}  # (stamp, copy) -> row
+        self._rows: dict[tuple[int, int, int], list] = {}
+        self._current: dict[int, _Episode] = {}
+        self._finished = [0] * copies  # episodes each copy has finished
+        self._kept: list[tuple[EpisodeResult, _Episode]] = []
+        self._expected = copies * config.episodes + config.eval_episodes
+
+    # commands
+    def on_command(self, stamp: int, copy, joints) -> None:
+        for c, joint in zip(np.asarray(copy).tolist(), np.asarray(joints).tolist(), strict=True):
+            waiting = self._waiting.pop((stamp, c), None)
+            if waiting is None:
+                self._commands[(stamp, c)] = joint
+            else:
+                self._fill(*waiting, joint)
+
+    def _fill(self, episode: _Episode | None, key: tuple, joint: int) -> None:
+        if self.trace:
+            self._rows[key][6] = joint
+        if episode is not None:
+            episode.actions[key[2]] = joint
+
+    # observations
+    def on_observation(self, obs, stamp: int) -> None:
+        """obs: a batch with copy, episode, step, x, y, theta, reached, terminated, truncated, learning,
+        path_length, collisions arrays and done (codec.ObservationBatch or piano_sim's vec_env.Batch)."""
+        now = self.clock()
+        self.last_record_time = now
+        self.records += 1
+        final = obs.terminated | obs.truncated
+        for n, c in enumerate(obs.copy.tolist()):
+            if c >= self.copies:
+                raise FollowError(f"observation of copy {c}, but the run has {self.copies} copies")
+            self._copy_row(obs, n, c, stamp, bool(final[n]), now)
+        if obs.done:
+            if len(self.results) != self._expected:
+                raise FollowError(f"the simulator ended the run after {len(self.results)} of "
+                                  f"{self._expected} episodes")
+            self.done = True
+
+    def _copy_row(self, obs, n: int, c: int, stamp: int, final: bool, now: float) -> None:
+        episode, step = int(obs.episode[n]), int(obs.step[n])
+        x, y, theta = float(obs.x[n]), float(obs.y[n]), float(obs.theta[n])
+        ep = self._current.get(c)
+        if ep is None or episode != ep.episode:
+            if ep is not None:
+                raise FollowError(f"copy {c}: observation of episode {episode} before episode {ep.episode} "
+                                  "ended")
+            if step != 0:
+                raise FollowError(f"copy {c}: episode {episode} began with step {step}, not 0 "
+                                  "(observations lost?)")
+            if episode != self._finished[c]:
+                raise FollowError(f"copy {c}: observation of episode {episode}, expected episode "
+                                  f"{self._finished[c]} (observations lost?)")
+            cfg = self.config
+            keep = c == 0 and (episode >= cfg.episodes or episode % max(1, cfg.path_every) == 0
+                               or episode == cfg.episodes - 1)
+            ep = self._current[c] = _Episode(c, episode, bool(obs.learning[n]), now, [(x, y, theta)], keep)
+        elif step == ep.last_step and stamp == ep.last_stamp:
+            return  # the same observation again
+        else:
+            if step != ep.last_step + 1:
+                raise FollowError(f"copy {c}, episode {episode}: step {step} after step {ep.last_step} "
+                                  "(observations lost?)")
+            key = (c, episode, step)
+            if self.trace:
+                self._rows[key] = [c, episode, step, x, y, theta, None]
+            joint = self._commands.pop((ep.last_stamp, c), None)
+            owner = ep if ep.keep else None
+            if joint is None:
+                self._waiting[(ep.last_stamp, c)] = (owner, key)
+            else:
+                self._fill(owner, key, joint)
+            if ep.keep:
+                ep.poses.append((x, y, theta))
+        ep.last_stamp, ep.last_step = stamp, step
+        if final:
+            self._end_episode(ep, obs, n, now)
+
+    def _end_episode(self, ep: _Episode, obs, n: int, now: float) -> None:
+        del self._current[ep.copy]
+        self._finished[ep.copy] += 1
+        reached = bool(obs.reached[n])
+        result = EpisodeResult("train" if ep.learning else "eval", ep.episode, int(obs.step[n]),
+                               int(obs.collisions[n]), reached, float(obs.path_length[n]), now - ep.started,
+                               copy=ep.copy)
+        if ep.keep:
+            result.path = np.array(ep.poses)
+            self._kept.append((result, ep))  # actions filled in as commands arrive; see finish()
+        self.results.append(result)
+        self.total_steps += result.steps
+        self.successes += bool(reached and ep.learning)
+        if self.on_episode is not None:
+            self.on_episode(result, self.successes, self.total_steps)
+
+    @property
+    def complete(self) -> bool:
+        return not self._waiting
+
+    def missing_commands(self) -> str:
+        stamps = sorted({stamp for stamp, _ in self._waiting})[:3]
+        return f"{len(self._waiting)} command(s) never seen (for observations stamped {stamps} ns ...)"
+
+    def finish(self) -> list[tuple] | None:
+        """After done (and once complete): fix the kept paths' actions; the trace rows, when traced."""
+        if self._waiting:
+            raise FollowError(self.missing_commands())
+        for result, ep in self._kept:
+            result.actions = np.array([ep.actions[k] for k in range(1, result.steps + 1)], dtype=np.int64)
+        self._kept.clear()
+        if not self.trace:
+            return None
+        return [tuple(row) for _, row in sorted(self._rows.items())]
