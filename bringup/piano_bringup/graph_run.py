@@ -3,9 +3,9 @@ until the graph is whole, start the simulator, follow the run, write what `piano
 
 The bringup's own node (`piano_bringup`, wall time: use_sim_time false) waits until every node
 of the run is in the graph and every topic of the contract has its publishers and subscribers
-(docs/interfaces.md), calls /piano/start, follows /piano/step (and /piano/command for the
+(docs/interfaces.md), calls /piano/start, follows /piano/observation (and /piano/command for the
 joint actions) for the progress bar, the per-episode metrics and the per-step trace, ends on
-the record with done = 1, gathers the tables the nodes saved into one tables.npz
+the command answering the observation with done, gathers the tables the nodes saved into one tables.npz
 (piano_bringup.tables format) and writes the outputs with trainer.write_outputs.
 
 Output folder: metrics.csv, summary.json ("mode": "graph" or "composed"), tables.npz,
@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from piano_contract.middleware import PROFILE_ENV, ProfileError
 
 from . import affinity, faults
 from .composed import compose, make_executor
+from .follower import FollowError, RunFollower
 from .launcher import Launcher, LaunchError, NodeSpec, ros_environment
 from .recording import Recording
 from .tables import TablesError, load_intermediate_tables, load_tables
@@ -104,13 +105,14 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
     scenario_path = str(scenario.path)
     sim = {"scenario": scenario_path, "episodes": config.episodes, "eval_episodes": config.eval_episodes,
            "max_steps": config.max_steps, "seed": config.seed, "step_period": float(step_period),
-           "step_length": float(config.step_length)}
-    learner = {"max_steps": config.max_steps}
+           "step_length": float(config.step_length), "envs": config.envs}
+    learner = {"max_steps": config.max_steps, "envs": config.envs}
     training = {"mode": config.training_agent, "seed": config.seed, "max_steps": config.max_steps,
+                "envs": config.envs,
                 "cell_size": float(config.training.cell_size), "literal": literal,
                 "tables_in": training_in, "tables_out": str(training_out)}
     intermediate = {"seed": config.seed, "literal": not config.intermediate.deadlock_rule,
-                    "scenario": scenario_path, "mode": config.intermediate_agent,
+                    "scenario": scenario_path, "mode": config.intermediate_agent, "envs": config.envs,
                     "tables_in": intermediate_in, "tables_out": str(intermediate_out)}
     nodes = [NodeSpec(names.SIM_NODE, SIM.package, SIM.executable, sim)]
     kinds = {names.SIM_NODE: SIM}
@@ -157,149 +159,13 @@ def contract_endpoints() -> list[tuple[str, int, int]]:
     Counts are minimums over the seven nodes (the bringup's own subscriptions are checked on
     the bringup's side: each of them must see its publisher).
     """
-    endpoints = [(names.STEP_TOPIC, 1, 6), (names.COMMAND_TOPIC, 1, 5), (names.DIRECTION_TOPIC, 1, 1),
-                 (names.CLOCK_TOPIC, 1, 6), (names.MAP_TOPIC, 1, 1)]
-    for i in range(4):
-        endpoints += [(names.scan_topic(i), 1, 1), (names.bit_topic(i), 1, 3),
-                      (names.proposal_topic(i), 1, 1)]
+    endpoints = [(names.OBSERVATION_TOPIC, 1, 6), (names.COMMAND_TOPIC, 1, 5), (names.DIRECTION_TOPIC, 1, 1),
+                 (names.MAP_TOPIC, 1, 1)]
+    endpoints += [(names.proposal_topic(i), 1, 1) for i in range(4)]
     return endpoints
 
 
-# -- following the run (no rclpy: fed decoded records) ----------------------------------------------
-
-@dataclass
-class _Episode:
-    episode: int
-    learning: bool
-    started: float
-    poses: list[tuple[float, float, float]]
-    keep: bool
-    last_stamp: int = -1
-    last_step: int = 0
-    actions: dict[int, int] = field(default_factory=dict)  # step -> joint action (for kept paths)
-
-
-class StepFollower:
-    """Per-episode results and the per-step trace from /piano/step records and /piano/command.
-
-    A record (episode e, step k > 0) holds the pose after step k; the joint action of step k
-    is the command stamped like record (e, k - 1). Commands and records may arrive in either
-    order: a row waits until its command is known.
-    """
-
-    def __init__(self, config: RunConfig, *, trace: bool = False,
-                 on_episode: Callable[[EpisodeResult, int, int], None] | None = None,
-                 clock: Callable[[], float] = time.perf_counter):
-        self.config = config
-        self.trace = trace
-        self.on_episode = on_episode
-        self.clock = clock
-        self.results: list[EpisodeResult] = []
-        self.total_steps = 0
-        self.successes = 0
-        self.done = False
-        self.records = 0
-        self.last_record_time = clock()
-        self._commands: dict[int, int] = {}  # stamp -> joint action, not yet used
-        self._waiting: dict[int, tuple[_Episode | None, int]] = {}  # stamp of the answered record -> row
-        self._rows: dict[tuple[int, int], list] = {}
-        self._current: _Episode | None = None
-        self._kept: list[tuple[EpisodeResult, _Episode]] = []
-        self._expected = config.episodes + config.eval_episodes
-
-    # commands
-    def on_command(self, stamp: int, actions) -> None:
-        joint = int(actions[0]) + 4 * int(actions[1]) + 16 * int(actions[2]) + 64 * int(actions[3])
-        waiting = self._waiting.pop(stamp, None)
-        if waiting is None:
-            self._commands[stamp] = joint
-        else:
-            self._fill(*waiting, joint)
-
-    def _fill(self, episode: _Episode | None, key: tuple[int, int], joint: int) -> None:
-        if self.trace:
-            self._rows[key][5] = joint
-        if episode is not None:
-            episode.actions[key[1]] = joint
-
-    # records
-    def on_record(self, rec) -> None:
-        """rec: a piano_contract.codec.StepRecord."""
-        now = self.clock()
-        self.last_record_time = now
-        self.records += 1
-        ep = self._current
-        if ep is None or rec.episode != ep.episode:
-            if ep is not None:
-                raise GraphError(f"step record of episode {rec.episode} before episode {ep.episode} ended")
-            if rec.done and len(self.results) == self._expected:
-                self.done = True  # a closing record after the last episode
-                return
-            if rec.step != 0:
-                raise GraphError(f"episode {rec.episode} began with step {rec.step}, not 0 (records lost?)")
-            expected = len(self.results)
-            if rec.episode != expected:
-                raise GraphError(f"step record of episode {rec.episode}, expected episode {expected} "
-                                 "(records lost?)")
-            keep = (rec.episode >= self.config.episodes or rec.episode % max(1, self.config.path_every) == 0
-                    or rec.episode == self.config.episodes - 1)
-            ep = self._current = _Episode(rec.episode, rec.learning, now, [(rec.x, rec.y, rec.theta)], keep)
-        elif rec.step == ep.last_step and rec.stamp == ep.last_stamp:
-            pass  # the same record again
-        else:
-            if rec.step != ep.last_step + 1:
-                raise GraphError(f"episode {rec.episode}: step {rec.step} after step {ep.last_step} "
-                                 "(records lost?)")
-            key = (rec.episode, rec.step)
-            if self.trace:
-                self._rows[key] = [rec.episode, rec.step, rec.x, rec.y, rec.theta, None]
-            joint = self._commands.pop(ep.last_stamp, None)
-            owner = ep if ep.keep else None
-            if joint is None:
-                self._waiting[ep.last_stamp] = (owner, key)
-            else:
-                self._fill(owner, key, joint)
-            if ep.keep:
-                ep.poses.append((rec.x, rec.y, rec.theta))
-        ep.last_stamp, ep.last_step = rec.stamp, rec.step
-        if rec.terminated or rec.truncated:
-            self._end_episode(rec, now)
-        if rec.done:
-            if len(self.results) != self._expected:
-                raise GraphError(f"the simulator ended the run after {len(self.results)} of "
-                                 f"{self._expected} episodes")
-            self.done = True
-
-    def _end_episode(self, rec, now: float) -> None:
-        ep = self._current
-        self._current = None
-        result = EpisodeResult("train" if ep.learning else "eval", ep.episode, rec.step, rec.collisions,
-                               rec.reached, rec.path_length, now - ep.started)
-        if ep.keep:
-            result.path = np.array(ep.poses)
-            self._kept.append((result, ep))  # actions filled in as commands arrive; see finish()
-        self.results.append(result)
-        self.total_steps += rec.step
-        self.successes += bool(rec.reached and ep.learning)
-        if self.on_episode is not None:
-            self.on_episode(result, self.successes, self.total_steps)
-
-    @property
-    def complete(self) -> bool:
-        return not self._waiting
-
-    def finish(self) -> list[tuple] | None:
-        """After done (and once complete): fix the kept paths' actions; the trace rows, when traced."""
-        if self._waiting:
-            stamps = sorted(self._waiting)[:3]
-            raise GraphError(f"{len(self._waiting)} command(s) never seen on {names.COMMAND_TOPIC} "
-                             f"(for observations stamped {stamps} ns ...)")
-        for result, ep in self._kept:
-            result.actions = np.array([ep.actions[k] for k in range(1, result.steps + 1)], dtype=np.int64)
-        self._kept.clear()
-        if not self.trace:
-            return None
-        return [tuple(row) for _, row in sorted(self._rows.items())]
+StepFollower = RunFollower  # the name of earlier versions
 
 
 # -- the run ----------------------------------------------------------------------------------------
@@ -417,7 +283,10 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         respawned = set(supervisor.respawns) - gone if supervisor else set()
         q_tables, training, intermediate = _gather_tables(plan, executor, check, options.tables_timeout, gone,
                                                           respawned, options.announce)
-        trace_rows = bringup.follower.finish()
+        try:
+            trace_rows = bringup.follower.finish()
+        except FollowError as exc:
+            raise GraphError(f"{exc} on {names.COMMAND_TOPIC}") from None
     except LaunchError as exc:
         done = len(bringup.follower.results) if bringup is not None else 0
         faults.write_interrupted(out, str(exc), done, config)
@@ -444,7 +313,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         rclpy.try_shutdown(context=context)
     follower = bringup.follower
     summary = {"scenario": scenario.name, "scenario_path": scenario.path, "seed": config.seed, "mode": mode,
-               "training_agent": config.training_agent,
+               "envs": config.envs, "training_agent": config.training_agent,
                **summarise(follower.results, wall, follower.total_steps), "config": config.to_dict(),
                "init": str(init) if init else None,
                "init_scenario": (plan.init_meta or {}).get("scenario"),
@@ -562,41 +431,46 @@ class _BringupNode:
     def __init__(self, context, config: RunConfig, options: GraphOptions, scenario_name: str):
         from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
 
         from piano_contract import codec
+        from piano_interfaces.msg import Command, Observation
 
         self.codec = codec
         self.options = options
         self.node = Node(BRINGUP_NODE, context=context)
-        self.bar = _progress_bar(config.episodes + config.eval_episodes, options.progress, scenario_name)
+        self.bar = _progress_bar(config.envs * config.episodes + config.eval_episodes, options.progress,
+                                 scenario_name)
         self.started = time.perf_counter()
-        self.follower = StepFollower(config, trace=options.trace, on_episode=self._advance)
+        self.follower = RunFollower(config, config.envs, trace=options.trace, on_episode=self._advance)
+        self.last_answered = False  # the command answering the run's last observation came
         self.error: Exception | None = None
         # The agents are held in lockstep, the bringup is not: it may fall behind for a while (a busy
         # machine). Its readers keep every sample (KEEP_ALL) so that nothing is dropped on its side.
         qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-        self.step_sub = self.node.create_subscription(JointState, names.STEP_TOPIC, self._on_step, qos)
-        self.command_sub = self.node.create_subscription(JointState, names.COMMAND_TOPIC, self._on_command,
-                                                         qos)
+        self.step_sub = self.node.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_step, qos)
+        self.command_sub = self.node.create_subscription(Command, names.COMMAND_TOPIC, self._on_command, qos)
+        self.done_stamp: int | None = None
         self.start_client = self.node.create_client(Trigger, names.START_SERVICE)
 
     def _on_step(self, msg) -> None:
         if self.error is not None:
             return
         try:
-            self.follower.on_record(self.codec.decode_step(msg))
-        except (GraphError, self.codec.CodecError) as exc:
+            obs = self.codec.decode_observation(msg)
+            self.follower.on_observation(obs, obs.stamp)
+            if obs.done:
+                self.done_stamp = obs.stamp
+        except (FollowError, self.codec.CodecError) as exc:
             self.error = exc
 
     def _on_command(self, msg) -> None:
         if self.error is not None:
             return
         try:
-            stamp, actions = self.codec.decode_command(msg)
-            self.follower.on_command(stamp, actions)
+            command = self.codec.decode_command(msg)
+            self.follower.on_command(command.stamp, command.copy, self.codec.joint_actions(command.push))
         except self.codec.CodecError as exc:
             self.error = exc
 
@@ -616,7 +490,7 @@ class _BringupNode:
             return lacking
         for topic, pubs, subs in contract_endpoints():
             have_p, have_s = self.node.count_publishers(topic), self.node.count_subscribers(topic)
-            if topic in (names.STEP_TOPIC, names.COMMAND_TOPIC):
+            if topic in (names.OBSERVATION_TOPIC, names.COMMAND_TOPIC):
                 have_s -= 1  # the bringup's own subscription
             if have_p < pubs or have_s < subs:
                 lacking.append(f"{topic} ({have_p}/{pubs} publishers, {have_s}/{subs} subscribers)")
@@ -738,8 +612,8 @@ class _BringupNode:
                     if quiet > 5.0:
                         return  # finish() names what is missing
                 elif quiet > self.options.step_timeout:
-                    raise GraphError(f"no step record on {names.STEP_TOPIC} for {quiet:.0f} s "
-                                     f"(after {follower.records} records): the graph is stuck")
+                    raise GraphError(f"no observation on {names.OBSERVATION_TOPIC} for {quiet:.0f} s "
+                                     f"(after {follower.records} observations): the graph is stuck")
 
 
 def _progress_bar(total: int, enabled: bool, name: str):

@@ -13,15 +13,15 @@ import sys
 from dataclasses import replace
 
 import numpy as np
-from piano_interfaces.msg import Command, Direction, Observation, Proposal
 from rclpy.node import Node
 
 from piano_contract import codec, health, names, runtime
+from piano_interfaces.msg import Command, Direction, Observation, Proposal
 from piano_sim.physics import joint_action_table
 from piano_sim.world import ObjectSpec, WorldError, load
 
-from .params import IntermediateParams
 from .batch import IntermediateBatch
+from .params import IntermediateParams
 from .registry import INTERMEDIATE_AGENTS
 
 BIG = 2**31 - 1

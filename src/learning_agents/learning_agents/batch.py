@@ -103,6 +103,7 @@ class CornerBatch:
         self.prev_action = np.zeros(copies, dtype=np.int64)
         self.armed = np.zeros(copies, dtype=bool)  # the previous step of the copy is to be learned from
         self._observed: tuple | None = None  # (copy, levels index, pending, collided, moved)
+        _warm_up()
 
     def observe(self, copy: np.ndarray, levels_index: np.ndarray, step: np.ndarray, collided: np.ndarray,
                 moved: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -151,3 +152,13 @@ def peer_bits(own_bits: np.ndarray) -> np.ndarray:
     """(N, 4) own bits -> (N, 4): what each corner hears, the OR of the other three's bits."""
     own = np.asarray(own_bits, dtype=np.int64)
     return ((own.sum(axis=1, keepdims=True) - own) > 0).astype(np.uint8)
+
+
+def _warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels now: a node's first answer must not wait for it."""
+    q = np.zeros((2, 4))
+    one, false = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_)
+    propose_rows(q, one, 1, false, one, one, false, false, 0.1, 0.9, 0.0, np.empty((1, 4)), np.empty((1, 4)))
+    commit_updates(q, false, one, one, one, false, false, 0.1, 0.9, 0.0)
+    levels_and_bits(np.zeros((1, 1, 1), dtype=np.float32), 1.0, 2, np.empty((1, 1), dtype=np.int64),
+                    np.empty((1, 1), dtype=np.uint8))

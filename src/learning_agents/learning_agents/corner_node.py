@@ -12,10 +12,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from piano_interfaces.msg import Command, Observation, Proposal
 from rclpy.node import Node
 
 from piano_contract import codec, health, names, runtime
+from piano_interfaces.msg import Command, Observation, Proposal
 
 from .batch import CornerBatch, corner_inputs
 from .params import LearnerParams

@@ -17,9 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from nav_msgs.msg import OccupancyGrid
-from piano_interfaces.msg import Command, Direction, EpisodeStats, Observation, Proposal
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+
+from piano_interfaces.msg import Command, Direction, EpisodeStats, Observation, Proposal
 
 from . import names
 from .encoding import RAYS_PER_CORNER, SENSOR_RANGE

@@ -14,12 +14,12 @@ import sys
 
 import numpy as np
 from nav_msgs.msg import OccupancyGrid
-from piano_interfaces.msg import Command, Observation
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from piano_contract import codec, health, names, runtime
+from piano_interfaces.msg import Command, Observation
 
 from .params import SimParams
 from .vec_env import VecPianoEnv

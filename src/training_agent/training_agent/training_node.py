@@ -14,13 +14,13 @@ from dataclasses import replace
 
 import numpy as np
 from nav_msgs.msg import OccupancyGrid
-from piano_interfaces.msg import Direction, Observation
 from rclpy.node import Node
 
 from piano_contract import codec, health, names, runtime
+from piano_interfaces.msg import Direction, Observation
 
-from .params import TrainingParams
 from .batch import TrainingBatch
+from .params import TrainingParams
 from .registry import TRAINING_AGENTS
 from .td import Grid
 
