@@ -1,14 +1,18 @@
-"""The viz node (piano_sim viz_node): its rays start at the object's corners and end at the
-simulator's hit points, the same whether it reads the corners off /piano/footprint or computes them
-from the scenario and the record, and whether it reads the ranges off the scans or casts them with
-the simulator's sensor model; its path is published every path_period records and at the end.
+"""The viz node (piano_sim viz_node) on the batched contract: from ONE copy (`copy`) of each
+/piano/observation it publishes the pose, the footprint (the scenario's object at that pose), the
+rays (from the corners, as long as the observation's ranges, coloured by level), the path (every
+path_period observations and at the end, thinned evenly), one EpisodeStats per finished episode,
+and the training agent's direction of that copy at its centre (none when NaN); everything drawn
+above the map (z > 0); malformed input is dropped and counted.
 
-Callbacks are driven directly with the messages the simulator would publish (no middleware)."""
+Most tests call the node's callbacks with messages built by the codec's writers (no middleware);
+the take tests and the goal go through rclpy in this process."""
 
 from __future__ import annotations
 
 import math
 import time
+from collections import defaultdict
 
 import numpy as np
 import pytest
@@ -17,7 +21,10 @@ rclpy = pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
 
 from piano_contract import codec, names, runtime  # noqa: E402
-from piano_contract.encoding import RAY_OFFSETS  # noqa: E402
+from piano_contract.encoding import RAY_OFFSETS, quantise  # noqa: E402
+
+PERIOD = codec.period_ns(0.01)
+RANGE_MAX = 30.0
 
 
 @pytest.fixture
@@ -28,17 +35,40 @@ def context():
     rclpy.try_shutdown(context=ctx)
 
 
-def _viz(context, **params):
-    from piano_sim.viz_node import VizNode
+# -- building input ------------------------------------------------------------------------------
+def _batch(stamp: int, rows: list[dict], *, done: bool = False) -> codec.ObservationBatch:
+    """An observation of len(rows) copies; each row's keys override the defaults below."""
+    defaults = {"copy": 0, "episode": 0, "step": 1, "x": 50.0, "y": 40.0, "theta": 0.0, "collided": False,
+                "moved": True, "reached": False, "terminated": False, "truncated": False, "learning": True,
+                "path_length": 0.0, "collisions": 0, "ranges": np.full((4, 5), np.inf, np.float32)}
+    rows = [{**defaults, "copy": i, **row} for i, row in enumerate(rows)]
 
-    node = VizNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    sent = {"rays": [], "path": [], "stats": []}
-    # copy what is published: the node reuses its message objects
-    node.rays_pub.publish = lambda data: sent["rays"].append(
-        [[(p.x, p.y) for p in mk.points] for mk in _rays(data).markers])
-    node.path_pub.publish = lambda m: sent["path"].append(len(m.poses))
-    node.stats_pub.publish = lambda m: sent["stats"].append(list(m.position))
-    return node, sent
+    def column(key, dtype):
+        return np.array([r[key] for r in rows], dtype=dtype)
+
+    return codec.ObservationBatch(
+        stamp, done, column("copy", np.int64), column("episode", np.int64), column("step", np.int64),
+        column("x", np.float64), column("y", np.float64), column("theta", np.float64),
+        *(column(k, bool) for k in ("collided", "moved", "reached", "terminated", "truncated", "learning")),
+        path_length=column("path_length", np.float64), collisions=column("collisions", np.int64),
+        ranges=np.stack([np.asarray(r["ranges"], np.float32).reshape(4, 5) for r in rows]),
+        range_max=RANGE_MAX)
+
+
+def _observation(stamp: int, rows: list[dict] | None = None, **row):
+    """The piano_interfaces/Observation of _batch (one copy given by keywords, or rows)."""
+    return codec.ObservationWriter(RANGE_MAX).fill(_batch(stamp, rows if rows is not None else [row]))
+
+
+def _direction(stamp: int, directions: list[float]):
+    return codec.DirectionWriter().fill(stamp, np.arange(len(directions)), np.array(directions, np.float64))
+
+
+# -- capturing output ----------------------------------------------------------------------------
+def _pose(m) -> tuple:
+    q = m.pose.orientation
+    return (codec.stamp_ns(m.header.stamp), m.header.frame_id, m.pose.position.x, m.pose.position.y,
+            m.pose.position.z, codec.quaternion_to_yaw(q.x, q.y, q.z, q.w))
 
 
 def _rays(data: bytes):
@@ -48,117 +78,272 @@ def _rays(data: bytes):
     return deserialize_message(data, MarkerArray)
 
 
-def _observations(steps: int):
-    """(stamp, observation, footprint, record fields) of the first steps of an episode on open."""
+def _viz(context, **params):
+    """A VizNode whose publishers record (copies of) what they are given: it reuses its messages."""
+    from piano_sim.viz_node import VizNode
+
+    node = VizNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    sent = defaultdict(list)
+    node.pose_pub.publish = lambda m: sent["pose"].append(_pose(m))
+    node.direction_pub.publish = lambda m: sent["direction"].append(_pose(m))
+    node.footprint_pub.publish = lambda m: sent["footprint"].append(
+        (codec.stamp_ns(m.header.stamp), m.header.frame_id, [(p.x, p.y, p.z) for p in m.polygon.points]))
+    node.rays_pub.publish = lambda data: sent["rays"].append(_rays(data))
+    node.path_pub.publish = lambda m: sent["path"].append(
+        [(p.pose.position.x, p.pose.position.y, p.pose.position.z) for p in m.poses])
+    node.stats_pub.publish = lambda m: sent["stats"].append(m)  # a new message each time
+    return node, sent
+
+
+@pytest.fixture
+def viz(context):
+    nodes = []
+
+    def make(**params):
+        node, sent = _viz(context, **params)
+        nodes.append(node)
+        return node, sent
+
+    yield make
+    for node in nodes:
+        node.destroy_node()
+
+
+def _footprint_of_the_simulator(x: float, y: float, theta: float) -> np.ndarray:
     from piano_sim.env import PianoEnv
     from piano_sim.world import load
 
     env = PianoEnv(load("open"))
-    obs, _ = env.reset(seed=0)
-    out = []
-    for k in range(steps + 1):
-        final = k == steps
-        out.append((codec.observation_stamp_ns(k, codec.period_ns(0.01)), obs, env.footprint(), k, final))
-        if not final:
-            obs, *_ = env.step(k * 37 % 256)
-    return out
+    env.x, env.y, env.theta = x, y, theta
+    return env.footprint()
 
 
-def _feed(node, observations, *, footprint: bool) -> None:
-    writer, scans = codec.StepRecordWriter(), [codec.ScanWriter(i) for i in range(4)]
-    foot = codec.FootprintWriter()
-    for stamp, obs, corners, k, final in observations:
-        for i in range(4):
-            node._scan_callback(i)(scans[i].fill(stamp, obs.ranges[i]))
-        if footprint:
-            node._on_footprint(foot.fill(stamp, corners))
-        node._on_step(writer.fill(stamp, 0, k, obs.x, obs.y, obs.theta, False, True, False, False, final,
-                                  True, final, 0.0, 0))
+# -- what is drawn -------------------------------------------------------------------------------
+LEVELLED = np.array([[0.0, 6.5, 12.5, 18.5, 24.5], [np.inf, 29.9, 30.0, 45.0, 3.0],
+                     [np.inf] * 5, [5.99, 6.0, 11.99, 12.0, 0.5]], np.float32)
+LEVELS = np.array([[0, 1, 2, 3, 4], [5, 4, 5, 5, 0], [5] * 5, [0, 1, 1, 2, 0]])
 
 
-@pytest.mark.parametrize("rays_from", ["scans", "auto"])
-def test_rays_from_the_scenario_equal_rays_from_the_footprint_and_scans(context, rays_from):
-    """With a scenario the corners come from the record's pose; with rays_from auto the ranges are
-    cast with the simulator's sensor model too (and no scan is read): the same rays either way."""
-    observations = _observations(30)
-    with_scenario, sent = _viz(context, scenario="open", rays_from=rays_from)
-    without, sent_footprint = _viz(context)
-    try:
-        expected = "scans" if rays_from == "scans" else "scenario"
-        assert with_scenario.rays_from == expected and without.rays_from == "scans"
-        scan_topics = {names.scan_topic(i) for i in range(4)}
-        subscribed = {sub.topic_name for sub in with_scenario.subscriptions}
-        assert (scan_topics <= subscribed) == (rays_from == "scans")
-        _feed(with_scenario, observations, footprint=False)
-        _feed(without, observations, footprint=True)
-        assert len(sent["rays"]) == len(sent_footprint["rays"]) == len(observations)  # one per observation
-        assert without.published_rays == 31
-        np.testing.assert_allclose(np.array(sent["rays"]), np.array(sent_footprint["rays"]), atol=1e-9)
-        # geometry: ray j of corner i starts at the corner and has the simulator's range (or range_max)
-        for rays, (_, obs, corners, _, _) in zip(sent["rays"], observations, strict=True):
-            for i, points in enumerate(rays):
-                for j in range(len(RAY_OFFSETS)):
-                    (x0, y0), (x1, y1) = points[2 * j], points[2 * j + 1]
-                    assert (x0, y0) == pytest.approx(tuple(corners[i]), abs=1e-9)
-                    r = float(obs.ranges[i][j])
-                    expected = r if math.isfinite(r) else 30.0
-                    assert math.hypot(x1 - x0, y1 - y0) == pytest.approx(expected, rel=1e-6)
-    finally:
-        with_scenario.destroy_node()
-        without.destroy_node()
+def test_pose_footprint_and_rays_of_an_observation(viz):
+    from piano_sim.physics import PUSH_ANGLES
+    from piano_sim.ray_markers import LEVEL_COLOURS
+
+    node, sent = viz(scenario="open")
+    stamp, x, y, theta = 7 * PERIOD, 60.0, 50.0, 0.3
+    node._on_observation(_observation(stamp, x=x, y=y, theta=theta, ranges=LEVELLED))
+    assert sent["pose"] == [(stamp, "map", x, y, pytest.approx(0.5), pytest.approx(theta))]
+    ((foot_stamp, frame, corners),) = sent["footprint"]
+    assert (foot_stamp, frame) == (stamp, "map")
+    np.testing.assert_allclose(np.array(corners)[:, :2], _footprint_of_the_simulator(x, y, theta), atol=1e-5)
+    ((rays),) = sent["rays"]
+    assert node.published_rays == 1 and len(rays.markers) == 4
+    for i, marker in enumerate(rays.markers):
+        assert (marker.header.frame_id, codec.stamp_ns(marker.header.stamp)) == ("map", stamp)
+        assert (marker.ns, marker.id, marker.type) == ("rays", i, marker.LINE_LIST)
+        assert len(marker.points) == len(marker.colors) == 10
+        for j in range(len(RAY_OFFSETS)):
+            start, end = marker.points[2 * j], marker.points[2 * j + 1]
+            assert (start.x, start.y) == pytest.approx(tuple(corners[i][:2]), abs=1e-5)
+            dx, dy = end.x - start.x, end.y - start.y
+            r = float(LEVELLED[i, j])
+            length = r if math.isfinite(r) else RANGE_MAX
+            assert math.hypot(dx, dy) == pytest.approx(length, rel=1e-6, abs=1e-9)
+            angle = theta + PUSH_ANGLES[i] + RAY_OFFSETS[j]  # the corner's diagonal + the ray's offset
+            assert (dx, dy) == pytest.approx((length * math.cos(angle), length * math.sin(angle)), abs=1e-5)
+            for colour in (marker.colors[2 * j], marker.colors[2 * j + 1]):
+                expected = LEVEL_COLOURS[LEVELS[i, j]]
+                assert (colour.r, colour.g, colour.b, colour.a) == pytest.approx(tuple(expected))
+    np.testing.assert_array_equal(quantise(LEVELLED, RANGE_MAX), LEVELS)  # the levels above are the codec's
+    red, green = rays.markers[0].colors[0], rays.markers[2].colors[0]  # range 0, nothing within range
+    assert (red.r, red.g) == (1.0, 0.0) and (green.r, green.g) == (0.0, 1.0)
 
 
-def test_no_rays_until_every_part_of_the_observation_is_in(context):
-    node, sent = _viz(context)  # no scenario: the corners come from /piano/footprint
-    try:
-        stamp, obs, corners, k, final = _observations(0)[0]
-        _feed(node, [(stamp, obs, corners, k, final)], footprint=False)
-        assert sent["rays"] == []  # the footprint is missing
-        node._on_footprint(codec.FootprintWriter().fill(stamp, corners))
-        assert len(sent["rays"]) == 1
-    finally:
-        node.destroy_node()
+def test_the_chosen_copy_of_a_three_copy_batch_is_drawn(viz):
+    node, sent = viz(scenario="open", copy=1)
+    rows = [{"x": 20.0 + 10 * c, "y": 30.0 + c, "theta": 0.1 * c, "episode": 5 + c, "step": 3,
+             "ranges": np.full((4, 5), 3.0 * (c + 1), np.float32)} for c in range(3)]
+    node._on_observation(_observation(PERIOD, rows))
+    assert [p[2:4] for p in sent["pose"]] == [(30.0, 31.0)]
+    np.testing.assert_allclose(np.array(sent["footprint"][0][2])[:, :2],
+                               _footprint_of_the_simulator(30.0, 31.0, 0.1), atol=1e-5)
+    start, end = sent["rays"][0].markers[0].points[:2]
+    assert math.hypot(end.x - start.x, end.y - start.y) == pytest.approx(6.0)  # copy 1's ranges
+    node._on_direction(_direction(PERIOD, [0.0, 1.25, -2.0]))
+    assert [(d[2], d[3], d[5]) for d in sent["direction"]] == [(30.0, 31.0, pytest.approx(1.25))]
+    # copy 0 and 2 end their episodes: no statistics; copy 1 ends its: one, of copy 1
+    rows[0]["terminated"] = rows[2]["truncated"] = True
+    node._on_observation(_observation(2 * PERIOD, rows))
+    assert sent["stats"] == []
+    rows[1].update(truncated=True, step=9, collisions=4, path_length=12.5)
+    node._on_observation(_observation(3 * PERIOD, rows))
+    ((stats),) = sent["stats"]
+    assert (stats.copy, stats.episode, stats.steps, stats.collisions, stats.reached) == (1, 6, 9, 4, False)
 
 
-def test_path_every_period_and_at_the_end(context):
-    node, sent = _viz(context, scenario="open", path_period=10)
-    try:
-        _feed(node, _observations(25), footprint=False)
-        # the first record at once, then every 10 records, then the episode's last one
-        assert len(sent["path"]) == 4
-        assert sent["path"][-1] >= 2 and sent["stats"] and sent["stats"][-1][1] == 25
-    finally:
-        node.destroy_node()
+def test_a_copy_not_in_the_batch_draws_nothing_and_is_counted(viz):
+    node, sent = viz(scenario="open", copy=5)
+    node._on_observation(_observation(PERIOD, [{}, {}, {}]))
+    node._on_direction(_direction(PERIOD, [0.0, 0.0, 0.0]))
+    assert not any(sent.values()) and node.missing_copy == 1 and node.drawn == 0
+    assert node.rejects.total == 0  # not malformed
 
 
-def test_a_long_path_is_thinned_evenly_and_keeps_its_ends(context):
+def test_the_direction_is_drawn_at_the_centre_and_not_when_nan(viz):
+    node, sent = viz(scenario="open")
+    node._on_observation(_observation(PERIOD, x=70.0, y=80.0, theta=0.4))
+    node._on_direction(_direction(PERIOD, [math.pi / 4]))
+    assert sent["direction"] == [(PERIOD, "map", 70.0, 80.0, pytest.approx(0.5), pytest.approx(math.pi / 4))]
+    node._on_observation(_observation(2 * PERIOD, x=74.0, y=80.0, terminated=True))
+    node._on_direction(_direction(2 * PERIOD, [math.nan]))  # the episode ended: no direction
+    assert len(sent["direction"]) == 1
+    # a direction that overtook its observation waits for it
+    node._on_direction(_direction(3 * PERIOD, [-math.pi / 2]))
+    assert len(sent["direction"]) == 1
+    node._on_observation(_observation(3 * PERIOD, x=50.0, y=40.0, step=0))
+    assert sent["direction"][-1] == (3 * PERIOD, "map", 50.0, 40.0, pytest.approx(0.5),
+                                     pytest.approx(-math.pi / 2))
+
+
+def test_episode_stats_one_per_finished_episode(viz):
+    node, sent = viz(scenario="open")
+    k = 0
+    for episode, (steps, end) in enumerate([(25, "terminated"), (10, "truncated")]):
+        for step in range(steps + 1):
+            last = step == steps
+            node._on_observation(_observation(k * PERIOD, episode=episode, step=step, x=50.0 + step,
+                                              collisions=step // 3, path_length=float(step),
+                                              reached=last and end == "terminated", learning=episode == 0,
+                                              **{end: last}))
+            k += 1
+        assert len(sent["stats"]) == episode + 1
+    first, second = sent["stats"]
+    assert (first.header.frame_id, codec.stamp_ns(first.header.stamp)) == ("map", 25 * PERIOD)
+    assert (first.copy, first.episode, first.steps, first.collisions, first.reached, first.learning,
+            first.path_length) == (0, 0, 25, 8, True, True, 25.0)
+    assert (second.episode, second.steps, second.collisions, second.reached, second.learning) == \
+        (1, 10, 3, False, False)
+    assert node.drawn == k == 37
+
+
+def test_without_a_scenario_no_footprint_nor_rays(viz):
+    node, sent = viz()
+    node._on_observation(_observation(PERIOD, x=12.0, y=13.0))
+    node._on_direction(_direction(PERIOD, [1.0]))
+    assert len(sent["pose"]) == len(sent["direction"]) == len(sent["path"]) == 1
+    assert sent["footprint"] == sent["rays"] == [] and node.published_rays == 0
+
+
+def test_path_every_period_and_at_the_end(viz):
+    node, sent = viz(scenario="open", path_period=10)
+    for k in range(26):
+        node._on_observation(_observation(k * PERIOD, step=k, x=50.0 + 2 * k, truncated=k == 25))
+    # the first observation at once (k = 0), then every 10 (k = 10, 20), then the episode's last one
+    assert [len(p) for p in sent["path"]] == [1, 11, 21, 26]
+    assert sent["path"][-1][-1][:2] == (100.0, 40.0)
+    node._on_observation(_observation(26 * PERIOD, episode=1, step=0, x=5.0))  # a new episode: reset
+    assert [p[:2] for p in sent["path"][-1]] == [(5.0, 40.0)]
+
+
+def test_a_long_path_is_thinned_evenly_and_keeps_its_ends(viz):
     """Past path_max_points every other point goes and the spacing doubles: the points stay evenly
-    spread (newer ones are not denser than older ones), first and last record kept."""
-    node, _ = _viz(context, scenario="open", path_period=1000, path_spacing=1.0, path_max_points=10)
-    paths = []
-    node.path_pub.publish = lambda m: paths.append([(p.pose.position.x, p.header.stamp.nanosec)
-                                                    for p in m.poses])
-    writer = codec.StepRecordWriter()
+    spread (newer ones are not denser than older ones), first and last observation kept."""
+    node, sent = viz(scenario="open", path_period=1000, path_spacing=1.0, path_max_points=10)
+    steps = 200
+    for k in range(steps + 1):  # 1 unit to the right per observation
+        node._on_observation(_observation(k * 1_000_000, step=k, x=10.0 + k, y=50.0, terminated=k == steps))
+    xs = [x for x, _, _ in sent["path"][-1]]
+    assert len(xs) <= 10 and xs[0] == 10.0 and xs[-1] == 10.0 + steps
+    gaps = np.diff(xs[:-1])  # the last point is the episode's end, wherever it fell
+    assert gaps.min() == gaps.max() == 32.0  # 200 observations, halved 5 times: every 32nd
+
+
+def test_everything_drawn_is_above_the_map(context, viz):
+    """The map is at z = 0 and a viewer draws it opaque: each drawn item has z > 0, in the order
+    goal < path < footprint < rays < pose = direction (LAYERS), the goal as delivered (transient local)."""
+    from visualization_msgs.msg import Marker
+
+    from piano_sim.viz_node import LAYERS
+
+    node, sent = viz(scenario="open")
+    node._on_observation(_observation(PERIOD, step=0, ranges=LEVELLED))
+    node._on_direction(_direction(PERIOD, [0.5]))
+    heights = {"pose": {p[4] for p in sent["pose"]}, "direction": {p[4] for p in sent["direction"]},
+               "footprint": {z for _, _, corners in sent["footprint"] for _, _, z in corners},
+               "path": {z for path in sent["path"] for _, _, z in path},
+               "rays": {m.pose.position.z + p.z for rays in sent["rays"] for m in rays.markers
+                        for p in m.points}}
+    # the goal, through the middleware, as a viewer joining late receives it
+    goals = []
+    listener = rclpy.create_node("goal_listener", context=context)
+    listener.create_subscription(Marker, names.GOAL_TOPIC, goals.append, codec.MAP_QOS)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(listener)
     try:
-        steps = 200
-        for k in range(steps + 1):  # 1 unit to the right per record
-            final = k == steps
-            node._on_step(writer.fill(k * 1_000_000, 0, k, 10.0 + k, 50.0, 0.0, False, True, False, False,
-                                      final, True, final, 0.0, 0))
-        xs = [x for x, _ in paths[-1]]
-        assert len(xs) <= 10 and xs[0] == 10.0 and xs[-1] == 10.0 + steps
-        gaps = np.diff(xs[:-1])  # the last point is the episode's end, wherever it fell
-        assert gaps.min() == gaps.max() == 32.0  # 200 records, halved 5 times: every 32nd
+        deadline = time.monotonic() + 10.0
+        while not goals and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
     finally:
-        node.destroy_node()
+        executor.shutdown()
+        listener.destroy_node()
+    (goal,) = goals
+    assert goal.header.frame_id == "map" and len(goal.points) == 5
+    assert (goal.points[0].x, goal.points[0].y) == (30.0, 140.0)  # open's goal (50, 160), half size 20
+    heights["goal"] = {goal.pose.position.z + p.z for p in goal.points}
+    for item, zs in heights.items():
+        assert zs and all(z == pytest.approx(LAYERS[item]) for z in zs), (item, zs)
+    assert 0 < LAYERS["goal"] < LAYERS["path"] < LAYERS["footprint"] < LAYERS["rays"] < LAYERS["pose"]
+    assert LAYERS["direction"] == LAYERS["pose"]
 
 
+def test_malformed_input_is_dropped_and_counted(viz):
+    node, sent = viz(scenario="open")
+    bad = _observation(PERIOD)
+    bad.ranges = bad.ranges[:19]  # 19 ranges for one copy
+    node._on_observation(bad)
+    nan_pose = _observation(PERIOD)
+    nan_pose.x[0] = math.nan
+    node._on_observation(nan_pose)
+    assert not any(sent.values())
+    assert node.rejects.by_topic == {names.OBSERVATION_TOPIC: 2} and node.drawn == 0
+    node._on_observation(_observation(PERIOD))  # the next good one is drawn
+    bad_direction = _direction(PERIOD, [math.inf])
+    node._on_direction(bad_direction)
+    assert len(sent["pose"]) == 1 and sent["direction"] == []
+    assert node.rejects.by_topic == {names.OBSERVATION_TOPIC: 2, names.DIRECTION_TOPIC: 1}
+
+
+# -- parameters ----------------------------------------------------------------------------------
+@pytest.mark.parametrize(("params", "reason"), [
+    ({"copy": -1}, "parameter copy = -1 refused: must be an integer in 0..65535"),
+    ({"copy": 70000}, "parameter copy = 70000 refused"),
+    ({"copy": "one"}, "parameter copy = 'one' refused"),
+    ({"scenario": "no_such_world"}, "parameter scenario = 'no_such_world' refused"),
+    ({"path_max_points": 1}, "parameter path_max_points = 1 refused"),
+    ({"take_period": -0.1}, "parameter take_period = -0.1 refused")])
+def test_bad_parameters_are_refused_with_the_reason(context, params, reason):
+    from piano_sim.viz_node import VizNode
+
+    with pytest.raises(runtime.ParameterError, match=reason.replace("(", r"\(").replace(".", r"\.")):
+        VizNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+
+
+def test_parameters_are_described_and_fixed(viz):
+    node, _ = viz(scenario="open", copy=2, rays_from="scenario")  # rays_from: gone, an override is ignored
+    declared = ["scenario", "copy", "path_period", "path_spacing", "path_max_points", "take_period"]
+    for name in declared:
+        assert node.describe_parameter(name).description, name
+        result = node.set_parameters([Parameter(name, value=node.get_parameter(name).value)])[0]
+        assert not result.successful and "fixed at start" in result.reason
+    assert node.drawn_copy == 2 and not node.has_parameter("rays_from")
+
+
+# -- ray bytes -----------------------------------------------------------------------------------
 def test_patched_ray_bytes_equal_the_message_built_field_by_field():
     """The bytes the viz node publishes decode to the MarkerArray rclpy would serialize from the
     same stamp, vertices and colours (every field compared, not just the patched ones)."""
     from rclpy.serialization import serialize_message
 
-    from piano_sim.ray_markers import LEVEL_COLOURS, RayMarkerBytes, make_marker_array, ray_vertices
+    from piano_sim.ray_markers import LEVEL_COLOURS, RAYS_Z, RayMarkerBytes, make_marker_array, ray_vertices
 
     template = RayMarkerBytes()
     rng = np.random.default_rng(3)
@@ -169,6 +354,7 @@ def test_patched_ray_bytes_equal_the_message_built_field_by_field():
         vertices, levels = ray_vertices(corners, float(rng.uniform(-3, 3)), ranges, 30.0)
         expected = make_marker_array()
         for i, marker in enumerate(expected.markers):
+            assert marker.pose.position.z == RAYS_Z
             codec.set_stamp(marker.header.stamp, stamp)
             for j, (point, colour) in enumerate(zip(marker.points, marker.colors, strict=True)):
                 point.x, point.y = float(vertices[i, j, 0]), float(vertices[i, j, 1])
@@ -194,15 +380,6 @@ def test_ray_fields_are_found_when_stale_bytes_repeat_a_sentinel():
         _Finder(bytes(first), bytes(first), [bases[0]] * 2, "<").index((2, 0, 0, 0), "f4")
 
 
-@pytest.mark.parametrize(("params", "reason"), [({"rays_from": "laser"}, "choose auto, scenario or scans"),
-                                                ({"rays_from": "scenario"}, "scenario parameter is empty")])
-def test_bad_rays_from_is_refused_with_the_reason(context, params, reason):
-    from piano_sim.viz_node import VizNode
-
-    with pytest.raises(runtime.ParameterError, match=reason):
-        VizNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-
-
 def test_ray_colours_run_from_red_to_green():
     from piano_sim.ray_markers import LEVEL_COLOURS
 
@@ -211,30 +388,21 @@ def test_ray_colours_run_from_red_to_green():
     assert (np.diff(LEVEL_COLOURS[:, 1]) >= 0).all() and (LEVEL_COLOURS[:, 3] == 1.0).all()
 
 
-@pytest.mark.parametrize(("external", "rays_from"), [(None, "scenario"), ("piano_sim", "scans"),
-                                                     ("corner0", "scenario")])
-def test_a_recorded_run_draws_an_outside_simulators_rays_from_its_scans(tmp_path, external, rays_from):
-    """The bringup's viz node casts the rays itself unless the simulator is an outside process."""
-    from types import SimpleNamespace
-
-    from piano_bringup.recording import Recording
-
-    options = SimpleNamespace(record=tmp_path / "bag", record_every=1, record_replace=False, record_drain=1.0,
-                              composed=False, external=external)
-    plan = SimpleNamespace(kinds={}, nodes=[])
-    Recording.prepare(options, plan, SimpleNamespace(path=tmp_path / "open.yaml"))
-    (viz,) = [spec for spec in plan.nodes if spec.name == names.VIZ_NODE]
-    assert viz.parameters["rays_from"] == rays_from
+# -- taking input through the middleware ---------------------------------------------------------
+def _spin_until(executor, done, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
 
 
 @pytest.mark.parametrize("take_period", [0.05, 0.0])
-def test_step_records_are_taken_by_the_timer_in_batches(context, take_period):
-    """Through the middleware, on the SingleThreadedExecutor: with take_period > 0 every record is
-    drawn inside the take timer (the executor never dispatches them one by one), in order; with 0
-    the executor calls back per record. Either way every record's rays are published."""
+def test_observations_are_taken_by_the_timer_in_batches(context, take_period):
+    """Through the middleware, on the SingleThreadedExecutor: with take_period > 0 every observation
+    is drawn inside the take timer (the executor never dispatches them one by one), in order; with 0
+    the executor calls back per observation. Either way every observation's rays are published."""
     from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import JointState
 
+    from piano_interfaces.msg import Observation
     from piano_sim.viz_node import VizNode
 
     node = VizNode(context=context, parameter_overrides=[Parameter("scenario", value="open"),
@@ -242,9 +410,10 @@ def test_step_records_are_taken_by_the_timer_in_batches(context, take_period):
     rays = []
     node.rays_pub.publish = lambda data: rays.append(_rays(data).markers[0].header.stamp.nanosec)
     in_take, drawn = [False], []
-    step_subscription = node._inputs[-1]
-    draw = step_subscription.callback
-    step_subscription.callback = lambda msg: (drawn.append(in_take[0]), draw(msg))
+    observation_subscription = node._inputs[0]
+    draw = observation_subscription.callback
+    observation_subscription.callback = lambda msg: (drawn.append(in_take[0]), draw(msg))
+
     def take_marked(take=node.take):
         in_take[0] = True
         take()
@@ -254,21 +423,16 @@ def test_step_records_are_taken_by_the_timer_in_batches(context, take_period):
         if timer.callback == node.take:
             timer.callback = take_marked
     feeder = rclpy.create_node("feeder", context=context)
-    pub = feeder.create_publisher(JointState, names.STEP_TOPIC, codec.STEP_QOS)
+    pub = feeder.create_publisher(Observation, names.OBSERVATION_TOPIC, codec.STEP_QOS)
     executor = SingleThreadedExecutor(context=context)
     for n in (node, feeder):
         executor.add_node(n)
     try:
-        while pub.get_subscription_count() < 1:
-            executor.spin_once(timeout_sec=0.05)
-        writer = codec.StepRecordWriter()
-        stamps = [codec.observation_stamp_ns(k, codec.period_ns(0.01)) for k in range(12)]
+        _spin_until(executor, lambda: pub.get_subscription_count() >= 1)
+        stamps = [k * PERIOD for k in range(12)]
         for k, stamp in enumerate(stamps):
-            pub.publish(writer.fill(stamp, 0, k, 10.0 + k, 10.0, 0.0, False, True, False, False, False,
-                                    True, False, 0.0, 0))
-        deadline = time.monotonic() + 10.0
-        while len(rays) < len(stamps) and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
+            pub.publish(_observation(stamp, [{"step": k, "x": 10.0 + k}, {"x": 99.0}]))
+        _spin_until(executor, lambda: len(rays) >= len(stamps))
     finally:
         executor.shutdown()
         feeder.destroy_node()
@@ -277,41 +441,39 @@ def test_step_records_are_taken_by_the_timer_in_batches(context, take_period):
     assert drawn == [take_period > 0] * len(stamps)
 
 
-def test_a_take_of_many_observations_keeps_each_observations_parts_together(context):
-    """rays_from scans: 80 observations (4 scans and a record each) queued before one take. Taken
-    in the order received they draw 80 rays; taken topic by topic, the first corner's 80 scans
-    would overflow the 64 observations `_add` keeps waiting for their other parts."""
+def test_a_take_of_many_observations_draws_each_direction_at_its_observation(context):
+    """80 observations and their directions queued before one take. Taken in the order received,
+    each direction finds its observation's centre; taken topic by topic, the 80 observations would
+    come first and the oldest would be forgotten (the node keeps the 64 newest centres)."""
     from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import JointState, LaserScan
 
-    from piano_sim.viz_node import VizNode
+    from piano_interfaces.msg import Direction, Observation
+    from piano_sim.viz_node import RECENT, VizNode
 
     node = VizNode(context=context, parameter_overrides=[Parameter("scenario", value="open"),
-                                                         Parameter("rays_from", value="scans")])
-    rays = []
-    node.rays_pub.publish = lambda data: rays.append(_rays(data).markers[0].header.stamp.nanosec)
+                                                         Parameter("copy", value=1)])
+    directions = []
+    node.direction_pub.publish = lambda m: directions.append(_pose(m))
     feeder = rclpy.create_node("feeder", context=context)
-    scan_pubs = [feeder.create_publisher(LaserScan, names.scan_topic(i), codec.STEP_QOS) for i in range(4)]
-    step_pub = feeder.create_publisher(JointState, names.STEP_TOPIC, codec.STEP_QOS)
+    observation_pub = feeder.create_publisher(Observation, names.OBSERVATION_TOPIC, codec.STEP_QOS)
+    direction_pub = feeder.create_publisher(Direction, names.DIRECTION_TOPIC, codec.STEP_QOS)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
+    count = 80
+    assert count > RECENT
     try:
         deadline = time.monotonic() + 10.0
-        publishers = [*scan_pubs, step_pub]
-        while any(p.get_subscription_count() < 1 for p in publishers) and time.monotonic() < deadline:
+        while any(p.get_subscription_count() < 1 for p in (observation_pub, direction_pub)) and \
+                time.monotonic() < deadline:
             time.sleep(0.05)
-        observations = _observations(79)
-        writer, scans = codec.StepRecordWriter(), [codec.ScanWriter(i) for i in range(4)]
-        for stamp, obs, _corners, k, final in observations:  # nothing is taken meanwhile: not spun
-            for i in range(4):
-                scan_pubs[i].publish(scans[i].fill(stamp, obs.ranges[i]))
-            step_pub.publish(writer.fill(stamp, 0, k, obs.x, obs.y, obs.theta, False, True, False, False,
-                                         final, True, final, 0.0, 0))
+        for k in range(count):  # nothing is taken meanwhile: not spun
+            observation_pub.publish(_observation(k * PERIOD, [{}, {"step": k, "x": 10.0 + k, "y": 20.0}]))
+            direction_pub.publish(_direction(k * PERIOD, [0.0, 0.01 * k]))
         time.sleep(0.5)  # delivered into the viz node's queues
-        while len(rays) < len(observations) and time.monotonic() < deadline + 10.0:
-            executor.spin_once(timeout_sec=0.05)
+        _spin_until(executor, lambda: len(directions) >= count)
     finally:
         executor.shutdown()
         feeder.destroy_node()
         node.destroy_node()
-    assert rays == [stamp % 1_000_000_000 for stamp, *_ in observations]
+    assert [(d[0], d[2], d[3]) for d in directions] == [(k * PERIOD, 10.0 + k, 20.0) for k in range(count)]
+    assert [d[5] for d in directions] == pytest.approx([0.01 * k for k in range(count)])

@@ -29,6 +29,7 @@ from .physics import PUSH_ANGLES
 CORNERS = 4
 RAYS = len(RAY_OFFSETS)
 VERTICES = 2 * RAYS  # LINE_LIST: a start and an end point per ray
+RAYS_Z = 0.4  # above the map (z = 0), which a viewer draws opaque
 
 
 def level_colours(levels: int = SENSOR_LEVELS) -> np.ndarray:
@@ -57,13 +58,15 @@ def ray_vertices(corners, theta: float, ranges, range_max: float) -> tuple[np.nd
     return vertices, np.repeat(levels, 2, axis=1)
 
 
-def make_marker_array() -> MarkerArray:
-    """The message's fixed part: one LINE_LIST per corner in frame map, namespace "rays"."""
+def make_marker_array(z: float = RAYS_Z) -> MarkerArray:
+    """The message's fixed part: one LINE_LIST per corner in frame map, namespace "rays", drawn at
+    height z (the marker's pose; the points' own z is 0)."""
     markers = MarkerArray()
     for i in range(CORNERS):
         m = Marker()
         m.header.frame_id = names.MAP_FRAME
         m.ns, m.id, m.type, m.action = "rays", i, Marker.LINE_LIST, Marker.ADD
+        m.pose.position.z = float(z)
         m.pose.orientation.w = 1.0
         m.scale.x = 0.8
         m.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
@@ -80,8 +83,8 @@ def _sentinel(base: int, kind: int, i: int, j: int, field: int) -> float:
     return float(base + kind * 100_000 + i * 1_000 + j * 10 + field)
 
 
-def _sentinel_template(base: int) -> bytes:
-    message = make_marker_array()
+def _sentinel_template(base: int, z: float = RAYS_Z) -> bytes:
+    message = make_marker_array(z)
     for i, m in enumerate(message.markers):
         m.header.stamp.sec = int(_sentinel(base, 0, i, 0, 0))
         m.header.stamp.nanosec = int(_sentinel(base, 0, i, 0, 1))
@@ -95,10 +98,10 @@ def _sentinel_template(base: int) -> bytes:
 class RayMarkerBytes:
     """The serialized rays message; fill() writes one observation's rays into it and returns bytes."""
 
-    def __init__(self) -> None:
+    def __init__(self, z: float = RAYS_Z) -> None:
         # Two bases, multiples of 250,000 below 2**24 - 250,000: each set of sentinels spans < 210,000.
         bases = [int(b) * 250_000 for b in np.random.default_rng().choice(np.arange(1, 66), 2, replace=False)]
-        first, second = (_sentinel_template(b) for b in bases)
+        first, second = (_sentinel_template(b, z) for b in bases)
         if len(first) != len(second):
             raise RuntimeError("rays template: two serializations of the message differ in length")
         order = "<" if first[1] == 1 else ">"  # CDR encapsulation: 0x0001 little endian, 0x0000 big
@@ -112,7 +115,7 @@ class RayMarkerBytes:
         self._colour_index = np.array([[[find.index((2, i, j, f), "f4") for f in range(4)]
                                         for j in range(VERTICES)] for i in range(CORNERS)])
         self._f8, self._f4, self._u4 = (_view(self._template, order, t) for t in ("f8", "f4", "u4"))
-        # The sentinels are overwritten before the first fill: z stays 0, the colours' alpha 1.
+        # The sentinels are overwritten before the first fill: the points' z stays 0, the colours' alpha 1.
         self._f8[self._point_index] = 0.0
         self._f4[self._colour_index] = 1.0
 
