@@ -1,4 +1,6 @@
-"""piano_recorder without a ROS graph: schema text, bag layout, both readers, split, repair, ENOSPC."""
+"""piano_recorder without a ROS graph: schema text, bag layout, both readers, split, repair, ENOSPC;
+piano_interfaces' batch messages cut to some copies and to every N-th episode (batch.py,
+episode_filter.py)."""
 
 import errno
 import os
@@ -10,6 +12,7 @@ if sys.prefix not in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
     os.environ["AMENT_PREFIX_PATH"] = os.pathsep.join(
         p for p in (os.environ.get("AMENT_PREFIX_PATH", ""), sys.prefix) if p)
 
+import numpy as np
 import pytest
 import yaml
 from ament_index_python.packages import get_package_share_directory
@@ -25,8 +28,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 from visualization_msgs.msg import Marker, MarkerArray
 
+from piano_contract import codec
+from piano_interfaces.msg import Command, Direction, Observation, Proposal
 from piano_recorder import cli
 from piano_recorder.bag import BagError, BagWriter, DiskFullError
+from piano_recorder.batch import BatchError, batch_layout
+from piano_recorder.episode_filter import EpisodeFilter
 from piano_recorder.qos import default_profile, dump_profiles, load_profiles
 from piano_recorder.repair import repair_bag
 from piano_recorder.schema import leading_stamp, message_definition, type_hash
@@ -399,3 +406,358 @@ def test_bag_is_finished_even_when_the_last_take_fails(tmp_path, capsys):
         rclpy.try_shutdown(context=context)
     assert (tmp_path / "bag" / "metadata.yaml").exists()
     assert "the messages still queued were not taken: subscription is invalid" in capsys.readouterr().err
+
+
+# ---- piano_interfaces: schema text, both readers --------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+PIANO_TYPES = ["Observation", "Proposal", "Direction", "Command", "EpisodeStats"]
+HEADER_BLOCKS = ["std_msgs/Header", "builtin_interfaces/Time"]  # each piano type's only dependencies
+
+
+@pytest.mark.parametrize("name", PIANO_TYPES)
+def test_piano_interfaces_schema_text_is_the_msg_files(name):
+    """rosbag2's text: the type's .msg as written in src/piano_interfaces/msg (comments, blank lines),
+    then Header and Time, each after a line of 80 `=` and `MSG: pkg/Type`."""
+    import json
+
+    source = (ROOT / "src" / "piano_interfaces" / "msg" / f"{name}.msg").read_text(encoding="utf-8")
+    assert msg_file(f"piano_interfaces/{name}") == source  # the installed file, found by the ament index
+    expected = source
+    for block in HEADER_BLOCKS:
+        expected += "\n" + "=" * 80 + "\n" + f"MSG: {block}\n" + msg_file(block)
+    text = message_definition(f"piano_interfaces/msg/{name}")
+    assert text == expected
+    assert text.startswith("# ") and "\n\nstd_msgs/Header header  # stamp" in text
+    share = Path(get_package_share_directory("piano_interfaces"))
+    description = json.loads((share / "msg" / f"{name}.json").read_text())
+    referenced = {t["type_name"] for t in description["type_description_msg"]["referenced_type_descriptions"]}
+    assert referenced == {b.replace("/", "/msg/", 1) for b in HEADER_BLOCKS}
+    full = f"piano_interfaces/msg/{name}"
+    hashes = {h["type_name"]: h["hash_string"] for h in description["type_hashes"]}
+    assert type_hash(full) == hashes[full]
+    assert leading_stamp(f"piano_interfaces/msg/{name}")
+    from rosbags.typesys import get_types_from_msg
+
+    parsed = get_types_from_msg(text.split("\n" + "=" * 80 + "\n")[0], f"piano_interfaces/msg/{name}")
+    assert f"piano_interfaces/msg/{name}" in parsed  # rosbags reads the text as it is
+
+
+def observation(stamp: int, copies, episodes, steps=None, done=False):
+    """An Observation of `copies`, each copy's values telling its copy (x = 10 c + step, ...)."""
+    copies = np.asarray(copies, dtype=np.int64)
+    n = len(copies)
+    steps = np.zeros(n, dtype=np.int64) if steps is None else np.asarray(steps, dtype=np.int64)
+    zero = np.zeros(n, dtype=bool)
+    batch = codec.ObservationBatch(
+        stamp=stamp, done=done, copy=copies, episode=np.asarray(episodes, dtype=np.int64), step=steps,
+        x=10.0 * copies + steps, y=20.0 + copies, theta=0.01 * copies, collided=copies % 2 == 1, moved=~zero,
+        reached=zero, terminated=zero, truncated=zero, learning=copies % 3 == 0, path_length=1.5 * steps,
+        collisions=copies + 1,
+        ranges=(np.arange(n * 20, dtype=np.float32).reshape(n, 4, 5) + 100 * copies[:, None, None]))
+    return codec.ObservationWriter(range_max=30.0).fill(batch)
+
+
+def answers(stamp: int, copies):
+    """The four proposals, the direction and the command answering an observation of `copies`."""
+    copies = np.asarray(copies, dtype=np.int64)
+    n = len(copies)
+    out = {}
+    for corner in range(4):
+        q = np.arange(4 * n, dtype=np.float64).reshape(n, 4) + 1000 * corner + 10 * copies[:, None]
+        out[f"/piano/corner{corner}/proposal"] = codec.ProposalWriter(corner).fill(
+            stamp, copies, copies % 2 == 0, q, -q)
+    out["/piano/direction"] = codec.DirectionWriter().fill(stamp, copies, 0.1 * copies)
+    push = (copies[:, None] + np.arange(4)) % 4
+    out["/piano/command"] = codec.CommandWriter(force=2.0).fill(stamp, copies, push, push == 0)
+    return out
+
+
+BATCH_TOPICS = {"/piano/observation": Observation, "/piano/direction": Direction, "/piano/command": Command,
+                **{f"/piano/corner{i}/proposal": Proposal for i in range(4)}}
+PIANO_TOPICS = {topic: f"piano_interfaces/msg/{cls.__name__}" for topic, cls in BATCH_TOPICS.items()}
+PIANO_TOPICS["/piano/episode_stats"] = "piano_interfaces/msg/EpisodeStats"
+
+
+def step_messages(stamp: int, copies, episodes, log: int, steps=None) -> list[tuple[str, object, int]]:
+    out = [("/piano/observation", observation(stamp, copies, episodes, steps), log)]
+    out += [(topic, msg, log + 1 + i) for i, (topic, msg) in enumerate(answers(stamp, copies).items())]
+    return out
+
+
+def decode(topic: str, data: bytes):
+    """rclpy's deserialization, then the contract's decoder (which checks every length)."""
+    from rclpy.serialization import deserialize_message
+
+    msg = deserialize_message(data, BATCH_TOPICS[topic])
+    name = type(msg).__name__
+    return {"Observation": codec.decode_observation, "Proposal": codec.decode_proposal,
+            "Direction": codec.decode_direction, "Command": codec.decode_command}[name](msg)
+
+
+def batch_fields(batch) -> dict[str, np.ndarray]:
+    return {k: getattr(batch, k) for k in batch.__slots__ if isinstance(getattr(batch, k), np.ndarray)}
+
+
+def rows_of(batch, copies) -> dict[str, np.ndarray]:
+    rows = [int(np.flatnonzero(batch.copy == c)[0]) for c in copies]
+    return {k: v[rows] for k, v in batch_fields(batch).items()}
+
+
+def assert_same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        assert np.array_equal(a[key], b[key]), key
+
+
+def test_piano_interfaces_bag_with_both_readers(tmp_path):
+    """A bag of every piano_interfaces type: schemas as the bag holds them, values decoded by rosbags
+    (empty typestore: the bag's schemas only) and mcap_ros2 equal what was serialized."""
+    folder = tmp_path / "piano"
+    bag = BagWriter(folder)
+    for topic, type_name in PIANO_TOPICS.items():
+        bag.add_topic(topic, type_name, QOS)
+    written = step_messages(10**8, [0, 1, 2], [0, 0, 1], 1000) + step_messages(2 * 10**8, [0], [1], 2000)
+    stats = codec.episode_stats_message(codec.EpisodeStatsRecord(3 * 10**8, 2, 7, 41, 3, True, False, 12.5))
+    written.append(("/piano/episode_stats", stats, 3000))
+    for topic, msg, log in written:
+        data = serialize_message(msg)
+        bag.write(topic, data, log, cdr_leading_stamp_ns(data))
+    bag.close()
+    with open(folder / "piano_0.mcap", "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    schemas = {s.name: s.data.decode() for s in summary.schemas.values()}
+    assert schemas == {t: message_definition(t) for t in PIANO_TOPICS.values()}
+
+    got_rosbags = {}
+    with AnyReader([folder], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+        for connection, _, raw in reader.messages():
+            got_rosbags.setdefault(connection.topic, []).append(reader.deserialize(raw, connection.msgtype))
+    got_mcap = {}
+    for m in read_ros2_messages(str(folder / "piano_0.mcap")):
+        got_mcap.setdefault(m.channel.topic, []).append(m.ros_msg)
+    for got in (got_rosbags, got_mcap):
+        counts = {t: len(v) for t, v in got.items()}
+        assert counts == {t: 2 for t in BATCH_TOPICS} | {"/piano/episode_stats": 1}
+        obs = got["/piano/observation"][0]
+        assert list(obs.copy) == [0, 1, 2] and list(obs.episode) == [0, 0, 1]
+        assert list(obs.x) == [0.0, 10.0, 20.0] and list(obs.collided) == [0, 1, 0]
+        assert [float(r) for r in obs.ranges[20:22]] == [120.0, 121.0] and obs.range_max == 30.0
+        assert obs.header.stamp.nanosec == 10**8 and obs.header.frame_id == "map" and not obs.done
+        command = got["/piano/command"][1]
+        assert list(command.copy) == [0] and list(command.push) == [0, 1, 2, 3] and command.force == 2.0
+        proposal = got["/piano/corner3/proposal"][0]
+        assert proposal.corner == 3 and proposal.header.frame_id == "piano/corner3"
+        assert [float(q) for q in proposal.q_near[4:8]] == [-3014.0, -3015.0, -3016.0, -3017.0]
+        direction = got["/piano/direction"][0]
+        assert [round(float(d), 6) for d in direction.direction] == [0.0, 0.1, 0.2]
+        ep = got["/piano/episode_stats"][0]
+        assert (ep.copy, ep.episode, ep.steps, ep.collisions, bool(ep.reached), bool(ep.learning),
+                ep.path_length) == (2, 7, 41, 3, True, False, 12.5)
+
+
+# ---- batches cut to some copies, every N-th episode ---------------------------------------------------
+
+def make_filter(copies, every=1, **kwargs) -> EpisodeFilter:
+    flt = EpisodeFilter(every, ["/piano/map", "/piano/episode_stats", "/clock"], copies=copies, **kwargs)
+    for topic, type_name in PIANO_TOPICS.items():
+        flt.add_topic(topic, batch_layout(type_name))
+    for topic in ("/piano/pose", "/piano/viz/rays", "/clock", "/piano/map"):
+        flt.add_topic(topic, None)
+    return flt
+
+
+def offer_all(flt: EpisodeFilter, messages) -> list[tuple[str, bytes, int, int | None]]:
+    out = []
+    for topic, msg, log in messages:
+        data = msg if isinstance(msg, bytes) else serialize_message(msg)
+        out += flt.offer((topic, data, log, cdr_leading_stamp_ns(data)))
+    return out
+
+
+def test_batch_layout_reads_and_cuts_every_type():
+    for name in ("Observation", "Proposal", "Direction", "Command"):
+        assert batch_layout(f"piano_interfaces/msg/{name}") is not None, name
+    assert batch_layout("piano_interfaces/msg/EpisodeStats") is None  # one copy, a scalar `copy`
+    assert batch_layout("sensor_msgs/msg/JointState") is None
+    layout = batch_layout("piano_interfaces/msg/Observation")
+    assert [f.name for f in layout.head] == ["header", "done"]
+    data = serialize_message(observation(5, [0, 3, 7, 9], [1, 2, 3, 4], steps=[4, 5, 6, 7]))
+    batch = layout.read(data)
+    assert list(batch.copy) == [0, 3, 7, 9] and list(batch.values("episode")) == [1, 2, 3, 4]
+    assert batch.values("ranges").shape == (4, 20) and list(layout.copies(data)) == [0, 3, 7, 9]
+    assert batch.select([0, 1, 2, 3]) is data  # all kept: the message as received
+    full = decode("/piano/observation", data)
+    for rows in ([0], [3], [1, 2], [0, 2], [0, 1, 3], [0, 3]):  # one run of copies, or several
+        cut = decode("/piano/observation", batch.select(rows))
+        assert_same(batch_fields(cut), rows_of(full, full.copy[rows]))
+        assert (cut.stamp, cut.done, cut.range_max) == (5, False, 30.0)
+    with pytest.raises(ValueError):
+        batch.select([])
+
+
+def test_copies_cut_a_three_copy_batch():
+    """copies [0, 2] of a batch of 0, 1, 2: every batch topic keeps those copies' slices, decoded
+    equal to the original's; a batch of copy 1 alone is not written; one of chosen copies only is
+    written as received; topics without copies are left alone."""
+    flt = make_filter([2, 0])
+    messages = step_messages(10**8, [0, 1, 2], [0, 0, 0], 100)
+    out = offer_all(flt, messages)
+    assert [m[0] for m in out] == [m[0] for m in messages]
+    for (topic, msg, log), (out_topic, data, out_log, published) in zip(messages, out, strict=True):
+        assert (out_topic, out_log, published) == (topic, log, 10**8)
+        full = decode(topic, serialize_message(msg))
+        cut = decode(topic, data)
+        assert list(cut.copy) == [0, 2]
+        assert_same(batch_fields(cut), rows_of(full, [0, 2]))
+        assert cut.stamp == 10**8
+        if topic == "/piano/command":
+            assert cut.force == 2.0
+        if topic.endswith("/proposal"):
+            assert cut.corner == int(topic[len("/piano/corner")])
+    assert flt.sliced == 7 and flt.dropped == 0
+
+    assert offer_all(flt, step_messages(2 * 10**8, [1], [0], 200)) == []  # no chosen copy: nothing
+    assert flt.dropped == 7
+    only = step_messages(3 * 10**8, [0], [0], 300)
+    out = offer_all(flt, only)
+    assert [data for _, data, _, _ in out] == [serialize_message(m) for _, m, _ in only]  # unchanged bytes
+    plain = [("/piano/pose", _pose_bytes(10**8), 400), ("/clock", serialize_message(Clock()), 401)]
+    assert [m[1] for m in offer_all(flt, plain)] == [m[1] for m in plain]
+    stats = codec.episode_stats_message(codec.EpisodeStatsRecord(10**8, 1, 0, 9, 0, False, True, 3.0))
+    assert len(offer_all(flt, [("/piano/episode_stats", stats, 500)])) == 1  # not a batch: whole
+
+    every = make_filter(None)
+    assert not every.active and make_filter([0]).active
+
+
+def test_record_every_with_copies():
+    """record_every 2, copies [0, 1] of 0, 1, 2: each copy's slice is kept while that copy's episode is
+    even. Answers take their Observation's episodes (waiting for it when they come first); the viz
+    node's topics follow the lead copy (0); /clock is whole."""
+    flt = make_filter([0, 1], every=2)
+    t = [k * 10**8 for k in range(6)]
+    episodes = {0: [0, 1, 2], 1: [1, 1, 2], 2: [1, 2, 3], 3: [2, 3, 3], 4: [3, 3, 4]}  # copies 0, 1, 2
+    written = []
+    for k, ep in episodes.items():
+        messages = step_messages(t[k], [0, 1, 2], ep, 1000 * k)
+        pose = ("/piano/pose", _pose_bytes(t[k]), 1000 * k + 9)
+        if k % 2:  # the answers and the pose come before their observation
+            messages = messages[1:] + [pose, messages[0]]
+        else:
+            messages = messages + [pose]
+        written += offer_all(flt, messages)
+    written += offer_all(flt, [("/clock", Clock(clock=Time(sec=0, nanosec=t[1])), 9000)])
+    assert flt.waiting == 0
+    kept = {}  # (topic, stamp) -> copies written
+    for topic, data, _, stamp in written:
+        if topic in BATCH_TOPICS:
+            kept[topic, stamp] = list(decode(topic, data).copy)
+        else:
+            kept[topic, stamp] = "whole"
+    expected_copies = {0: [0], 1: [], 2: [1], 3: [0], 4: []}  # chosen copies (0, 1) with an even episode
+    for k, copies in expected_copies.items():
+        for topic in BATCH_TOPICS:
+            assert kept.get((topic, t[k]), []) == copies, (topic, k)
+        assert ((("/piano/pose", t[k]) in kept) == (episodes[k][0] % 2 == 0)), k  # lead copy 0's episode
+    assert kept[("/clock", t[1])] == "whole"
+    assert flt.dropped == 2 * 7 + 3  # steps 1 and 4: nothing of the batches; no pose at 1, 2, 4
+
+    # an answer whose observation never comes goes, at expiry, with each copy's current episode; an
+    # observation older than it does not decide it
+    t6 = 6 * 10**8
+    assert offer_all(flt, [("/piano/command", answers(t6, [0, 1, 2])["/piano/command"], 7000)]) == []
+    assert flt.waiting == 1
+    fifth = offer_all(flt, [("/piano/observation", observation(t[5], [0, 1, 2], [4, 5, 5]), 7001)])
+    assert [list(decode(topic, data).copy) for topic, data, _, _ in fifth] == [[0]]
+    assert flt.waiting == 1 and flt.expire(7000 + 10**9, 2 * 10**9) == []  # not yet 2 s old
+    (expired,) = flt.expire(7000 + 3 * 10**9, 2 * 10**9)
+    assert expired[0] == "/piano/command" and list(decode("/piano/command", expired[1]).copy) == [0]
+    assert flt.waiting == 0
+
+
+def _pose_bytes(stamp: int) -> bytes:
+    from geometry_msgs.msg import PoseStamped
+
+    msg = PoseStamped()
+    msg.header.stamp = Time(sec=stamp // 10**9, nanosec=stamp % 10**9)
+    return serialize_message(msg)
+
+
+def test_unreadable_batches_are_recorded_whole():
+    """A batch that cannot be cut (cut short, per-copy arrays not matching `copy`, not plain CDR,
+    copies not ascending or none) is written as received and counted; it teaches record_every nothing."""
+    import array
+
+    good = serialize_message(observation(10**8, [0, 1, 2], [0, 1, 1]))
+    wrong_ranges = observation(10**8, [0, 1, 2], [0, 1, 1])
+    wrong_ranges.ranges = array.array("f", [1.0] * 59)
+    unsorted = observation(10**8, [2, 0, 1], [0, 1, 1])
+    empty = Direction()
+    bad = {
+        "cut short": good[: len(good) // 2],
+        "a multiple": serialize_message(wrong_ranges),
+        "plain CDR": good[:1] + b"\x07" + good[2:],
+        "ascending": serialize_message(unsorted),
+        "copy is empty": serialize_message(empty),
+    }
+    layouts = {"/piano/direction": batch_layout("piano_interfaces/msg/Direction")}
+    for reason, data in bad.items():
+        topic = "/piano/direction" if reason == "copy is empty" else "/piano/observation"
+        with pytest.raises(BatchError, match=reason):
+            (layouts.get(topic) or batch_layout("piano_interfaces/msg/Observation")).read(data)
+        for every in (1, 2):
+            flt = make_filter([0], every=every)
+            out = flt.offer((topic, data, 5, 10**8))
+            assert out == [(topic, data, 5, 10**8)], reason
+            assert flt.unreadable == 1 and reason in flt.last_error and topic in flt.last_error
+    # the unreadable observation left each copy's episode unknown: its command is kept (current: kept)
+    flt = make_filter([0, 1], every=2)
+    flt.offer(("/piano/observation", bad["a multiple"], 5, 10**8))
+    command = serialize_message(answers(10**8, [0, 1, 2])["/piano/command"])
+    assert flt.offer(("/piano/command", command, 6, 10**8)) == []  # waits for a readable observation
+    (out,) = flt.expire(0, -1)
+    assert list(decode("/piano/command", out[1]).copy) == [0, 1]
+
+
+def test_copies_parameter():
+    from piano_recorder.recorder_node import parse_copies
+
+    assert parse_copies([0]) == [0] and parse_copies([3, 1]) == [1, 3] and parse_copies([-1]) is None
+    for bad in ([], [0, 0], [-2], [70000], [0, -1]):
+        with pytest.raises(ValueError, match="copies"):
+            parse_copies(bad)
+    with pytest.raises(ValueError, match="copy indices"):
+        EpisodeFilter(1, [], copies=[])
+
+
+def test_repair_after_cut_of_a_cut_down_bag(tmp_path):
+    """Batches cut to copies [1] through the filter into a bag that is never closed, its file cut in the
+    middle: repair keeps a prefix, every message of it decodes to copy 1's slice."""
+    folder = tmp_path / "killed"
+    bag = BagWriter(folder, chunk_size=4096)
+    for topic, type_name in PIANO_TOPICS.items():
+        bag.add_topic(topic, type_name, QOS)
+    flt = make_filter([1])
+    sent = []
+    for k in range(300):
+        messages = step_messages(k * 10**8, [0, 1, 2], [k // 100] * 3, 10**9 + 10**6 * k, steps=[k % 100] * 3)
+        for topic, data, log, stamp in offer_all(flt, messages):
+            bag.write(topic, data, log, stamp)
+            sent.append((topic, data))
+    size = (folder / "killed_0.mcap").stat().st_size
+    os.truncate(folder / "killed_0.mcap", size // 2)
+    del bag
+    report = repair_bag(folder)
+    kept = report.message_count
+    assert report.files[0].rewritten and 0 < kept < len(sent)
+    with open(folder / "killed_0.mcap", "rb") as stream:
+        got = [(channel.topic, message.data) for _, channel, message in make_reader(stream).iter_messages()]
+    assert got == sent[:kept]
+    for topic, data in got:
+        assert list(decode(topic, data).copy) == [1]
+    with AnyReader([folder], default_typestore=get_typestore(Stores.EMPTY)) as reader:
+        observations = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()
+                        if c.topic == "/piano/observation"]
+    assert [int(o.step[0]) for o in observations] == [k % 100 for k in range(len(observations))]
+    assert all(list(o.copy) == [1] and float(o.x[0]) == 10.0 + (k % 100) for k, o in enumerate(observations))

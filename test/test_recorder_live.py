@@ -1,5 +1,6 @@
 """The recorder node as a process on a private ROS domain: SIGINT/SIGTERM finish the bag, SIGKILL
-leaves one that repair makes whole; decoded messages equal what was published."""
+leaves one that repair makes whole; decoded messages equal what was published; batches of three
+copies recorded for two copies and every other episode, a malformed one whole."""
 
 import os
 import random
@@ -180,3 +181,82 @@ def test_bad_take_period_is_refused(tmp_path):
     log, _ = process.communicate(timeout=30)
     assert process.returncode == 2
     assert "recorder_node: error: parameter 'take_period' must be > 0" in log
+
+
+def test_batches_recorded_for_some_copies_and_episodes(publisher_node, tmp_path):
+    """copies [0, 2] and record_every 2 on a graph of 3 copies: each Observation and Command in the
+    bag holds the chosen copies whose episode is even at its stamp; the pose (one copy, the viz
+    node's) follows copy 0's episodes; a malformed Observation (published as bytes) is recorded as
+    received, with one warning."""
+    import array
+
+    import numpy as np
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
+
+    from piano_contract import codec
+    from piano_interfaces.msg import Command, Observation
+
+    node, _ = publisher_node
+    topics = ["/piano/observation", "/piano/command", "/piano/pose"]
+    pubs = {"/piano/observation": node.create_publisher(Observation, topics[0], codec.STEP_QOS),
+            "/piano/command": node.create_publisher(Command, topics[1], codec.STEP_QOS),
+            "/piano/pose": node.create_publisher(PoseStamped, topics[2], codec.STEP_QOS)}
+    output = tmp_path / "bag_copies"
+    process = start_recorder(output, "copies:=[2, 0]", "record_every:=2",
+                             f"topics:=[{', '.join(topics)}]")
+    assert wait_until_recording(node, topics, timeout=20.0), "recorder did not subscribe"
+    time.sleep(0.5)
+    copies = np.array([0, 1, 2])
+    observation, command = codec.ObservationWriter(), codec.CommandWriter()
+    episodes = {}
+    for k in range(12):
+        stamp = k * 100_000_000
+        episodes[stamp] = (k + copies * 2) // 3  # copy 0: 0 0 0 1 1 1 ..., copy 2: 1 2 2 2 3 ...
+        zero = np.zeros(3, dtype=bool)
+        batch = codec.ObservationBatch(
+            stamp, False, copies, episodes[stamp], np.full(3, k), 1.0 * copies + k, 2.0 * copies,
+            0.0 * copies, zero, zero, zero, zero, zero, ~zero, 0.0 * copies, 0 * copies,
+            np.ones((3, 4, 5), dtype=np.float32))
+        pubs["/piano/observation"].publish(observation.fill(batch))
+        pubs["/piano/command"].publish(command.fill(stamp, copies, np.zeros((3, 4), dtype=np.int64),
+                                                    np.zeros((3, 4), dtype=bool)))
+        pose = PoseStamped()
+        pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        pubs["/piano/pose"].publish(pose)
+        time.sleep(0.01)
+    bad = observation.fill(batch)
+    bad.header.stamp.sec, bad.header.stamp.nanosec = 5, 0
+    bad.ranges = array.array("f", [1.0] * 59)
+    pubs["/piano/observation"].publish(serialize_message(bad))
+    time.sleep(1.0)
+    process.send_signal(signal.SIGINT)
+    log, _ = process.communicate(timeout=20)
+    assert process.returncode == 0, log
+    for pub in pubs.values():
+        node.destroy_publisher(pub)
+    got: dict[str, list] = {}
+    for path in sorted(output.glob("*.mcap")):
+        for item in read_ros2_messages(str(path)):
+            got.setdefault(item.channel.topic, []).append(item.ros_msg)
+
+    def stamp_of(msg) -> int:
+        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    expected = {s: [c for c in (0, 2) if e[c] % 2 == 0] for s, e in episodes.items()}
+    expected = {s: c for s, c in expected.items() if c}
+    observations = {stamp_of(m): m for m in got["/piano/observation"]}
+    assert 5_000_000_000 in observations, (sorted(observations), log)
+    malformed = observations.pop(5_000_000_000)
+    assert list(malformed.copy) == [0, 1, 2] and len(malformed.ranges) == 59
+    for topic, by_stamp in (("/piano/observation", observations),
+                            ("/piano/command", {stamp_of(m): m for m in got["/piano/command"]})):
+        assert {s: list(m.copy) for s, m in by_stamp.items()} == expected, topic
+    for s, m in observations.items():
+        assert list(m.episode) == [int(episodes[s][c]) for c in expected[s]]
+        assert list(m.x) == [float(c + s // 100_000_000) for c in expected[s]]
+        assert len(m.ranges) == 20 * len(expected[s])
+    lead = [s for s, e in episodes.items() if e[0] % 2 == 0]  # copy 0's even episodes
+    assert sorted(stamp_of(m) for m in got["/piano/pose"]) == lead
+    assert "copies 0, 2; record_every 2" in log
+    assert log.count("recorded a batch message whole") == 1 and "not a multiple of the 3 copies" in log

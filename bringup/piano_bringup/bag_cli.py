@@ -12,7 +12,7 @@ import numpy as np
 
 from .cli import UserError
 
-STEP_TOPIC = "/piano/step"
+OBSERVATION_TOPIC = "/piano/observation"
 
 
 def is_bag(folder: Path) -> bool:
@@ -38,34 +38,55 @@ def bag_scenario_name(folder: Path) -> str | None:
     return None
 
 
-def step_records(folder: Path):
-    """The /piano/step records of a bag in log-time order: (episode, step, x, y, theta, learning) rows."""
+def path_key(learning: bool, episode: int, copy: int) -> str:
+    """paths.npz's key of a copy's episode: `train_E` / `eval_E` for copy 0, `train_E_copyC` for copy C."""
+    return f"{'train' if learning else 'eval'}_{episode}" + (f"_copy{copy}" if copy else "")
+
+
+def observation_rows(folder: Path):
+    """Every copy of every /piano/observation of a bag, in stamp order: (stamp ns, copy, episode,
+    step, x, y, theta, learning) rows (mcap_ros2, no ROS needed)."""
     from mcap_ros2.reader import read_ros2_messages
 
-    from piano_contract import names
     from piano_recorder.repair import bag_files
 
-    index = {name: i for i, name in enumerate(names.STEP_FIELDS)}
     rows = []
     for path in bag_files(Path(folder)):
-        for item in read_ros2_messages(str(path), topics=[STEP_TOPIC]):
-            p = item.ros_msg.position
-            rows.append((int(p[index["episode"]]), int(p[index["step"]]), p[index["x"]], p[index["y"]],
-                         p[index["theta"]], bool(p[index["learning"]])))
+        for item in read_ros2_messages(str(path), topics=[OBSERVATION_TOPIC]):
+            m = item.ros_msg
+            stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+            rows += [(stamp, int(c), int(e), int(k), float(x), float(y), float(t), bool(learn))
+                     for c, e, k, x, y, t, learn in zip(m.copy, m.episode, m.step, m.x, m.y, m.theta,
+                                                        m.learning, strict=True)]
+    rows.sort(key=lambda row: (row[0], row[1]))
     return rows
 
 
 def bag_paths(folder: Path) -> dict[str, np.ndarray]:
-    """`train_E` / `eval_E` -> (steps + 1, 3) poses of each recorded episode (as paths.npz holds)."""
-    episodes: dict[int, list] = {}
-    learning: dict[int, bool] = {}
-    for episode, _step, x, y, theta, learn in step_records(folder):
-        episodes.setdefault(episode, []).append((x, y, theta))
-        learning[episode] = learn
-    return {f"{'train' if learning[e] else 'eval'}_{e}": np.array(poses) for e, poses in episodes.items()}
+    """Each recorded episode of each recorded copy -> its (steps + 1, 3) poses, keyed as paths.npz
+    (`train_E` / `eval_E` for copy 0, `train_E_copyC` / `eval_E_copyC` for copy C)."""
+    episodes: dict[tuple[int, int], list] = {}
+    learning: dict[tuple[int, int], bool] = {}
+    for _stamp, copy, episode, _step, x, y, theta, learn in observation_rows(folder):
+        episodes.setdefault((copy, episode), []).append((x, y, theta))
+        learning[copy, episode] = learn
+    return {path_key(learning[key], key[1], key[0]): np.array(poses)
+            for key, poses in sorted(episodes.items())}
 
 
-def plot_bag(folder: Path, scenario_name: str | None = None) -> Path:
+def copy_paths(paths: dict[str, np.ndarray], copy: int) -> dict[str, np.ndarray]:
+    """The paths of one copy, keyed `train_E` / `eval_E` (what trajectory_figure draws)."""
+    suffix = f"_copy{copy}" if copy else ""
+    return {k.removesuffix(suffix): v for k, v in paths.items()
+            if (k.endswith(suffix) if copy else "_copy" not in k)}
+
+
+def path_copies(paths: dict[str, np.ndarray]) -> list[int]:
+    return sorted({int(k.rsplit("_copy", 1)[1]) if "_copy" in k else 0 for k in paths})
+
+
+def plot_bag(folder: Path, scenario_name: str | None = None, copy: int | None = None) -> Path:
+    """BAG_DIR/trajectory.png: the recorded paths of one copy (default: the smallest recorded)."""
     from piano_sim.world import WorldError, load
 
     from .pictures import trajectory_figure
@@ -80,8 +101,14 @@ def plot_bag(folder: Path, scenario_name: str | None = None) -> Path:
         raise UserError(f"scenario {name}: {exc}") from None
     paths = bag_paths(folder)
     if not paths:
-        raise UserError(f"{folder}: no {STEP_TOPIC} records in the bag")
-    return trajectory_figure(scenario, paths, Path(folder) / "trajectory.png")
+        raise UserError(f"{folder}: no {OBSERVATION_TOPIC} messages in the bag")
+    copies = path_copies(paths)
+    if copy is None:
+        copy = copies[0]
+    elif copy not in copies:
+        raise UserError(f"{folder}: copy {copy} is not in the bag (recorded copies: "
+                        f"{', '.join(map(str, copies))})")
+    return trajectory_figure(scenario, copy_paths(paths, copy), Path(folder) / "trajectory.png")
 
 
 def cmd_bag(args: argparse.Namespace) -> int:

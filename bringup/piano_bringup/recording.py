@@ -11,6 +11,10 @@ then lets the matching settle, so that no message of the run is missing. At the 
 Ctrl-C, SIGTERM or a node dying, the recorder is stopped last, after the others, once it had
 `record_drain` s to take what was still in flight: SIGINT makes it finish the bag (summary,
 metadata.yaml).
+
+With several copies of the world (--envs), the recorder keeps the copies of `record_copies` on the
+batch topics ([0] by default; "all" or [-1]: every copy), and the viz node draws the smallest
+of them (copy 0 when all are recorded).
 """
 
 from __future__ import annotations
@@ -25,15 +29,34 @@ from piano_contract import names
 from . import affinity
 from .launcher import Launcher, NodeSpec
 
+ALL_COPIES = [-1]  # the recorder's `copies` for every copy
+
 
 def graph_topics() -> list[str]:
     """Every topic the nodes of a recorded run publish (the recorder must match each one)."""
-    topics = [names.CLOCK_TOPIC, names.MAP_TOPIC, names.POSE_TOPIC, names.STEP_TOPIC, names.FOOTPRINT_TOPIC,
-              names.DIRECTION_TOPIC, names.COMMAND_TOPIC, names.VALUE_TOPIC, names.RAYS_TOPIC,
-              names.GOAL_TOPIC, names.PATH_TOPIC, names.EPISODE_STATS_TOPIC]
-    for i in range(4):
-        topics += [names.scan_topic(i), names.bit_topic(i), names.proposal_topic(i)]
-    return topics
+    return [names.CLOCK_TOPIC, names.MAP_TOPIC, names.OBSERVATION_TOPIC,
+            *(names.proposal_topic(i) for i in range(4)), names.DIRECTION_TOPIC, names.COMMAND_TOPIC,
+            names.VALUE_TOPIC, names.POSE_TOPIC, names.FOOTPRINT_TOPIC, names.HEADING_TOPIC, names.RAYS_TOPIC,
+            names.GOAL_TOPIC, names.PATH_TOPIC, names.EPISODE_STATS_TOPIC]
+
+
+def answer_topics() -> list[str]:
+    """The topics answering each observation, once per observation (the run's last one too)."""
+    return [*(names.proposal_topic(i) for i in range(4)), names.DIRECTION_TOPIC, names.COMMAND_TOPIC]
+
+
+def recorder_copies(copies) -> list[int]:
+    """--record-copies (None: copy 0; "all", [-1] or [] : every copy) -> the recorder's `copies`."""
+    if copies is None:
+        return [0]
+    if isinstance(copies, str):
+        copies = ALL_COPIES if copies.strip() == "all" else [int(c) for c in copies.split(",") if c.strip()]
+    copies = [int(c) for c in copies]
+    if not copies or copies == ALL_COPIES:
+        return list(ALL_COPIES)
+    if any(not 0 <= c <= 65535 for c in copies):
+        raise ValueError(f"copies must be copy indices 0..65535 or all, got {copies}")
+    return sorted(set(copies))
 
 
 def _looks_like_bag(folder: Path) -> bool:
@@ -44,10 +67,12 @@ def _looks_like_bag(folder: Path) -> bool:
 class Recording:
     """The recorder of one run; `prepare` returns None when the run is not recorded."""
 
-    def __init__(self, folder: Path, record_every: int, drain: float):
+    def __init__(self, folder: Path, record_every: int, drain: float, copies=None):
         self.folder = folder
         self.record_every = record_every
         self.drain = drain
+        self.copies = recorder_copies(copies)  # the recorder's parameter ([-1]: all)
+        self.viz_copy = 0 if self.copies == ALL_COPIES else self.copies[0]  # the copy the viz node draws
         self.launch: Launcher | None = None
         self.side_nodes: list[NodeSpec] = []  # composed: the viz node, launched with the recorder
 
@@ -67,16 +92,17 @@ class Recording:
             else:
                 raise GraphError(f"--record {folder}: exists and is not an empty folder (give another "
                                  "one, or remove it)")
+        try:
+            copies = recorder_copies(getattr(options, "record_copies", None))
+        except ValueError as exc:
+            raise GraphError(f"--record-copies: {exc}") from None
         folder.parent.mkdir(parents=True, exist_ok=True)
-        # An outside simulator's (or a robot's) sensors are drawn from its scans; ours are cast again
-        # by the viz node from the step record, with the same model: four deliveries less per step.
-        rays_from = "scans" if options.external == names.SIM_NODE else "scenario"
-        # No sim time: its stamps are the records', and /clock would be one more delivery per step.
+        recording = cls(folder, options.record_every, options.record_drain, copies)
+        # No sim time: its stamps are the observations', and it needs no /clock.
         viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
-                       {"scenario": str(scenario.path), "use_sim_time": False, "rays_from": rays_from})
+                       {"scenario": str(scenario.path), "use_sim_time": False, "copy": recording.viz_copy})
         plan.kinds[names.VIZ_NODE] = VIZ
         plan.kinds[names.RECORDER_NODE] = RECORDER
-        recording = cls(folder, options.record_every, options.record_drain)
         if options.composed:
             recording.side_nodes.append(viz)
         else:
@@ -84,7 +110,8 @@ class Recording:
         return recording
 
     def parameters(self) -> dict:
-        return {"output": str(self.folder), "record_every": int(self.record_every), "flush_period": 1.0}
+        return {"output": str(self.folder), "record_every": int(self.record_every), "flush_period": 1.0,
+                "copies": list(self.copies)}
 
     def start(self, *, out: Path, env, grace: float, cpus: frozenset[int] | None = None) -> None:
         """The recorder, before any other node (so that it sees the latched map as it is published);
@@ -123,22 +150,31 @@ class Recording:
             executor.spin_once(timeout_sec=0.05)
         return time.monotonic() - started
 
-    def catch_up(self, node, executor, records: int, episodes: int, timeout: float = 30.0) -> None:
-        """After the run: until the recorder has taken every message of the run (`records` of each
-        observation-rate topic, `records - episodes` of the answers), the viz node's rays of every
-        observation among them; neither is in lockstep, both may lag on a busy machine. At most
-        `timeout` s."""
+    def expected_counts(self, observations: int) -> dict[str, int]:
+        """What the recorder takes (before its copies and record_every filter) of a run of
+        `observations` observations: each observation and its answers (four proposals, a direction,
+        a command: the run's last observation is answered too); the viz node's pose, footprint and
+        rays of each observation, when it draws copy 0, which every observation holds (evaluation
+        steps copy 0 alone). /clock (every clock_period) and the path (every path_period) are not
+        counted."""
+        expected = {names.OBSERVATION_TOPIC: observations}
+        expected.update({t: observations for t in answer_topics()})
+        if self.viz_copy == 0:
+            drawn = (names.POSE_TOPIC, names.FOOTPRINT_TOPIC, names.RAYS_TOPIC)
+            expected.update({t: observations for t in drawn})
+        return expected
+
+    def catch_up(self, node, executor, records: int, episodes: int | None = None,
+                 timeout: float = 30.0) -> None:
+        """After the run: until the recorder has taken every message of the run (`records`
+        observations, expected_counts), the viz node's drawings among them; neither is in lockstep,
+        both may lag on a busy machine. At most `timeout` s. (`episodes`: unused, every observation
+        is answered.)"""
         import json
 
         from std_srvs.srv import Trigger
 
-        expected = {t: records for t in (names.CLOCK_TOPIC, names.STEP_TOPIC, names.POSE_TOPIC,
-                                         names.FOOTPRINT_TOPIC, names.RAYS_TOPIC)}
-        answers = [names.COMMAND_TOPIC, names.DIRECTION_TOPIC]
-        for i in range(4):
-            expected[names.scan_topic(i)] = expected[names.bit_topic(i)] = records
-            answers.append(names.proposal_topic(i))
-        expected.update({t: records - episodes for t in answers})
+        expected = self.expected_counts(records)
 
         def complete(taken: dict) -> bool:
             return all(taken.get(t, 0) >= n for t, n in expected.items())

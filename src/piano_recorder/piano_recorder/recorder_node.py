@@ -6,6 +6,10 @@
 It publishes nothing on the graph's topics. SIGINT and SIGTERM finish the bag (summary and
 metadata.yaml); after SIGKILL, `bag repair DIR` rebuilds it. The bag logic is in bag.py.
 
+Batch topics (piano_interfaces' Observation, Proposal, Direction, Command) are cut down to the
+copies in parameter `copies` ([0] by default, [-1] = all), and with `record_every` N > 1 to the
+copies whose episode is a multiple of N (episode_filter.py, batch.py).
+
 The recorded topics' messages are taken in batches, every `take_period` s, and not one callback
 per message: the executor never waits on those subscriptions, their messages wait in the
 middleware's queue (depth SUBSCRIPTION_DEPTH) and a timer takes all of them. Waking for each
@@ -27,20 +31,22 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_check_compatible
 
-from piano_contract import codec, health, runtime
+from piano_contract import health, runtime
 from piano_contract.batching import TakenByTimer, take_in_order
 
 from .bag import BagError, BagWriter, DiskFullError
-from .episode_filter import EpisodeFilter
+from .batch import BatchError, batch_layout
+from .episode_filter import EPISODE_TOPIC, EpisodeFilter
 from .qos import dump_profiles
 from .schema import leading_stamp, split_type_name
 from .stamp import cdr_leading_stamp_ns
 
 NODE_NAME = "piano_recorder"
 SUBSCRIPTION_DEPTH = 1000
-EPISODE_TOPIC = "/piano/step"  # the step records, whose first value is the episode
-# Recorded whole whatever record_every says: per-episode statistics, latched and slow topics.
-KEEP_TOPICS = ["/piano/map", "/piano/episode_stats", "/piano/value", "/piano/viz/goal", "/rosout",
+ALL_COPIES = [-1]  # parameter copies: every copy
+# Recorded whole whatever record_every says: per-episode statistics, latched and slow topics (/clock
+# ticks every clock_period of sim time, not every step).
+KEEP_TOPICS = ["/piano/map", "/piano/episode_stats", "/piano/value", "/piano/viz/goal", "/clock", "/rosout",
                "/diagnostics"]
 
 
@@ -90,9 +96,14 @@ class RecorderNode(Node):
             "seconds between forced chunk ends, bounding what a SIGKILL can lose (0 = chunk size only)",
             ParameterType.PARAMETER_DOUBLE, read_only=True))
         self.declare_parameter("record_every", 1, describe(
-            "record the step-rate topics of every N-th episode only (episode % N == 0, episode from "
-            f"{EPISODE_TOPIC}); keep_topics are always recorded whole (1 = everything)",
+            "record the step-rate topics of every N-th episode only (a copy's slice when its episode % N "
+            f"== 0, episodes from {EPISODE_TOPIC}; other topics by the smallest chosen copy's); "
+            "keep_topics are always recorded whole (1 = everything)",
             ParameterType.PARAMETER_INTEGER, read_only=True))
+        self.declare_parameter("copies", [0], describe(
+            "copies of the world recorded on the batch topics (Observation, Proposal, Direction, Command): "
+            "each message keeps only these copies' slices, and is not written when it holds none; "
+            "[-1] = every copy", ParameterType.PARAMETER_INTEGER_ARRAY, read_only=True))
         self.declare_parameter("keep_topics", KEEP_TOPICS, describe(
             "topics recorded whole even with record_every > 1", ParameterType.PARAMETER_STRING_ARRAY,
             read_only=True))
@@ -119,8 +130,11 @@ class RecorderNode(Node):
             raise ValueError("max_bag_size, max_bag_duration and flush_period must be >= 0")
         if record_every < 1:
             raise ValueError("parameter 'record_every' must be >= 1")
-        self.episode_filter = (EpisodeFilter(record_every, [t for t in get("keep_topics").value if t])
-                       if record_every > 1 else None)
+        copies = parse_copies(get("copies").value)
+        keep_topics = [t for t in get("keep_topics").value if t]
+        episode_filter = EpisodeFilter(record_every, keep_topics, copies=copies)
+        self.episode_filter = episode_filter if episode_filter.active else None
+        self._unreadable = 0  # batch messages written whole because they could not be cut (logged)
 
         self.bag = BagWriter(output, max_bag_size=max_bag_size,
                              max_bag_duration_ns=int(max_bag_duration * 1e9))
@@ -142,7 +156,8 @@ class RecorderNode(Node):
         if flush_period > 0:
             self.create_timer(flush_period, self.flush)
         self.get_logger().info(
-            f"recording {'all topics' if not self.wanted else ', '.join(self.wanted)} to {output}")
+            f"recording {'all topics' if not self.wanted else ', '.join(self.wanted)} to {output}; "
+            f"copies {'all' if copies is None else ', '.join(map(str, copies))}; record_every {record_every}")
         self.discover()
 
     def discover(self) -> None:
@@ -169,6 +184,13 @@ class RecorderNode(Node):
                 continue
             qos = request_qos([p.qos_profile for p in publishers])
             self._stamped[name] = leading_stamp(type_name)
+            if self.episode_filter is not None:
+                try:
+                    layout = batch_layout(type_name)
+                except (LookupError, BatchError, ValueError) as err:
+                    self.get_logger().warning(f"{name} ({type_name}) is recorded with all its copies: {err}")
+                    layout = None
+                self.episode_filter.add_topic(name, layout)
             self._recorded[name] = self.create_subscription(
                 msg_type, name, lambda _data: None, qos, raw=True, callback_group=self._taken_group)
             self.get_logger().info(
@@ -192,12 +214,12 @@ class RecorderNode(Node):
         if self.episode_filter is None:
             self._write(topic, data, received, published)
             return
-        message = (topic, data, received, published)
-        if topic == EPISODE_TOPIC and published is not None:
-            episode = _record_episode(data)
-            if episode is not None:
-                return self._write_all(self.episode_filter.on_record(message, published, episode))
-        self._write_all(self.episode_filter.offer(message, published))
+        self._write_all(self.episode_filter.offer((topic, data, received, published)))
+        if self.episode_filter.unreadable != self._unreadable:
+            self._unreadable = self.episode_filter.unreadable
+            self.get_logger().warning(
+                f"recorded a batch message whole, unable to cut it to the chosen copies "
+                f"({self._unreadable} so far): {self.episode_filter.last_error}", throttle_duration_sec=5.0)
 
     def _on_status(self, _request, response):
         import json
@@ -252,16 +274,17 @@ class RecorderNode(Node):
             self.failed = self.failed or str(err)
 
 
-def _record_episode(data: bytes) -> int | None:
-    """The episode of a serialized /piano/step record (position[0]), None if it is not one."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
-    try:
-        msg = deserialize_message(data, JointState)
-        return int(msg.position[0]) if len(msg.position) else None
-    except Exception:  # noqa: BLE001 - a malformed record: decided like an unstamped message
+def parse_copies(values) -> list[int] | None:
+    """Parameter `copies` -> the copy indices, sorted, or None for every copy ([-1])."""
+    values = [int(v) for v in values]
+    if values == ALL_COPIES:
         return None
+    if not values:
+        raise ValueError("parameter 'copies' is empty: give copy indices, or [-1] for every copy")
+    if any(not 0 <= v <= 65535 for v in values) or len(set(values)) != len(values):
+        raise ValueError(f"parameter 'copies' must hold distinct copy indices 0..65535 (or be [-1] for every "
+                         f"copy), got {values}")
+    return sorted(values)
 
 
 def wait_until_recording(node: Node, topics: Iterable[str], timeout: float,
