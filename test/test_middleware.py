@@ -64,13 +64,16 @@ def test_piano_run_refuses_a_missing_profile_in_one_line(tmp_path):
     assert "Traceback" not in done.stderr
 
 
-def test_the_shipped_profile_sets_the_nack_suppression_of_every_writer():
+def test_the_shipped_profile_sets_the_writers_timing_only():
     root = ET.parse(middleware.profile_path()).getroot()
     writers = root.findall(f"{NS}data_writer")
     assert [w.get("is_default_profile") for w in writers] == ["true"]
-    duration = writers[0].find(f"{NS}times/{NS}nackSupressionDuration")
-    seconds = int(duration.findtext(f"{NS}sec")) + int(duration.findtext(f"{NS}nanosec")) * 1e-9
-    assert seconds == pytest.approx(0.1)
+    times = writers[0].find(f"{NS}times")
+    assert sorted(child.tag.removeprefix(NS) for child in times) == ["heartbeatPeriod", "nackSupressionDuration"]
+    for name in ("nackSupressionDuration", "heartbeatPeriod"):
+        duration = times.find(f"{NS}{name}")
+        seconds = int(duration.findtext(f"{NS}sec")) + int(duration.findtext(f"{NS}nanosec")) * 1e-9
+        assert seconds == pytest.approx(0.1), name
     # nothing of the contract's QoS: those come from the nodes' code
     assert writers[0].find(f"{NS}qos") is None and writers[0].find(f"{NS}topic") is None
 

@@ -12,10 +12,20 @@
   sample comes, so the wake-ups nearly vanish (docs/BENCHMARKS.md, "Middleware profile"). The cost:
   a NACK for a sample that arrives within 100 ms of sending it is ignored, and the reader asks again
   at the next heartbeat. Over shared memory, which the graph uses on one machine, samples are not lost.
+
+  heartbeatPeriod: how often a reliable writer announces what it has sent, so that a reader missing a
+  sample asks for it (Fast DDS's default: 3 s). Right after two endpoints match, the first sample can
+  miss a reader and, its NACK suppressed, wait for the next heartbeat: with 3 s, the first observation
+  of a run reached the corners after the intermediate agent's proposal_timeout (2 s) in some runs. At
+  100 ms such a repair takes at most about 0.1 s.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="piano_default_writer" is_default_profile="true">
     <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>100000000</nanosec>
+      </heartbeatPeriod>
       <nackSupressionDuration>
         <sec>0</sec>
         <nanosec>100000000</nanosec>
