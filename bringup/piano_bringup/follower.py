@@ -36,6 +36,9 @@ class _Episode:
 
 
 class RunFollower:
+    """Checks the schedule copy by copy with numpy (every copy's step follows its last one), and spends
+    Python on a copy only where an episode starts or ends, or where its path or trace is kept."""
+
     def __init__(self, config: RunConfig, copies: int = 1, *, trace: bool = False,
                  on_episode: Callable[[EpisodeResult, int, int], None] | None = None,
                  clock: Callable[[], float] = time.perf_counter):
@@ -54,13 +57,26 @@ class RunFollower:
         self._waiting: dict[tuple[int, int], tuple[_Episode | None, tuple]] = {}  # (stamp, copy) -> row
         self._rows: dict[tuple[int, int, int], list] = {}
         self._current: dict[int, _Episode] = {}
-        self._finished = [0] * copies  # episodes each copy has finished
+        self._episode = np.full(copies, -1, dtype=np.int64)  # each copy's current episode (-1: between)
+        self._last_step = np.zeros(copies, dtype=np.int64)
+        self._last_stamp = np.full(copies, -1, dtype=np.int64)
+        self._finished = np.zeros(copies, dtype=np.int64)  # episodes each copy has finished
         self._kept: list[tuple[EpisodeResult, _Episode]] = []
         self._expected = copies * config.episodes + config.eval_episodes
 
+    def _followed(self, c: int) -> bool:
+        """Copy c's steps are kept row by row (its trace, or its episode's path)."""
+        ep = self._current.get(c)
+        return self.trace or (ep is not None and ep.keep)
+
     # commands
     def on_command(self, stamp: int, copy, joints) -> None:
-        for c, joint in zip(np.asarray(copy).tolist(), np.asarray(joints).tolist(), strict=True):
+        copy = np.asarray(copy)
+        rows = range(len(copy)) if self.trace else np.flatnonzero(copy == 0).tolist()
+        for n in rows:
+            c, joint = int(copy[n]), int(joints[n])
+            if not self._followed(c) and (stamp, c) not in self._waiting:
+                continue
             waiting = self._waiting.pop((stamp, c), None)
             if waiting is None:
                 self._commands[(stamp, c)] = joint
@@ -80,58 +96,73 @@ class RunFollower:
         now = self.clock()
         self.last_record_time = now
         self.records += 1
-        final = obs.terminated | obs.truncated
-        for n, c in enumerate(obs.copy.tolist()):
-            if c >= self.copies:
-                raise FollowError(f"observation of copy {c}, but the run has {self.copies} copies")
-            self._copy_row(obs, n, c, stamp, bool(final[n]), now)
+        copy = np.asarray(obs.copy, dtype=np.int64)
+        if len(copy) and copy[-1] >= self.copies:
+            raise FollowError(f"observation of copy {int(copy[-1])}, but the run has {self.copies} copies")
+        episode, step = np.asarray(obs.episode), np.asarray(obs.step)
+        final = np.asarray(obs.terminated | obs.truncated)
+        starts = episode != self._episode[copy]
+        repeated = ~starts & (step == self._last_step[copy]) & (stamp == self._last_stamp[copy])
+        going = ~starts & ~repeated
+        wrong = going & (step != self._last_step[copy] + 1)
+        if wrong.any():
+            n = int(np.flatnonzero(wrong)[0])
+            raise FollowError(f"copy {int(copy[n])}, episode {int(episode[n])}: step {int(step[n])} after step "
+                              f"{int(self._last_step[copy[n]])} (observations lost?)")
+        for n in np.flatnonzero(starts).tolist():
+            self._start(obs, n, int(copy[n]), now)
+        for n in np.flatnonzero(going).tolist() if self.trace else \
+                [n for n in np.flatnonzero(going & (copy == 0)).tolist() if self._followed(0)]:
+            self._row(obs, n, int(copy[n]))
+        fresh = ~repeated
+        self._last_step[copy[fresh]] = step[fresh]
+        self._last_stamp[copy[fresh]] = stamp
+        for n in np.flatnonzero(final & fresh).tolist():
+            self._end_episode(self._current[int(copy[n])], obs, n, now)
         if obs.done:
             if len(self.results) != self._expected:
                 raise FollowError(f"the simulator ended the run after {len(self.results)} of "
                                   f"{self._expected} episodes")
             self.done = True
 
-    def _copy_row(self, obs, n: int, c: int, stamp: int, final: bool, now: float) -> None:
+    def _start(self, obs, n: int, c: int, now: float) -> None:
         episode, step = int(obs.episode[n]), int(obs.step[n])
-        x, y, theta = float(obs.x[n]), float(obs.y[n]), float(obs.theta[n])
         ep = self._current.get(c)
-        if ep is None or episode != ep.episode:
-            if ep is not None:
-                raise FollowError(f"copy {c}: observation of episode {episode} before episode {ep.episode} "
-                                  "ended")
-            if step != 0:
-                raise FollowError(f"copy {c}: episode {episode} began with step {step}, not 0 "
-                                  "(observations lost?)")
-            if episode != self._finished[c]:
-                raise FollowError(f"copy {c}: observation of episode {episode}, expected episode "
-                                  f"{self._finished[c]} (observations lost?)")
-            cfg = self.config
-            keep = c == 0 and (episode >= cfg.episodes or episode % max(1, cfg.path_every) == 0
-                               or episode == cfg.episodes - 1)
-            ep = self._current[c] = _Episode(c, episode, bool(obs.learning[n]), now, [(x, y, theta)], keep)
-        elif step == ep.last_step and stamp == ep.last_stamp:
-            return  # the same observation again
+        if ep is not None:
+            raise FollowError(f"copy {c}: observation of episode {episode} before episode {ep.episode} ended")
+        if step != 0:
+            raise FollowError(f"copy {c}: episode {episode} began with step {step}, not 0 (observations lost?)")
+        if episode != self._finished[c]:
+            raise FollowError(f"copy {c}: observation of episode {episode}, expected episode "
+                              f"{int(self._finished[c])} (observations lost?)")
+        cfg = self.config
+        keep = c == 0 and (episode >= cfg.episodes or episode % max(1, cfg.path_every) == 0
+                           or episode == cfg.episodes - 1)
+        pose = (float(obs.x[n]), float(obs.y[n]), float(obs.theta[n]))
+        self._current[c] = _Episode(c, episode, bool(obs.learning[n]), now, [pose], keep)
+        self._episode[c] = episode
+
+    def _row(self, obs, n: int, c: int) -> None:
+        """Copy c's step: its trace row and kept pose, and the joint action that led to it."""
+        ep = self._current[c]
+        step = int(obs.step[n])
+        x, y, theta = float(obs.x[n]), float(obs.y[n]), float(obs.theta[n])
+        key = (c, ep.episode, step)
+        if self.trace:
+            self._rows[key] = [c, ep.episode, step, x, y, theta, None]
+        last_stamp = int(self._last_stamp[c])
+        joint = self._commands.pop((last_stamp, c), None)
+        owner = ep if ep.keep else None
+        if joint is None:
+            self._waiting[(last_stamp, c)] = (owner, key)
         else:
-            if step != ep.last_step + 1:
-                raise FollowError(f"copy {c}, episode {episode}: step {step} after step {ep.last_step} "
-                                  "(observations lost?)")
-            key = (c, episode, step)
-            if self.trace:
-                self._rows[key] = [c, episode, step, x, y, theta, None]
-            joint = self._commands.pop((ep.last_stamp, c), None)
-            owner = ep if ep.keep else None
-            if joint is None:
-                self._waiting[(ep.last_stamp, c)] = (owner, key)
-            else:
-                self._fill(owner, key, joint)
-            if ep.keep:
-                ep.poses.append((x, y, theta))
-        ep.last_stamp, ep.last_step = stamp, step
-        if final:
-            self._end_episode(ep, obs, n, now)
+            self._fill(owner, key, joint)
+        if ep.keep:
+            ep.poses.append((x, y, theta))
 
     def _end_episode(self, ep: _Episode, obs, n: int, now: float) -> None:
         del self._current[ep.copy]
+        self._episode[ep.copy] = -1
         self._finished[ep.copy] += 1
         reached = bool(obs.reached[n])
         result = EpisodeResult("train" if ep.learning else "eval", ep.episode, int(obs.step[n]),

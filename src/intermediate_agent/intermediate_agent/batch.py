@@ -9,10 +9,52 @@ The intermediate node and the in-process trainer call, for each observation, `ob
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 from .params import IntermediateParams
 from .registry import make_intermediate_agent
+from .selector import _ROWS, _choose_kernel
+
+
+@numba.njit(cache=True, nogil=True)
+def observe_copies(copies, step, moved, learning, deadlock, still, tried, last_joint, agent_learning):
+    """IntermediateAgent.begin_episode / observe of every copy (the paper's agent)."""
+    for n in range(copies.shape[0]):
+        c = copies[n]
+        if step[n] == 0:
+            agent_learning[c] = learning[n]
+            still[c] = 0
+            tried[c, :] = False
+        elif moved[n]:
+            still[c] = 0
+            tried[c, :] = False
+        else:
+            still[c] += 1
+            if deadlock:
+                tried[c, last_joint[c]] = True
+
+
+@numba.njit(cache=True, nogil=True)
+def choose_copies(proposals, rows, actions, ux, uy, translates, moves, copies, direction, theta, final, still,
+                  tried, cos_narrow, cos_wide, widen_after, any_after, deadlock, best, counts, levels):
+    """IntermediateAgent.choose of every copy whose episode goes on: the best joint actions of copy n into
+    best[n, :counts[n]] (counts 0 for the others). The tie-break is left to the caller."""
+    for n in range(copies.shape[0]):
+        counts[n] = 0
+        if final[n]:
+            continue
+        c = copies[n]
+        start = 0
+        if deadlock:
+            start = 0 if still[c] < widen_after else (1 if still[c] < any_after else 2)
+        relative = direction[n] - theta[n]
+        p = proposals[n]
+        counts[n], levels[c] = _choose_kernel((p, p, p, p), rows, actions, ux, uy, translates, moves, tried[c],
+                                              math.cos(relative), math.sin(relative), cos_narrow, cos_wide, start,
+                                              deadlock, best[n])
 
 
 class IntermediateBatch:
@@ -29,6 +71,18 @@ class IntermediateBatch:
                 agent.crossings, agent.hard = first.crossings, first.hard
         self.corner_actions = np.asarray(table.corner_actions, dtype=np.int64)
         self.last_joint = np.zeros(copies, dtype=np.int64)
+        # The paper's agent (no memory beyond the deadlock rule) chooses for every copy in one compiled
+        # loop; the others, which keep more per copy, take their own methods.
+        self.compiled = mode == "paper"
+        if self.compiled:
+            p = first.params
+            self.still = np.zeros(copies, dtype=np.int64)
+            self.tried = np.zeros((copies, len(first.moves)), dtype=np.bool_)
+            self.levels = np.zeros(copies, dtype=np.int64)
+            self._learning = np.zeros(copies, dtype=np.bool_)
+            self._geometry = (_ROWS, first._actions, first._ux, first._uy, first.translates, first.moves)  # noqa: SLF001
+            self._rule = (math.cos(p.sector) - 1e-9, math.cos(p.wide_sector) - 1e-9, p.widen_after, p.any_after,
+                          p.deadlock_rule)
 
     @property
     def agent(self):
@@ -37,6 +91,12 @@ class IntermediateBatch:
     def observe(self, copy, step, moved, x, y, theta, final, learning) -> None:
         """An observation: start the copies' episodes at step 0, else learn the outcome of the last
         joint action; then, unless the episode ended, the pose of this step."""
+        if self.compiled:
+            b = np.bool_
+            observe_copies(np.asarray(copy, dtype=np.int64), np.asarray(step, dtype=np.int64),
+                           np.asarray(moved, dtype=b), np.asarray(learning, dtype=b), self._rule[4], self.still,
+                           self.tried, self.last_joint, self._learning)
+            return
         for n, c in enumerate(np.asarray(copy).tolist()):
             agent = self.agents[c]
             if step[n] == 0:
@@ -49,12 +109,31 @@ class IntermediateBatch:
 
     def choose(self, copy, proposals: np.ndarray, direction, theta, final) -> np.ndarray:
         """proposals (N, 4 corners, 4 actions) -> joint actions (N,); 0 for a copy whose episode ended."""
+        if self.compiled:
+            return self._choose_compiled(copy, proposals, direction, theta, final)
         joints = np.zeros(len(copy), dtype=np.int64)
         for n, c in enumerate(np.asarray(copy).tolist()):
             if final[n]:
                 continue
             joints[n] = self.agents[c].choose(proposals[n], float(direction[n]), float(theta[n]))
             self.last_joint[c] = joints[n]
+        return joints
+
+    def _choose_compiled(self, copy, proposals, direction, theta, final) -> np.ndarray:
+        n = len(copy)
+        copies = np.asarray(copy, dtype=np.int64)
+        best = np.empty((n, len(self.corner_actions)), dtype=np.int64)
+        counts = np.empty(n, dtype=np.int64)
+        choose_copies(np.ascontiguousarray(proposals, dtype=np.float64), *self._geometry, copies,
+                      np.asarray(direction, dtype=np.float64), np.asarray(theta, dtype=np.float64),
+                      np.asarray(final, dtype=np.bool_), self.still, self.tried, *self._rule,
+                      best, counts, self.levels)
+        joints = best[:, 0].copy()
+        joints[counts == 0] = 0
+        for k in np.flatnonzero(counts > 1).tolist():  # ties: the copy's own generator, as choose() draws
+            joints[k] = best[k, int(self.agents[int(copies[k])].rng.integers(int(counts[k])))]
+        going = counts > 0
+        self.last_joint[copies[going]] = joints[going]
         return joints
 
     def pushes(self, joints: np.ndarray) -> np.ndarray:

@@ -12,10 +12,13 @@ and, for copy 0, the seed of a run with one copy (the reset itself is determinis
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from . import collision
 from .env import PianoEnv
 from .params import SimParams
 from .world import Scenario
@@ -50,8 +53,52 @@ class Batch:
         return len(self.copy)
 
 
+@numba.njit(cache=True, nogil=True)
+def step_copies(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
+                ray_angles, sensor_range, tx, ty, rotation, moves, goal, max_steps, copies, joints, state,
+                stats, flags, ranges):
+    """PianoEnv.step of every copy in `copies` with its joint action, in one compiled loop: the same
+    arithmetic in the same order (test_vec_env). state (copies, 3) x, y, theta; stats (copies, 3) steps,
+    collisions, path length; flags (n, 5) out: collided, moved, reached, terminated, truncated;
+    ranges (n, 4, 5) out: the observation's ranges (float64, as PianoEnv computes them)."""
+    buf = np.empty((corners.shape[0], ray_angles.shape[1]))
+    for n in range(copies.shape[0]):
+        c = copies[n]
+        j = joints[n]
+        x, y, theta = state[c, 0], state[c, 1], state[c, 2]
+        co, si = math.cos(theta), math.sin(theta)
+        dx = co * tx[j] - si * ty[j]
+        dy = si * tx[j] + co * ty[j]
+        collided = moves[j] and sweep(occupied, clearance, resolution, origin_x, origin_y, boundary, reach,
+                                      x, y, theta, dx, dy, rotation[j], spacing)
+        moved = moves[j] and not collided
+        distance = 0.0
+        if moved:
+            x += dx
+            y += dy
+            theta = (theta + rotation[j] + math.pi) % (2.0 * math.pi) - math.pi
+            distance = math.hypot(dx, dy)
+            state[c, 0], state[c, 1], state[c, 2] = x, y, theta
+        stats[c, 0] += 1
+        stats[c, 1] += 1 if collided else 0
+        stats[c, 2] += distance
+        reached = abs(x - goal[0]) <= goal[2] and abs(y - goal[1]) <= goal[2]
+        flags[n, 0], flags[n, 1], flags[n, 2] = collided, moved, reached
+        flags[n, 3] = reached
+        flags[n, 4] = (not reached) and stats[c, 0] >= max_steps
+        collision.cast_rays(occupied, clearance, resolution, origin_x, origin_y, corners, ray_angles, x, y, theta,
+                            sensor_range, buf)
+        ranges[n] = buf
+
+
+sweep = collision.sweep_blocked
+
+
 class VecPianoEnv:
-    """The copies and the run's schedule. `start()` gives observation 0, `step(joints)` the next."""
+    """The copies and the run's schedule. `start()` gives observation 0, `step(joints)` the next.
+
+    One PianoEnv holds the world and the object; the copies' poses and episode counters are arrays,
+    stepped together by `step_copies` (PianoEnv.step's arithmetic, compiled over the batch)."""
 
     def __init__(self, scenario: Scenario, params: SimParams, copies: int, episodes: int, eval_episodes: int,
                  seed: int = 0):
@@ -59,80 +106,108 @@ class VecPianoEnv:
             raise ValueError(f"copies must be at least 1, got {copies}")
         if episodes < 0 or eval_episodes < 0 or episodes + eval_episodes < 1:
             raise ValueError("the run needs at least one episode")
-        self.envs = [PianoEnv(scenario, params) for _ in range(copies)]
+        self.env = env = PianoEnv(scenario, params)
+        self.params = params
         self.copies, self.episodes, self.eval_episodes, self.seed = copies, episodes, eval_episodes, seed
+        table = env.table
+        goal = scenario.goal
+        self._world = (*env._grid, env._boundary, env._reach, collision.SAMPLE_SPACING,  # noqa: SLF001
+                       env.corners, env.ray_angles, float(params.sensor_range))
+        self._motion = (np.ascontiguousarray(table.translation[:, 0], dtype=np.float64),
+                        np.ascontiguousarray(table.translation[:, 1], dtype=np.float64),
+                        np.ascontiguousarray(table.rotation, dtype=np.float64),
+                        np.ascontiguousarray(table.moves, dtype=np.bool_),
+                        np.array([goal.x, goal.y, goal.half_size], dtype=np.float64), int(params.max_steps))
+        start = scenario.start
+        self._start = (float(start.x), float(start.y), float(start.theta))
+        self.state = np.zeros((copies, 3))  # x, y, theta of each copy
+        self.stats = np.zeros((copies, 3))  # steps, collisions, path length of each copy's episode
         self.episode = np.full(copies, -1, dtype=np.int64)  # each copy's current episode
         self.active: list[int] = []
         self.evaluating = False
         self._last: Batch | None = None
+        self._reset_ranges: dict[int, np.ndarray] = {}  # each copy's ranges at its last reset
 
     @property
     def table(self):
-        return self.envs[0].table
+        return self.env.table
 
     def episode_seed(self, copy: int, episode: int) -> int:
         return self.seed + copy * (self.episodes + self.eval_episodes) + episode
-
-    def learning(self, copy: int) -> bool:
-        return self.episode[copy] < self.episodes
 
     def start(self) -> Batch:
         if self.episodes > 0:
             self.active = list(range(self.copies))
         else:
             self.active, self.evaluating = [0], True
-        return self._observe({c: (self._reset(c), None) for c in self.active})
+        for c in self.active:
+            self._reset(c)
+        n = len(self.active)
+        return self._observe(np.array(self.active, dtype=np.int64), np.zeros((n, 5), dtype=np.bool_))
 
     def step(self, joints) -> Batch:
         """joints: one joint action per copy of the last observation (ignored for final copies)."""
         last = self._last
         if last is None or last.done:
             raise RuntimeError("step() before start() or after the run's last observation")
+        joints = np.asarray(joints, dtype=np.int64)
         if len(joints) != len(last):
             raise ValueError(f"{len(joints)} joint actions for a batch of {len(last)} copies")
-        outcome: dict[int, tuple] = {}
-        for n, c in enumerate(last.copy.tolist()):
-            if last.final[n]:
-                if self._more(c):
-                    outcome[c] = (self._reset(c), None)
-            else:
-                obs, _, terminated, truncated, info = self.envs[c].step(int(joints[n]))
-                outcome[c] = (obs, (info.collided, info.moved, info.reached, terminated, truncated))
-        if not outcome and not self.evaluating and self.eval_episodes > 0:
+        if ((joints < 0) | (joints >= len(self._motion[3]))).any():
+            raise ValueError(f"joint actions outside 0..{len(self._motion[3]) - 1}")
+        final = last.final
+        going = last.copy[~final]
+        resets = [c for c in last.copy[final].tolist() if self._more(c)]
+        for c in resets:
+            self._reset(c)
+        if len(going) == 0 and not resets and not self.evaluating and self.eval_episodes > 0:
             self.evaluating = True  # every copy has trained: evaluate on copy 0
-            outcome[0] = (self._reset(0), None)
-        self.active = sorted(outcome)
-        return self._observe(outcome)
+            self._reset(0)
+            resets = [0]
+        copies = np.array(sorted([*going.tolist(), *resets]), dtype=np.int64)
+        flags = np.zeros((len(copies), 5), dtype=np.bool_)
+        stepped = np.isin(copies, going)
+        ranges = np.empty((len(copies), 4, 5))
+        if stepped.any():
+            moving = copies[stepped]
+            out_flags = np.zeros((len(moving), 5), dtype=np.bool_)
+            out_ranges = np.empty((len(moving), 4, 5))
+            step_copies(*self._world, *self._motion, moving, self._joints_of(last, joints, moving), self.state,
+                        self.stats, out_flags, out_ranges)
+            flags[stepped] = out_flags
+            ranges[stepped] = out_ranges
+        for k in np.flatnonzero(~stepped):
+            ranges[k] = self._reset_ranges[int(copies[k])]
+        self.active = copies.tolist()
+        return self._observe(copies, flags, ranges)
+
+    @staticmethod
+    def _joints_of(last: Batch, joints: np.ndarray, moving: np.ndarray) -> np.ndarray:
+        """The joint actions of the copies in `moving`, from the last observation's order."""
+        return np.ascontiguousarray(joints[np.searchsorted(last.copy, moving)])
 
     def _more(self, c: int) -> bool:
         if self.evaluating:
             return self.episode[c] + 1 < self.episodes + self.eval_episodes
         return self.episode[c] + 1 < self.episodes
 
-    def _reset(self, c: int):
+    def _reset(self, c: int) -> None:
         self.episode[c] += 1
-        return self.envs[c].reset(seed=self.episode_seed(c, int(self.episode[c])))[0]
+        obs, _ = self.env.reset(seed=self.episode_seed(c, int(self.episode[c])))
+        self.state[c] = self._start
+        self.stats[c] = 0.0
+        self._reset_ranges[c] = obs.ranges.astype(np.float64)
 
-    def _observe(self, outcome: dict[int, tuple]) -> Batch:
-        """outcome: copy -> (its observation, (collided, moved, reached, terminated, truncated) or None)."""
-        copies = np.array(self.active, dtype=np.int64)
-        n = len(copies)
-        flags = np.zeros((5, n), dtype=bool)
-        x, y, theta, path, collisions = (np.empty(n) for _ in range(5))
-        steps = np.empty(n, dtype=np.int64)
-        ranges = np.empty((n, 4, 5), dtype=np.float32)
-        for k, c in enumerate(copies.tolist()):
-            env = self.envs[c]
-            obs, result = outcome[c]
-            if result is not None:
-                flags[:, k] = result
-            x[k], y[k], theta[k] = obs.x, obs.y, obs.theta
-            ranges[k] = obs.ranges
-            steps[k], path[k], collisions[k] = env.stats.steps, env.stats.path_length, env.stats.collisions
+    def _observe(self, copies: np.ndarray, flags: np.ndarray, ranges: np.ndarray | None = None) -> Batch:
+        if ranges is None:
+            ranges = np.stack([self._reset_ranges[c] for c in copies.tolist()])
+        state, stats = self.state[copies], self.stats[copies]
         learning = self.episode[copies] < self.episodes
-        final = flags[3] | flags[4]
+        final = flags[:, 3] | flags[:, 4]
         done = bool(final.all()) and not any(self._more(c) for c in copies.tolist()) and \
             (self.evaluating or self.eval_episodes == 0)
-        self._last = Batch(copies, self.episode[copies].copy(), steps, x, y, theta, *flags, learning, path,
-                           collisions.astype(np.int64), ranges, done)
+        self._last = Batch(copies, self.episode[copies].copy(), stats[:, 0].astype(np.int64), state[:, 0].copy(),
+                           state[:, 1].copy(), state[:, 2].copy(), *(flags[:, i].copy() for i in range(5)),
+                           learning, stats[:, 2].copy(), stats[:, 1].astype(np.int64),
+                           ranges.astype(np.float32), done)
         return self._last

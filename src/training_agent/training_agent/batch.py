@@ -12,11 +12,36 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from .params import TrainingParams
 from .registry import make_training_agent
-from .td import Grid
+from .td import _ANGLES, _STEPS, Grid, _best_neighbours, _td_update
+
+
+@numba.njit(cache=True, nogil=True)
+def td_steps(padded, v, dr, dc, origin_x, origin_y, cell_size, rows, cols, alpha, gamma, goal_reward,
+             blocked_penalty, blocked_target_update, blocked_target_reward, copies, step, x, y, reached, collided,
+             final, learning, prev_x, prev_y, agent_learning, has_target, target, cell_out, count_out, best_out):
+    """TrainingBatch.step of the paper's agent for every copy, in copy order: begin or TD update (as
+    TDTrainingAgent.update with its target inside the grid), then the cell and the best neighbours of the
+    copies whose episode goes on (count_out 0 for the others). The tie-break is left to the caller."""
+    for n in range(copies.shape[0]):
+        c = copies[n]
+        if step[n] == 0:
+            agent_learning[c] = learning[n]
+            has_target[c] = False
+        elif agent_learning[c]:
+            _td_update(v, origin_x, origin_y, cell_size, prev_x[c], prev_y[c], x[n], y[n], reached[n],
+                       collided[n], alpha, gamma, goal_reward, blocked_penalty, blocked_target_update,
+                       blocked_target_reward, has_target[c], target[c, 0], target[c, 1])
+        count_out[n] = 0
+        if not final[n]:
+            row, col, count = _best_neighbours(padded, dr, dc, origin_x, origin_y, cell_size, rows, cols, x[n], y[n],
+                                               best_out[n])
+            cell_out[n, 0], cell_out[n, 1], count_out[n] = row, col, count
+        prev_x[c], prev_y[c] = x[n], y[n]
 
 
 def share_tables(agents: list) -> None:
@@ -48,6 +73,18 @@ class TrainingBatch:
         self._goal_known = [False] * copies  # planner: replan once another copy found the goal
         self.prev_x = np.zeros(copies)
         self.prev_y = np.zeros(copies)
+        first = self.agents[0]
+        # The paper's agent steps every copy in one compiled loop (td_steps); its grid of one cell, whose
+        # indication points outside the grid, takes the agents' own methods.
+        self.compiled = mode == "paper" and grid.rows * grid.cols > 1
+        if self.compiled:
+            self._learning = np.zeros(copies, dtype=np.bool_)
+            self._has_target = np.zeros(copies, dtype=np.bool_)
+            self._target = np.zeros((copies, 2), dtype=np.int64)
+            p = first.params
+            self._kernel_args = (first._padded, first.v, first._dr, first._dc, *first._frame, p.alpha,  # noqa: SLF001
+                                 p.gamma, p.goal_reward, p.blocked_penalty, p.blocked_target_update,
+                                 p.blocked_target_reward)
 
     @property
     def agent(self):
@@ -56,6 +93,8 @@ class TrainingBatch:
 
     def step(self, copy, step, x, y, reached, collided, moved, final, learning) -> np.ndarray:
         """One observation of the copies in `copy` (arrays in its order) -> directions (N,), rad."""
+        if self.compiled:
+            return self._step_compiled(copy, step, x, y, reached, collided, final, learning)
         out = np.full(len(copy), math.nan)
         for n, c in enumerate(np.asarray(copy).tolist()):
             agent = self.agents[c]
@@ -72,6 +111,28 @@ class TrainingBatch:
                 self._notice_goal(c, agent)
                 out[n] = agent.direction(xc, yc)
             self.prev_x[c], self.prev_y[c] = xc, yc
+        return out
+
+    def _step_compiled(self, copy, step, x, y, reached, collided, final, learning) -> np.ndarray:
+        n = len(copy)
+        cells, counts = np.empty((n, 2), dtype=np.int64), np.empty(n, dtype=np.int64)
+        best = np.empty((n, 8), dtype=np.int64)
+        b = np.bool_
+        td_steps(*self._kernel_args, np.asarray(copy, dtype=np.int64), np.asarray(step, dtype=np.int64),
+                 np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), np.asarray(reached, dtype=b),
+                 np.asarray(collided, dtype=b), np.asarray(final, dtype=b), np.asarray(learning, dtype=b),
+                 self.prev_x, self.prev_y, self._learning, self._has_target, self._target, cells, counts, best)
+        out = np.full(n, math.nan)
+        for k in np.flatnonzero(counts).tolist():
+            c, count = int(copy[k]), int(counts[k])
+            # As TDTrainingAgent.direction: a tie drawn from the copy's own generator.
+            j = int(best[k, 0]) if count == 1 else int(best[k, int(self.agents[c].rng.integers(count))])
+            dr, dc = _STEPS[j]
+            self._target[c] = (cells[k, 0] + dr, cells[k, 1] + dc)
+            self._has_target[c] = True
+            out[k] = _ANGLES[j]
+        for c in np.asarray(copy)[np.asarray(step) == 0].tolist():
+            self.agents[c].learning = bool(self._learning[c])
         return out
 
     def _notice_goal(self, c: int, agent) -> None:
