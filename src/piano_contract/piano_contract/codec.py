@@ -121,34 +121,35 @@ def _put(values: np.ndarray, dtype, typecode: str) -> array.array:
 
 
 def _get(field, dtype, length: int, what: str) -> np.ndarray:
-    """A message's array field as numpy (a copy), checked for its length."""
-    values = np.array(field, dtype=dtype) if not isinstance(field, array.array) else \
-        np.frombuffer(field, dtype=dtype).copy() if len(field) else np.zeros(0, dtype=dtype)
-    if len(values) != length:
-        raise CodecError(f"{what} has {len(values)} values, expected {length}")
-    return values
+    """A message's array field as a new numpy array, checked for its length. A copy, not a view of the
+    message's buffer: the compiled kernels downstream are compiled for writable arrays."""
+    if len(field) != length:
+        raise CodecError(f"{what} has {len(field)} values, expected {length}")
+    if isinstance(field, array.array) and length:
+        return np.frombuffer(field, dtype=dtype).copy()
+    return np.array(field, dtype=dtype)
 
 
 def _flags(field, length: int, what: str) -> np.ndarray:
-    values = _get(field, np.uint8, length, what)
-    if (values > 1).any():
-        raise CodecError(f"{what} must hold 0 or 1, got {int(values.max())}")
-    return values.astype(bool)
+    """0/1 values -> bool (a view when the field is a uint8 array.array)."""
+    if length and max(field) > 1:  # Python's max on a short array.array beats a numpy reduction
+        raise CodecError(f"{what} must hold 0 or 1, got {max(field)}")
+    return _get(field, np.uint8, length, what).view(np.bool_)
 
 
 def _finite(values: np.ndarray, what: str) -> np.ndarray:
-    if not np.isfinite(values).all():
+    if not math.isfinite(float(values.sum())) and not np.isfinite(values).all():
         raise CodecError(f"{what} holds NaN or infinite values")
     return values
 
 
 def _copies(field) -> np.ndarray:
-    copy = _get(field, np.uint16, len(field), "copy").astype(np.int64)
+    copy = _get(field, np.uint16, len(field), "copy")
     if len(copy) == 0:
         raise CodecError("copy is empty: a message holds at least one copy of the world")
-    if len(copy) > 1 and not (np.diff(copy) > 0).all():
+    if len(copy) > 1 and not (np.diff(copy.astype(np.int64)) > 0).all():
         raise CodecError("copy must be strictly ascending")
-    return copy
+    return copy.astype(np.int64)
 
 
 # -- observation -----------------------------------------------------------------------------------
@@ -217,7 +218,7 @@ def decode_observation(msg: Observation) -> ObservationBatch:
     flags = {f: _flags(getattr(msg, f), n, f) for f in
              ("collided", "moved", "reached", "terminated", "truncated", "learning")}
     ranges = _get(msg.ranges, np.float32, n * RAYS, "ranges")
-    if np.isnan(ranges).any() or (ranges < 0).any():
+    if not (ranges >= 0).all():  # NaN fails the comparison too
         raise CodecError("ranges holds NaN or negative values")
     range_max = float(msg.range_max)
     if not (math.isfinite(range_max) and range_max > 0):

@@ -77,7 +77,7 @@ class SimNode(Node):
         self.create_service(Trigger, names.START_SERVICE, self._on_start)
 
         self._clock_msg = Clock()  # not `_clock`: rclpy's Node keeps its clock there
-        self._observation = codec.ObservationWriter(self.vec.envs[0].params.sensor_range)
+        self._observation = codec.ObservationWriter(self.vec.params.sensor_range)
         self.k = -1  # index of the last observation published
         self.last_clock = -1
         self.last = None  # the last observation (piano_sim.vec_env.Batch)
