@@ -1,5 +1,6 @@
 """Steps per second of the ROS 2 node graph on `mouse`: separate processes, composed, and `piano train`
-(in-process) in the same run, with the peak memory (VmHWM) of every process; --profile adds a
+(in-process) in the same run, for one copy of the world and for a batch (--envs, default 1,64),
+with the peak memory (VmHWM) of every process; --profile adds a
 cProfile of the composed mode (where the time goes); --write updates the "Node graph" section
 of docs/BENCHMARKS.md.
 
@@ -26,7 +27,9 @@ from benchlib import DOC, ROOT, descendants, machine, piano, provenance, write_s
 
 HEADING = "Node graph"
 SECTION = f"## {HEADING}"
-TARGETS = {"separate": 1000.0, "composed": 4000.0}
+# env-steps/s the graph must reach (the issue "Typed messages and a lean, batched step"), by (mode, envs)
+TARGETS = {("separate", 1): 1000.0, ("composed", 1): 2000.0, ("separate", 64): 20000.0,
+           ("composed", 64): 50000.0}
 
 
 def _status_kib(pid: int, key: str) -> int | None:
@@ -52,13 +55,16 @@ def _label(pid: int) -> str:
     )
 
 
-def run_mode(mode: str, args: argparse.Namespace, out: Path) -> dict:
+def run_mode(mode: str, envs: int, args: argparse.Namespace, out: Path) -> dict:
+    batch = envs > 1
     common = [
         args.scenario,
+        "--envs",
+        str(envs),
         "--episodes",
-        str(args.episodes),
+        str(args.batch_episodes if batch else args.episodes),
         "--max-steps",
-        str(args.max_steps),
+        str(args.batch_max_steps if batch else args.max_steps),
         "--eval-episodes",
         str(args.eval_episodes),
         "--seed",
@@ -67,7 +73,8 @@ def run_mode(mode: str, args: argparse.Namespace, out: Path) -> dict:
         "-o",
         str(out),
     ]
-    command = [piano(), "train", *common] if mode == "in-process" else [piano(), "run", *common]
+    command = [piano(), "train", *common] if mode == "in-process" else \
+        [piano(), "run", *common, "--no-record"]
     if mode == "composed":
         command.append("--composed")
     env = dict(os.environ)
@@ -89,6 +96,7 @@ def run_mode(mode: str, args: argparse.Namespace, out: Path) -> dict:
     summary = json.loads((out / "summary.json").read_text())
     return {
         "mode": mode,
+        "envs": envs,
         "steps_per_s": summary["steps_per_s"],
         "total_steps": summary["total_steps"],
         "run_s": summary["wall_time_s"],
@@ -148,19 +156,20 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
         "",
         f"    .venv/bin/python bench/bench_graph.py --write{_flags(args)}",
         "",
-        "What is timed: `piano train` (in-process), `piano run` (the node graph as 7 separate processes) "
-        "and "
-        f"`piano run --composed` (all 7 nodes in one process on one EventsExecutor), one after the other, on "
-        f"`{args.scenario}` with the same options ({args.episodes} training episodes, max {args.max_steps} "
-        f"steps, {args.eval_episodes} evaluation episode(s), seed {args.seed}), so the same steps. "
-        "Steps/s = steps of the run / its wall time from /piano/start to the last record (graph start-up "
-        "apart). Peak memory = VmHWM of each process (sampled every 0.2 s).",
+        "What is timed: `piano train` (in-process), `piano run --no-record` (the node graph as 7 separate "
+        "processes) and "
+        "`piano run --composed` (all 7 nodes in one process on one EventsExecutor), one after the other, "
+        f"on `{args.scenario}` with the same options (one copy: {args.episodes} training episodes, max "
+        f"{args.max_steps} steps; a batch of N copies: {args.batch_episodes} episode(s) per copy, max "
+        f"{args.batch_max_steps} steps; {args.eval_episodes} evaluation episode(s), seed {args.seed}), so "
+        "the same steps. Env-steps/s = steps of every copy / the run's wall time from /piano/start to the "
+        "last observation (graph start-up apart). Peak memory = VmHWM of each process (sampled every 0.2 s).",
         "",
-        "| mode | steps/s | target | steps | run (s) | start-up (s) | whole process (s) |",
-        "|---|---|---|---|---|---|---|",
+        "| mode | envs | env-steps/s | target | steps | run (s) | start-up (s) | whole process (s) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
-        target = TARGETS.get(r["mode"])
+        target = TARGETS.get((r["mode"], r["envs"]))
         verdict = (
             ""
             if target is None
@@ -168,20 +177,21 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
         )
         startup = "" if r["startup_s"] is None else f"{r['startup_s']:.1f}"
         lines.append(
-            f"| {r['mode']} | **{r['steps_per_s']:,.0f}** | {verdict or '-'} | {r['total_steps']:,} | "
+            f"| {r['mode']} | {r['envs']} | **{r['steps_per_s']:,.0f}** | {verdict or '-'} | "
+            f"{r['total_steps']:,} | "
             f"{r['run_s']:.1f} | {startup or '-'} | {r['process_s']:.1f} |"
         )
     lines += [
         "",
         "Peak memory (VmHWM, MiB) of each process:",
         "",
-        "| mode | process | peak MiB |",
-        "|---|---|---|",
+        "| mode | envs | process | peak MiB |",
+        "|---|---|---|---|",
     ]
     for r in results:
         for label, kib in sorted(r["peak_kib"].items()):
-            lines.append(f"| {r['mode']} | {label} | {kib / 1024:.0f} |")
-    total = {r["mode"]: sum(r["peak_kib"].values()) / 1024 for r in results}
+            lines.append(f"| {r['mode']} | {r['envs']} | {label} | {kib / 1024:.0f} |")
+    total = {f"{r['mode']} (envs {r['envs']})": sum(r["peak_kib"].values()) / 1024 for r in results}
     lines += [
         "",
         "Sum of the peaks: " + ", ".join(f"{m} {v:.0f} MiB" for m, v in total.items()) + ".",
@@ -197,7 +207,8 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
 def _flags(args: argparse.Namespace) -> str:
     defaults = build_parser().parse_args([])
     flags = ""
-    for name in ("scenario", "episodes", "max_steps", "eval_episodes", "seed"):
+    for name in ("scenario", "episodes", "max_steps", "eval_episodes", "seed", "envs", "batch_episodes",
+                 "batch_max_steps"):
         if getattr(args, name) != getattr(defaults, name):
             flags += f" --{name.replace('_', '-')} {getattr(args, name)}"
     return flags + (" --profile" if args.profile else "")
@@ -213,6 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-episodes", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--modes", default="in-process,separate,composed")
+    parser.add_argument("--envs", default="1,64", help="batch sizes to time, comma separated")
+    parser.add_argument("--batch-episodes", type=int, default=1, help="episodes per copy when envs > 1")
+    parser.add_argument("--batch-max-steps", type=int, default=500, help="max steps when envs > 1")
     parser.add_argument(
         "--profile", action="store_true", help="also cProfile the composed mode in this process"
     )
@@ -228,13 +242,14 @@ def main(argv: list[str] | None = None) -> int:
     where = machine()
     results = []
     with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
-        for mode in args.modes.split(","):
-            result = run_mode(mode, args, Path(tmp) / mode)
+        runs = [(mode, int(envs)) for envs in args.envs.split(",") for mode in args.modes.split(",")]
+        for mode, envs in runs:
+            result = run_mode(mode, envs, args, Path(tmp) / f"{mode}_{envs}")
             results.append(result)
             print(
-                f"{mode:>10}: {result['steps_per_s']:>9,.0f} steps/s ({result['total_steps']} steps in "
-                f"{result['run_s']:.1f} s, start-up {result['startup_s']}, process {result['process_s']} s); "
-                f"peak MiB "
+                f"{mode:>10} envs {envs:>3}: {result['steps_per_s']:>9,.0f} env-steps/s "
+                f"({result['total_steps']} steps in {result['run_s']:.1f} s, start-up {result['startup_s']}, "
+                f"process {result['process_s']} s); peak MiB "
                 + ", ".join(f"{k} {v / 1024:.0f}" for k, v in sorted(result["peak_kib"].items())),
                 flush=True,
             )
