@@ -1,0 +1,223 @@
+"""The floor of the graph's step with rclpy alone: the same seven nodes, the same typed messages of the
+same size (piano_interfaces, N copies), the same topics, QoS and executor, but no work in any callback
+(no decoding, no learning, no physics). What the graph reaches is this floor minus our own work;
+--write updates the "Step floor" section of docs/BENCHMARKS.md.
+
+    . scripts/setup.sh && .venv/bin/python bench/bench_step_floor.py --write
+
+One step: the simulator node publishes an Observation; the four corner nodes each answer with a
+Proposal, the training node with a Direction; the intermediate node, once it has all five answers of
+that stamp, publishes a Command; the simulator, on the Command, publishes the next Observation
+(7 publishes, 16 deliveries, 3 hops on the critical path). Separate: seven processes; composed: the
+seven nodes in one process on one EventsExecutor. Each run steps --steps times after a warm-up, in a
+random ROS_DOMAIN_ID (100..200) with localhost-only discovery and the graph's Fast DDS profile.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from benchlib import DOC, machine, provenance, write_section
+
+HEADING = "Step floor"
+ROLES = ["sim", "corner0", "corner1", "corner2", "corner3", "training", "intermediate"]
+TARGETS = {("separate", 1): 1000.0, ("composed", 1): 2000.0, ("separate", 64): 20000.0,
+           ("composed", 64): 50000.0}
+
+
+def messages(envs: int):
+    """Filled messages of the graph's sizes for a batch of envs copies."""
+    from piano_contract import codec
+
+    n = envs
+    z = np.zeros
+    obs = codec.ObservationWriter().fill(codec.ObservationBatch(
+        0, False, np.arange(n), z(n, np.int64), z(n, np.int64), z(n), z(n), z(n),
+        *(z(n, bool) for _ in range(6)), z(n), z(n, np.int64), np.full((n, 4, 5), 10.0, dtype=np.float32)))
+    proposals = [codec.ProposalWriter(i).fill(0, np.arange(n), z(n), z((n, 4)), z((n, 4))) for i in range(4)]
+    direction = codec.DirectionWriter().fill(0, np.arange(n), z(n))
+    command = codec.CommandWriter().fill(0, np.arange(n), z((n, 4), np.uint8), z((n, 4), np.uint8))
+    return obs, proposals, direction, command
+
+
+def make_node(role: str, envs: int, steps: int, context=None):
+    """The node of one role; the simulator's has `.result` (steps/s) once it has stepped `steps` times."""
+    from rclpy.node import Node
+
+    from piano_contract import codec, names
+    from piano_interfaces.msg import Command, Direction, Observation, Proposal
+
+    obs, proposals, direction, command = messages(envs)
+    qos = codec.STEP_QOS
+    node = Node(f"floor_{role}", context=context)
+    node.result = None
+    if role == "sim":
+        pub = node.create_publisher(Observation, names.OBSERVATION_TOPIC, qos)
+        state = {"k": 0, "t0": None}
+
+        def on_command(msg) -> None:
+            state["k"] += 1
+            if state["k"] == 50:  # warm-up done
+                state["t0"] = time.perf_counter()
+            if state["k"] == 50 + steps:
+                node.result = steps * envs / (time.perf_counter() - state["t0"])
+                return
+            codec.set_stamp(obs.header.stamp, state["k"])
+            pub.publish(obs)
+
+        node.create_subscription(Command, names.COMMAND_TOPIC, on_command, qos)
+        node.kick = lambda: pub.publish(obs)
+        node.ready = lambda: pub.get_subscription_count() >= 6
+    elif role.startswith("corner"):
+        i = int(role[-1])
+        pub = node.create_publisher(Proposal, names.proposal_topic(i), qos)
+        answer = proposals[i]
+
+        def on_observation(msg, pub=pub, answer=answer) -> None:
+            answer.header.stamp = msg.header.stamp
+            pub.publish(answer)
+
+        node.create_subscription(Observation, names.OBSERVATION_TOPIC, on_observation, qos)
+        node.create_subscription(Command, names.COMMAND_TOPIC, lambda msg: None, qos)
+    elif role == "training":
+        pub = node.create_publisher(Direction, names.DIRECTION_TOPIC, qos)
+
+        def on_observation(msg) -> None:
+            direction.header.stamp = msg.header.stamp
+            pub.publish(direction)
+
+        node.create_subscription(Observation, names.OBSERVATION_TOPIC, on_observation, qos)
+    else:
+        pub = node.create_publisher(Command, names.COMMAND_TOPIC, qos)
+        heard: dict[int, int] = {}
+
+        def arrived(msg) -> None:
+            key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            heard[key] = heard.get(key, 0) + 1
+            if heard[key] == 6:  # the observation, four proposals, the direction
+                del heard[key]
+                command.header.stamp = msg.header.stamp
+                pub.publish(command)
+
+        node.create_subscription(Observation, names.OBSERVATION_TOPIC, arrived, qos)
+        node.create_subscription(Direction, names.DIRECTION_TOPIC, arrived, qos)
+        for i in range(4):
+            node.create_subscription(Proposal, names.proposal_topic(i), arrived, qos)
+    return node
+
+
+def serve(role: str, envs: int, steps: int) -> None:
+    """A process of one role (separate mode): spin until SIGTERM."""
+    import rclpy
+
+    from piano_contract import runtime
+
+    rclpy.init()
+    node = make_node(role, envs, steps)
+    executor = runtime.make_executor()
+    executor.add_node(node)
+    try:
+        runtime.spin(executor)
+    except KeyboardInterrupt:
+        pass
+
+
+def _step(executor, node, timeout: float) -> float:
+    deadline = time.monotonic() + timeout
+    while not node.ready():
+        executor.spin_once(timeout_sec=0.05)
+        if time.monotonic() > deadline:
+            raise SystemExit("bench_step_floor: the graph did not match")
+    time.sleep(1.0)  # let every reader match at the middleware level too
+    node.kick()
+    while node.result is None:
+        executor.spin_once(timeout_sec=0.05)
+        if time.monotonic() > deadline + 120:
+            raise SystemExit("bench_step_floor: the steps did not finish")
+    return node.result
+
+
+def run(mode: str, envs: int, steps: int) -> float:
+    import rclpy
+
+    from piano_contract import middleware
+
+    os.environ.update(middleware.with_profile(os.environ))
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    children = []
+    try:
+        if mode == "separate":
+            children = [subprocess.Popen([sys.executable, __file__, "--serve", role, "--envs", str(envs),
+                                          "--steps", str(steps)]) for role in ROLES[1:]]
+            nodes = [make_node("sim", envs, steps, context)]
+        else:
+            nodes = [make_node(role, envs, steps, context) for role in ROLES]
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor(context=context)
+        for node in nodes:
+            executor.add_node(node)
+        return _step(executor, nodes[0], 60.0)
+    finally:
+        for child in children:
+            child.terminate()
+        for child in children:
+            child.wait(timeout=10)
+        rclpy.try_shutdown(context=context)
+
+
+def section(results: list[tuple[str, int, float]], steps: int, where: str) -> str:
+    lines = [f"## {HEADING}", "",
+             "Written by `bench/bench_step_floor.py`. Command (repository root, after `. scripts/setup.sh`):",
+             "", "    .venv/bin/python bench/bench_step_floor.py --write", "",
+             "The graph's step with rclpy alone (module docstring): seven nodes, the typed messages of the "
+             "graph's size, no work in the callbacks. Env-steps/s over "
+             f"{steps} steps after 50 of warm-up; compare with the \"Node graph\" section.", "",
+             "| mode | envs | env-steps/s (floor) | graph target |", "|---|---|---|---|"]
+    for mode, envs, rate in results:
+        target = TARGETS.get((mode, envs))
+        lines.append(f"| {mode} | {envs} | **{rate:,.0f}** | {f'{target:,.0f}' if target else '-'} |")
+    lines += ["", provenance(where), ""]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--serve", choices=ROLES[1:], help=argparse.SUPPRESS)
+    parser.add_argument("--envs", default="1,64")
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--modes", default="separate,composed")
+    parser.add_argument("--write", action="store_true", help=f"update the {HEADING} section of {DOC.name}")
+    args = parser.parse_args()
+    if args.serve:
+        serve(args.serve, int(args.envs), args.steps)
+        return 0
+    os.environ["ROS_DOMAIN_ID"] = str(random.randint(100, 200))
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    where = machine()
+    results = []
+    for envs in [int(n) for n in args.envs.split(",")]:
+        for mode in args.modes.split(","):
+            rate = run(mode, envs, args.steps)
+            results.append((mode, envs, rate))
+            print(f"{mode:>9} envs {envs:>3}: {rate:,.0f} env-steps/s (floor)", flush=True)
+    text = section(results, args.steps, where)
+    if args.write:
+        write_section(HEADING, text)
+        print(f"wrote the {HEADING} section of {Path(DOC).name}")
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
