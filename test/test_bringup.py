@@ -168,33 +168,43 @@ def test_missing_package_and_executable_named(tmp_path, monkeypatch):
                                                                      "fake_node"]
 
 
-# -- following the step records (no graph) ---------------------------------------------------------
+# -- following the observations (no graph) ---------------------------------------------------------
 
-def _record(k, episode, step, x, *, learning=True, terminated=False, truncated=False, done=False,
-            reached=False, collisions=0, path_length=0.0):
-    from piano_contract.codec import StepRecord
+def _obs(copies, episodes, steps, xs, *, learning=True, terminated=(), truncated=(), done=False, reached=(),
+         collisions=0, path_length=0.0):
+    """A batch like the simulator's (piano_sim.vec_env.Batch): one row per copy."""
+    from piano_sim.vec_env import Batch
 
-    return StepRecord(k * 10, episode, step, x, 2.0 * x, 0.5, False, True, reached, terminated, truncated,
-                      learning, done, path_length, collisions)
+    n = len(copies)
+
+    def flags(which):
+        return np.array([c in which for c in copies], dtype=bool)
+
+    x = np.array(xs, dtype=float)
+    return Batch(np.array(copies), np.array(episodes), np.array(steps), x, 2.0 * x, np.full(n, 0.5),
+                 np.zeros(n, bool), np.ones(n, bool), flags(reached), flags(terminated), flags(truncated),
+                 np.full(n, learning), np.full(n, path_length), np.full(n, collisions), np.zeros((n, 4, 5)),
+                 done)
 
 
 def test_follower_builds_results_and_trace_in_any_order():
-    from piano_bringup.graph_run import StepFollower
+    from piano_bringup.follower import RunFollower
     from piano_bringup.trainer import RunConfig
 
-    follower = StepFollower(RunConfig(episodes=1, eval_episodes=1, max_steps=2, path_every=1), trace=True)
-    follower.on_record(_record(0, 0, 0, 1.0))
-    follower.on_command(0, (1, 0, 0, 0))  # command for observation 0 before record 1
-    follower.on_record(_record(1, 0, 1, 2.0))
-    follower.on_record(_record(2, 0, 2, 3.0, terminated=True, reached=True, path_length=8.0, collisions=1))
-    follower.on_command(10, (0, 1, 0, 0))  # command for observation 1 after record 2
-    follower.on_record(_record(3, 1, 0, 1.0, learning=False))
-    follower.on_record(_record(4, 1, 1, 5.0, learning=False, truncated=True, done=True))
+    follower = RunFollower(RunConfig(episodes=1, eval_episodes=1, max_steps=2, path_every=1), trace=True)
+    follower.on_observation(_obs([0], [0], [0], [1.0]), 0)
+    follower.on_command(0, [0], [1])  # command for observation 0 before observation 1
+    follower.on_observation(_obs([0], [0], [1], [2.0]), 10)
+    follower.on_observation(_obs([0], [0], [2], [3.0], terminated=[0], reached=[0], path_length=8.0,
+                                 collisions=1), 20)
+    follower.on_command(10, [0], [4])  # command for observation 1 after observation 2
+    follower.on_observation(_obs([0], [1], [0], [1.0], learning=False), 30)
+    follower.on_observation(_obs([0], [1], [1], [5.0], learning=False, truncated=[0], done=True), 40)
     assert follower.done and not follower.complete
-    follower.on_command(30, (3, 3, 3, 3))
+    follower.on_command(30, [0], [255])
     assert follower.complete
     rows = follower.finish()
-    assert rows == [(0, 1, 2.0, 4.0, 0.5, 1), (0, 2, 3.0, 6.0, 0.5, 4), (1, 1, 5.0, 10.0, 0.5, 255)]
+    assert rows == [(0, 0, 1, 2.0, 4.0, 0.5, 1), (0, 0, 2, 3.0, 6.0, 0.5, 4), (0, 1, 1, 5.0, 10.0, 0.5, 255)]
     train, evaluation = follower.results
     got = (train.phase, train.steps, train.reached, train.collisions, train.path_length)
     assert got == ("train", 2, True, 1, 8.0)
@@ -204,21 +214,46 @@ def test_follower_builds_results_and_trace_in_any_order():
     assert follower.total_steps == 3 and follower.successes == 1
 
 
-def test_follower_names_lost_records():
-    from piano_bringup.graph_run import GraphError, StepFollower
+def test_follower_follows_each_copy_of_a_batch():
+    from piano_bringup.follower import RunFollower
     from piano_bringup.trainer import RunConfig
 
-    follower = StepFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
-    follower.on_record(_record(0, 0, 0, 1.0))
-    with pytest.raises(GraphError, match="step 3 after step 0"):
-        follower.on_record(_record(3, 0, 3, 1.0))
-    follower = StepFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
-    with pytest.raises(GraphError, match="began with step 2"):
-        follower.on_record(_record(2, 0, 2, 1.0))
-    follower = StepFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
-    follower.on_record(_record(0, 0, 0, 1.0))
-    with pytest.raises(GraphError, match="ended the run after 1 of 2 episodes"):
-        follower.on_record(_record(1, 0, 1, 1.0, terminated=True, done=True))
+    follower = RunFollower(RunConfig(episodes=1, eval_episodes=1, max_steps=3), 2, trace=True)
+    follower.on_observation(_obs([0, 1], [0, 0], [0, 0], [1.0, 7.0]), 0)
+    follower.on_command(0, [0, 1], [5, 6])
+    follower.on_observation(_obs([0, 1], [0, 0], [1, 1], [2.0, 8.0], terminated=[1], reached=[1]), 10)
+    follower.on_command(10, [0, 1], [9, 0])  # copy 1 ended: its push is ignored
+    follower.on_observation(_obs([0], [0], [2], [3.0], truncated=[0]), 20)  # copy 1 has no episode left
+    follower.on_command(20, [0], [0])
+    follower.on_observation(_obs([0], [1], [0], [1.0], learning=False), 30)
+    follower.on_command(30, [0], [3])
+    follower.on_observation(_obs([0], [1], [1], [4.0], learning=False, truncated=[0], done=True), 40)
+    follower.on_command(40, [0], [0])
+    rows = follower.finish()
+    assert [r[:3] + r[6:] for r in rows] == [(0, 0, 1, 5), (0, 0, 2, 9), (0, 1, 1, 3), (1, 0, 1, 6)]
+    assert [(r.phase, r.copy, r.episode, r.steps, r.reached) for r in follower.results] == [
+        ("train", 1, 0, 1, True), ("train", 0, 0, 2, False), ("eval", 0, 1, 1, False)]
+    assert follower.successes == 1 and follower.total_steps == 4
+
+
+def test_follower_names_lost_observations():
+    from piano_bringup.follower import FollowError, RunFollower
+    from piano_bringup.trainer import RunConfig
+
+    follower = RunFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
+    follower.on_observation(_obs([0], [0], [0], [1.0]), 0)
+    with pytest.raises(FollowError, match="step 3 after step 0"):
+        follower.on_observation(_obs([0], [0], [3], [1.0]), 30)
+    follower = RunFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
+    with pytest.raises(FollowError, match="began with step 2"):
+        follower.on_observation(_obs([0], [0], [2], [1.0]), 20)
+    follower = RunFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
+    follower.on_observation(_obs([0], [0], [0], [1.0]), 0)
+    with pytest.raises(FollowError, match="ended the run after 1 of 2 episodes"):
+        follower.on_observation(_obs([0], [0], [1], [1.0], terminated=[0], done=True), 10)
+    follower = RunFollower(RunConfig(episodes=1, eval_episodes=0, max_steps=5), 2)
+    with pytest.raises(FollowError, match="copy 2, but the run has 2 copies"):
+        follower.on_observation(_obs([0, 2], [0, 0], [0, 0], [1.0, 1.0]), 0)
 
 
 # -- the real graph (colcon install: run `. scripts/setup.sh` first) -------------------------------
@@ -256,8 +291,9 @@ def _piano(*args: str) -> list[str]:
 def _read_trace(path: Path) -> list[tuple]:
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
-    assert rows[0] == ["episode", "step", "x", "y", "theta", "joint_action"]
-    return [(int(e), int(k), float(x), float(y), float(t), int(j)) for e, k, x, y, t, j in rows[1:]]
+    assert rows[0] == ["copy", "episode", "step", "x", "y", "theta", "joint_action"]
+    return [(int(c), int(e), int(k), float(x), float(y), float(t), int(j))
+            for c, e, k, x, y, t, j in rows[1:]]
 
 
 SAME_RESULT_ARGS = ["open", "--episodes", "2", "--max-steps", "3000", "--eval-episodes", "1", "--seed", "0"]
@@ -338,8 +374,8 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
                 "total_steps"):
         assert summary[key] == train_summary[key], key
     metrics = (out / "metrics.csv").read_text().splitlines()
-    assert metrics[0].split(",") == ["phase", "episode", "steps", "collisions", "reached", "path_length",
-                                     "wall_time_s", "steps_per_s"]
+    assert metrics[0].split(",") == ["phase", "copy", "episode", "steps", "collisions", "reached",
+                                     "path_length", "wall_time_s", "steps_per_s"]
     assert len(metrics) == 1 + 3
     from piano_bringup.tables import load_tables
 
@@ -351,6 +387,45 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
         assert logs == sorted(f"{n}.log" for n in ["piano_sim", "corner0", "corner1", "corner2", "corner3",
                                                    "training_agent", "intermediate_agent", "piano_recorder",
                                                    "piano_viz"])
+
+
+BATCH_ARGS = ["room", "--envs", "4", "--episodes", "2", "--max-steps", "250", "--eval-episodes", "1",
+              "--seed", "3"]
+
+
+@needs_graph
+@pytest.mark.parametrize("mode, training, intermediate", [
+    ("separate", "paper", "paper"), ("composed", "paper", "paper"), ("composed", "planner", "heading"),
+    ("composed", "paper", "tabu")])
+def test_batched_graph_equals_piano_train(tmp_path, mode, training, intermediate):
+    """Four copies of the world through the graph give piano train --envs 4's steps and tables."""
+    from piano_bringup.batch_run import train_batch
+    from piano_bringup.cli import build_parser, run_config
+    from piano_sim.world import load
+
+    agents = ["--training-agent", training, "--intermediate-agent", intermediate]
+    config = run_config(build_parser().parse_args(["train", *BATCH_ARGS, *agents]))
+    train_batch(load("room"), config, tmp_path / "train", progress=False, trace=True)
+    out = tmp_path / "run"
+    extra = ["--composed"] if mode == "composed" else []
+    command = _piano("run", *BATCH_ARGS, *agents, "--trace", "--no-progress", "--no-record", "-o", str(out),
+                     *extra)
+    done = subprocess.run(command, env=_graph_env(), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    expected, got = _read_trace(tmp_path / "train" / "trace.csv"), _read_trace(out / "trace.csv")
+    assert {row[0] for row in got} == {0, 1, 2, 3} and len(got) == len(expected)
+    first = next((a, b) for a, b in zip(got, expected, strict=True) if a != b) if got != expected else None
+    assert first is None, f"first differing step (graph, train): {first}"
+    with np.load(tmp_path / "train" / "tables.npz") as a, np.load(out / "tables.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for name in a.files:
+            if name != "meta":
+                assert np.array_equal(a[name], b[name]), name
+    metrics = [line.split(",")[:7] for line in (out / "metrics.csv").read_text().splitlines()]
+    expected_metrics = [line.split(",")[:7] for line in
+                        (tmp_path / "train" / "metrics.csv").read_text().splitlines()]
+    assert metrics == expected_metrics and len(metrics) == 1 + 4 * 2 + 1
+    assert json.loads((out / "summary.json").read_text())["envs"] == 4
 
 
 @needs_graph
