@@ -78,9 +78,18 @@ def console_scripts(setup_py: Path) -> tuple[str, list[str]]:
 
 
 def env_with_venv() -> dict[str, str]:
+    """As scripts/setup.sh builds: the venv's colcon, and CMake finding ament_cmake and rosidl in the venv."""
     env = dict(os.environ)
     env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"
+    venv = str(VENV_BIN.parent)
+    for key in ("CMAKE_PREFIX_PATH", "AMENT_PREFIX_PATH"):
+        env[key] = os.pathsep.join(p for p in (venv, env.get(key, "")) if p)
     return env
+
+
+def is_interface_package(pkg_dir: Path) -> bool:
+    """An ament_cmake package of messages (rosidl), which has no setup.py and no executables."""
+    return (pkg_dir / "CMakeLists.txt").is_file() and any((pkg_dir / "msg").glob("*.msg"))
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +102,9 @@ def workspace(tmp_path_factory):
     packages = {}
     for pkg_dir in package_dirs(copy):
         name = package_name(pkg_dir)
+        if is_interface_package(pkg_dir):
+            packages[name] = (pkg_dir, [])
+            continue
         setup_name, scripts = console_scripts(pkg_dir / "setup.py")
         assert setup_name == name, f"{pkg_dir}: setup.py name {setup_name!r} != package.xml {name!r}"
         packages[name] = (pkg_dir, scripts)
@@ -122,7 +134,7 @@ def test_console_script_parser_reads_variables_and_fstrings(tmp_path):
     assert console_scripts(setup_py) == ("demo", ["a_node", "demo_b"])
 
 
-def test_colcon_lists_every_package_as_ament_python(workspace):
+def test_colcon_lists_every_package_with_its_build_type(workspace):
     copy = workspace["copy"]
     result = subprocess.run([str(COLCON), "--log-base", os.devnull, "list",
                              "--base-paths", str(copy / "src"), str(copy / "bringup")],
@@ -136,8 +148,29 @@ def test_colcon_lists_every_package_as_ament_python(workspace):
     assert set(listed) == set(workspace["packages"])
     for name, (pkg_dir, _) in workspace["packages"].items():
         path, kind = listed[name]
-        assert kind == "(ros.ament_python)", f"{name} is {kind}: package.xml not parsed as ament_python"
+        expected = "(ros.ament_cmake)" if is_interface_package(pkg_dir) else "(ros.ament_python)"
+        assert kind == expected, f"{name} is {kind}: package.xml not parsed as {expected}"
         assert path.resolve() == pkg_dir.resolve()
+
+
+def test_the_interface_package_installs_its_messages(workspace):
+    """piano_interfaces: every .msg installed where `ros2 interface show` finds it, and its Python module
+    importable from the install (the type each node publishes)."""
+    install = workspace["install"] / "piano_interfaces"
+    sources = sorted(p.name for p in (workspace["copy"] / "src" / "piano_interfaces" / "msg").glob("*.msg"))
+    assert sources == ["Command.msg", "Direction.msg", "EpisodeStats.msg", "Observation.msg", "Proposal.msg"]
+    for name in sources:
+        installed = install / "share" / "piano_interfaces" / "msg" / name
+        source = workspace["copy"] / "src" / "piano_interfaces" / "msg" / name
+        assert installed.read_text() == source.read_text()
+    site = next(install.glob("lib/python3*/site-packages"))
+    code = ("import piano_interfaces.msg as m; o = m.Observation(); o.copy = [0, 1]; "
+            "print(sorted(t for t in dir(m) if not t.startswith('_')))")
+    env = {**env_with_venv(), "PYTHONPATH": f"{site}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+           "LD_LIBRARY_PATH": f"{install / 'lib'}{os.pathsep}{os.environ.get('LD_LIBRARY_PATH', '')}"}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == str(["Command", "Direction", "EpisodeStats", "Observation", "Proposal"])
 
 
 def test_every_console_script_installed_in_lib_pkg(workspace):
