@@ -63,11 +63,13 @@ def bad_cases(tmp_path: Path) -> dict[str, tuple[list[str], str]]:
         "broken_yaml": (["train", str(broken), *TINY, *out], str(broken)),
         "missing_init": (["train", "open", "--init", str(missing_init), *TINY, *out], str(missing_init)),
         "unknown_world": (["check", "atlantis"], "atlantis"),
+        "envs_zero": (["train", "open", "--envs", "0", *TINY, *out], "--envs"),
+        "envs_too_many": (["train", "open", "--envs", "70000", *TINY, *out], "envs"),
     }
 
 
 CASES = ["episodes_negative", "max_steps_zero", "episodes_not_a_number", "unknown_training_agent",
-         "missing_scenario", "broken_yaml", "missing_init", "unknown_world"]
+         "missing_scenario", "broken_yaml", "missing_init", "unknown_world", "envs_zero", "envs_too_many"]
 
 
 def test_check_open(capsys):
@@ -118,7 +120,7 @@ def test_tiny_training_writes_the_files(tmp_path, capsys):
     assert "Traceback" not in err and str(out_dir) in out
     with open(out_dir / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0]) == METRIC_FIELDS == ["phase", "episode", "steps", "collisions", "reached",
+    assert list(rows[0]) == METRIC_FIELDS == ["phase", "copy", "episode", "steps", "collisions", "reached",
                                               "path_length", "wall_time_s", "steps_per_s"]
     assert [(r["phase"], r["episode"]) for r in rows] == [("train", "0"), ("train", "1"), ("eval", "2")]
     assert all(1 <= int(r["steps"]) <= 200 for r in rows)
@@ -134,6 +136,22 @@ def test_tiny_training_writes_the_files(tmp_path, capsys):
         assert {"meta", "q0", "q1", "q2", "q3", "training_v"} <= set(data.files)
         meta = json.loads(str(data["meta"]))
     assert meta["format"] == "piano-tables" and meta["scenario"] == "open"
+
+
+def test_training_a_batch_of_copies(tmp_path, capsys):
+    """--envs 3: every copy trains its episodes into the same tables, copy 0 then evaluates."""
+    out_dir = tmp_path / "batch"
+    code, out, err = run_main(["train", "room", "--envs", "3", "--episodes", "2", "--max-steps", "100",
+                               "--no-progress", "--no-pictures", "-o", str(out_dir)], capsys)
+    assert code == 0, err
+    with open(out_dir / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    trained = sorted((r["copy"], r["episode"]) for r in rows if r["phase"] == "train")
+    assert trained == [(c, e) for c in "012" for e in "01"]
+    assert [(r["copy"], r["episode"]) for r in rows if r["phase"] == "eval"] == [("0", "2")]
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["envs"] == 3 and summary["episodes"] == 6
+    assert summary["total_steps"] == sum(int(r["steps"]) for r in rows)
 
 
 def test_literal_switches_both_refinements_off(tmp_path, capsys):

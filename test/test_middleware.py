@@ -69,7 +69,8 @@ def test_the_shipped_profile_sets_the_writers_timing_only():
     writers = root.findall(f"{NS}data_writer")
     assert [w.get("is_default_profile") for w in writers] == ["true"]
     times = writers[0].find(f"{NS}times")
-    assert sorted(child.tag.removeprefix(NS) for child in times) == ["heartbeatPeriod", "nackSupressionDuration"]
+    assert sorted(child.tag.removeprefix(NS) for child in times) == ["heartbeatPeriod",
+                                                                     "nackSupressionDuration"]
     for name in ("nackSupressionDuration", "heartbeatPeriod"):
         duration = times.find(f"{NS}{name}")
         seconds = int(duration.findtext(f"{NS}sec")) + int(duration.findtext(f"{NS}nanosec")) * 1e-9

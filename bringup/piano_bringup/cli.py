@@ -31,6 +31,14 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _copies(text: str) -> int:
+    """--envs: 1..65535 (copy indices travel as uint16)."""
+    value = _positive_int(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"must be at most 65535, got {value}")
+    return value
+
+
 def _count(text: str) -> int:
     try:
         value = int(text)
@@ -74,9 +82,10 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=_positive_int, default=5000,
                         help="steps per episode (default 5000)")
     parser.add_argument("--seed", type=_count, default=0, help="seed of the tie-breaking generators")
-    parser.add_argument("--envs", type=_positive_int, default=1,
+    parser.add_argument("--envs", type=_copies, default=1,
                         help="copies of the world stepped together, all learning into the same tables; each "
-                             "trains --episodes episodes, copy 0 then evaluates (default 1: the paper's piano)")
+                             "trains --episodes episodes, copy 0 then evaluates (default 1: the paper's "
+                             "piano)")
     parser.add_argument("--output", "-o", type=Path, help="output folder (default runs/<scenario>)")
     parser.add_argument("--training-agent", default="paper",
                         help="training agent: paper, planner (default paper)")

@@ -107,7 +107,8 @@ class RunFollower:
         wrong = going & (step != self._last_step[copy] + 1)
         if wrong.any():
             n = int(np.flatnonzero(wrong)[0])
-            raise FollowError(f"copy {int(copy[n])}, episode {int(episode[n])}: step {int(step[n])} after step "
+            raise FollowError(f"copy {int(copy[n])}, episode {int(episode[n])}: step {int(step[n])} after "
+                              "step "
                               f"{int(self._last_step[copy[n]])} (observations lost?)")
         for n in np.flatnonzero(starts).tolist():
             self._start(obs, n, int(copy[n]), now)
@@ -131,7 +132,8 @@ class RunFollower:
         if ep is not None:
             raise FollowError(f"copy {c}: observation of episode {episode} before episode {ep.episode} ended")
         if step != 0:
-            raise FollowError(f"copy {c}: episode {episode} began with step {step}, not 0 (observations lost?)")
+            raise FollowError(f"copy {c}: episode {episode} began with step {step}, not 0 "
+                              "(observations lost?)")
         if episode != self._finished[c]:
             raise FollowError(f"copy {c}: observation of episode {episode}, expected episode "
                               f"{int(self._finished[c])} (observations lost?)")

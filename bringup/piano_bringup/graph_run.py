@@ -289,7 +289,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
             raise GraphError(f"{exc} on {names.COMMAND_TOPIC}") from None
     except LaunchError as exc:
         done = len(bringup.follower.results) if bringup is not None else 0
-        faults.write_interrupted(out, str(exc), done, config)
+        faults.write_interrupted(out, str(exc), done, config, bringup.follower.results if bringup else [])
         raise GraphError(f"{exc}; the run stopped after {done} episodes, the other nodes saved their "
                          f"tables in {out / 'nodes'} (continue with --resume {out})") from None
     finally:
@@ -449,7 +449,8 @@ class _BringupNode:
         # machine). Its readers keep every sample (KEEP_ALL) so that nothing is dropped on its side.
         qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-        self.step_sub = self.node.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_step, qos)
+        self.step_sub = self.node.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_step,
+                                                      qos)
         self.command_sub = self.node.create_subscription(Command, names.COMMAND_TOPIC, self._on_command, qos)
         self.done_stamp: int | None = None
         self.start_client = self.node.create_client(Trigger, names.START_SERVICE)

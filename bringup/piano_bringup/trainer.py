@@ -55,13 +55,11 @@ class RunConfig:
     intermediate: IntermediateParams = field(default_factory=IntermediateParams)
     step_length: float = 4.0
     path_every: int = 50  # keep the path of every n-th training episode (for pictures)
-    envs: int = 1  # copies of the world stepped together, learning into the same tables (each trains `episodes`)
+    envs: int = 1  # copies of the world stepped together into the same tables (each trains `episodes`)
 
     def validate(self) -> None:
         if self.episodes < 0 or self.eval_episodes < 0:
             raise ValueError("episodes and eval_episodes must be >= 0")
-        if self.episodes + self.eval_episodes < 1:
-            raise ValueError("the run needs at least one episode")
         if not 1 <= self.envs <= 65535:
             raise ValueError(f"envs must be in 1..65535, got {self.envs}")
         if self.max_steps < 1:

@@ -15,7 +15,8 @@ setup(
     zip_safe=True,
     maintainer='Piano mover developers',
     maintainer_email='piano-mover@example.com',
-    description="The piano mover's contract in Python: topic names, QoS profiles, encodings of the piano_interfaces messages, node plumbing.",
+    description="The piano mover's contract in Python: topic names, QoS profiles, encodings of the "
+                "piano_interfaces messages, node plumbing.",
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -52,9 +52,9 @@ def choose_copies(proposals, rows, actions, ux, uy, translates, moves, copies, d
             start = 0 if still[c] < widen_after else (1 if still[c] < any_after else 2)
         relative = direction[n] - theta[n]
         p = proposals[n]
-        counts[n], levels[c] = _choose_kernel((p, p, p, p), rows, actions, ux, uy, translates, moves, tried[c],
-                                              math.cos(relative), math.sin(relative), cos_narrow, cos_wide, start,
-                                              deadlock, best[n])
+        counts[n], levels[c] = _choose_kernel((p, p, p, p), rows, actions, ux, uy, translates, moves,
+                                              tried[c], math.cos(relative), math.sin(relative), cos_narrow,
+                                              cos_wide, start, deadlock, best[n])
 
 
 class IntermediateBatch:
@@ -81,7 +81,8 @@ class IntermediateBatch:
             self.levels = np.zeros(copies, dtype=np.int64)
             self._learning = np.zeros(copies, dtype=np.bool_)
             self._geometry = (_ROWS, first._actions, first._ux, first._uy, first.translates, first.moves)  # noqa: SLF001
-            self._rule = (math.cos(p.sector) - 1e-9, math.cos(p.wide_sector) - 1e-9, p.widen_after, p.any_after,
+            self._rule = (math.cos(p.sector) - 1e-9, math.cos(p.wide_sector) - 1e-9, p.widen_after,
+                          p.any_after,
                           p.deadlock_rule)
 
     @property
@@ -94,7 +95,8 @@ class IntermediateBatch:
         if self.compiled:
             b = np.bool_
             observe_copies(np.asarray(copy, dtype=np.int64), np.asarray(step, dtype=np.int64),
-                           np.asarray(moved, dtype=b), np.asarray(learning, dtype=b), self._rule[4], self.still,
+                           np.asarray(moved, dtype=b), np.asarray(learning,
+                                                                  dtype=b), self._rule[4], self.still,
                            self.tried, self.last_joint, self._learning)
             return
         for n, c in enumerate(np.asarray(copy).tolist()):

@@ -52,7 +52,8 @@ class IntermediateNode(Node):
         if mode not in INTERMEDIATE_AGENTS:
             raise runtime.ParameterError(f"parameter mode = {mode!r} refused: must be one of "
                                        f"{', '.join(INTERMEDIATE_AGENTS)}")
-        runtime.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout", "envs",
+        runtime.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout",
+                                      "envs",
                                       "tables_in", "tables_out"])
         spec = ObjectSpec()
         if scenario:
@@ -127,7 +128,8 @@ class IntermediateNode(Node):
         except codec.CodecError as exc:
             return self.rejects.reject(names.DIRECTION_TOPIC, str(exc))
         if direction.stamp <= self.last_decided:
-            return self.rejects.reject(names.DIRECTION_TOPIC, f"stamp {direction.stamp * 1e-9:.9f} s is of an "
+            return self.rejects.reject(names.DIRECTION_TOPIC,
+                                       f"stamp {direction.stamp * 1e-9:.9f} s is of an "
                                        "observation already decided")
         self.directions[direction.stamp] = direction
         self._advance()
@@ -163,7 +165,8 @@ class IntermediateNode(Node):
             proposals = self.proposals.pop(ns, [None] * 4)
             self.heard.pop(ns, None)
             if not all(np.array_equal(x.copy, o.copy) for x in [direction, *proposals] if x is not None):
-                self.rejects.reject(names.DIRECTION_TOPIC, f"the answers to the observation at {ns * 1e-9:.9f} s "
+                self.rejects.reject(names.DIRECTION_TOPIC,
+                                    f"the answers to the observation at {ns * 1e-9:.9f} s "
                                     "do not hold its copies")
                 return
             self.waiting_since = None

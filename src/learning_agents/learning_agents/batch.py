@@ -120,7 +120,8 @@ class CornerBatch:
         self._observed = (np.asarray(copy), levels_index, pending, prev_state, prev_action, collided, moved)
         return clear, near
 
-    def command(self, push: np.ndarray, peer_bit: np.ndarray, learning: np.ndarray, final: np.ndarray) -> None:
+    def command(self, push: np.ndarray, peer_bit: np.ndarray, learning: np.ndarray,
+                final: np.ndarray) -> None:
         """The command of the last observation: this corner's pushes and peers' bits (N,), that
         observation's learning and final flags. Makes the pending updates and remembers this step."""
         if self._observed is None:
@@ -139,8 +140,10 @@ class CornerBatch:
         self._observed = None
 
 
-def corner_inputs(ranges: np.ndarray, sensor_range: float, levels_count: int) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 4, 5) ranges -> (levels index (N, 4) int64, own bits (N, 4) uint8), as each corner computes its own."""
+def corner_inputs(ranges: np.ndarray, sensor_range: float, levels_count: int) -> tuple[np.ndarray,
+                                                                                       np.ndarray]:
+    """(N, 4, 5) ranges -> (levels index (N, 4) int64, own bits (N, 4) uint8), as each corner computes
+    its own."""
     ranges32 = np.ascontiguousarray(ranges, dtype=np.float32)
     n, corners = ranges32.shape[:2]
     index, bits = np.empty((n, corners), dtype=np.int64), np.empty((n, corners), dtype=np.uint8)

@@ -121,8 +121,11 @@ class CornerNode(Node):
             self.save()
             return
         ended = obs.final & (obs.copy == 0) & obs.learning
-        if self.checkpoint_every and ended.any() and (int(obs.episode[ended][0]) + 1) % self.checkpoint_every == 0:
-            self.save(checkpoint=int(obs.episode[ended][0]))
+        if not (self.checkpoint_every and ended.any()):
+            return
+        episode = int(obs.episode[ended][0])
+        if (episode + 1) % self.checkpoint_every == 0:
+            self.save(checkpoint=episode)
 
     def _check_timeout(self) -> None:
         """Wall-clock timer: the awaited command is lost when a later observation is in (a node that joined

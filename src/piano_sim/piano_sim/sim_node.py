@@ -51,8 +51,8 @@ class SimNode(Node):
                          "observation): /clock is for logs and timers, nodes match messages by stamp.",
                          float_range=(0.0, 3600.0))
         if not scenario:
-            raise runtime.ParameterError("parameter scenario refused: empty (give a scenario YAML or a shipped "
-                                         "world name)")
+            raise runtime.ParameterError("parameter scenario refused: empty (give a scenario YAML or a "
+                                         "shipped world name)")
         if self.episodes + self.eval_episodes < 1:
             raise runtime.ParameterError("parameters episodes and eval_episodes refused: the run needs at "
                                          "least one episode")
@@ -84,7 +84,8 @@ class SimNode(Node):
         self.started = False
         self.finished = False  # the command answering the run's last observation came
         self.map_pub.publish(codec.map_message(self.scenario.map))
-        self.get_logger().info(f"scenario {self.scenario.name}: {self.envs} cop{'y' if self.envs == 1 else 'ies'}"
+        copies = "1 copy" if self.envs == 1 else f"{self.envs} copies"
+        self.get_logger().info(f"scenario {self.scenario.name}: {copies}"
                                f", {self.episodes} training + {self.eval_episodes} evaluation episodes, "
                                f"waiting for {names.START_SERVICE}")
 
@@ -137,9 +138,9 @@ class SimNode(Node):
             codec.set_stamp(self._clock_msg.clock, ns)
             self.clock_pub.publish(self._clock_msg)
         self.observation_pub.publish(self._observation.fill(codec.ObservationBatch(
-            ns, batch.done, batch.copy, batch.episode, batch.step, batch.x, batch.y, batch.theta, batch.collided,
-            batch.moved, batch.reached, batch.terminated, batch.truncated, batch.learning, batch.path_length,
-            batch.collisions, batch.ranges)))
+            ns, batch.done, batch.copy, batch.episode, batch.step, batch.x, batch.y, batch.theta,
+            batch.collided, batch.moved, batch.reached, batch.terminated, batch.truncated, batch.learning,
+            batch.path_length, batch.collisions, batch.ranges)))
 
 
 def main(args=None) -> int:

@@ -86,7 +86,8 @@ def step_copies(occupied, clearance, resolution, origin_x, origin_y, boundary, r
         flags[n, 0], flags[n, 1], flags[n, 2] = collided, moved, reached
         flags[n, 3] = reached
         flags[n, 4] = (not reached) and stats[c, 0] >= max_steps
-        collision.cast_rays(occupied, clearance, resolution, origin_x, origin_y, corners, ray_angles, x, y, theta,
+        collision.cast_rays(occupied, clearance, resolution, origin_x, origin_y, corners, ray_angles, x, y,
+                            theta,
                             sensor_range, buf)
         ranges[n] = buf
 
@@ -172,7 +173,8 @@ class VecPianoEnv:
             moving = copies[stepped]
             out_flags = np.zeros((len(moving), 5), dtype=np.bool_)
             out_ranges = np.empty((len(moving), 4, 5))
-            step_copies(*self._world, *self._motion, moving, self._joints_of(last, joints, moving), self.state,
+            step_copies(*self._world, *self._motion, moving, self._joints_of(last, joints, moving),
+                        self.state,
                         self.stats, out_flags, out_ranges)
             flags[stepped] = out_flags
             ranges[stepped] = out_ranges
@@ -206,7 +208,8 @@ class VecPianoEnv:
         final = flags[:, 3] | flags[:, 4]
         done = bool(final.all()) and not any(self._more(c) for c in copies.tolist()) and \
             (self.evaluating or self.eval_episodes == 0)
-        self._last = Batch(copies, self.episode[copies].copy(), stats[:, 0].astype(np.int64), state[:, 0].copy(),
+        self._last = Batch(copies, self.episode[copies].copy(), stats[:, 0].astype(np.int64), state[:,
+                                                                                                    0].copy(),
                            state[:, 1].copy(), state[:, 2].copy(), *(flags[:, i].copy() for i in range(5)),
                            learning, stats[:, 2].copy(), stats[:, 1].astype(np.int64),
                            ranges.astype(np.float32), done)

@@ -22,8 +22,9 @@ from .td import _ANGLES, _STEPS, Grid, _best_neighbours, _td_update
 
 @numba.njit(cache=True, nogil=True)
 def td_steps(padded, v, dr, dc, origin_x, origin_y, cell_size, rows, cols, alpha, gamma, goal_reward,
-             blocked_penalty, blocked_target_update, blocked_target_reward, copies, step, x, y, reached, collided,
-             final, learning, prev_x, prev_y, agent_learning, has_target, target, cell_out, count_out, best_out):
+             blocked_penalty, blocked_target_update, blocked_target_reward, copies, step, x, y, reached,
+             collided, final, learning, prev_x, prev_y, agent_learning, has_target, target, cell_out,
+             count_out, best_out):
     """TrainingBatch.step of the paper's agent for every copy, in copy order: begin or TD update (as
     TDTrainingAgent.update with its target inside the grid), then the cell and the best neighbours of the
     copies whose episode goes on (count_out 0 for the others). The tie-break is left to the caller."""
@@ -38,7 +39,8 @@ def td_steps(padded, v, dr, dc, origin_x, origin_y, cell_size, rows, cols, alpha
                        blocked_target_reward, has_target[c], target[c, 0], target[c, 1])
         count_out[n] = 0
         if not final[n]:
-            row, col, count = _best_neighbours(padded, dr, dc, origin_x, origin_y, cell_size, rows, cols, x[n], y[n],
+            row, col, count = _best_neighbours(padded, dr, dc, origin_x, origin_y, cell_size, rows, cols,
+                                               x[n], y[n],
                                                best_out[n])
             cell_out[n, 0], cell_out[n, 1], count_out[n] = row, col, count
         prev_x[c], prev_y[c] = x[n], y[n]
@@ -119,9 +121,11 @@ class TrainingBatch:
         best = np.empty((n, 8), dtype=np.int64)
         b = np.bool_
         td_steps(*self._kernel_args, np.asarray(copy, dtype=np.int64), np.asarray(step, dtype=np.int64),
-                 np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), np.asarray(reached, dtype=b),
+                 np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), np.asarray(reached,
+                                                                                              dtype=b),
                  np.asarray(collided, dtype=b), np.asarray(final, dtype=b), np.asarray(learning, dtype=b),
-                 self.prev_x, self.prev_y, self._learning, self._has_target, self._target, cells, counts, best)
+                 self.prev_x, self.prev_y, self._learning, self._has_target, self._target, cells, counts,
+                 best)
         out = np.full(n, math.nan)
         for k in np.flatnonzero(counts).tolist():
             c, count = int(copy[k]), int(counts[k])

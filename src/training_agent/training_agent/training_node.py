@@ -52,7 +52,8 @@ class TrainingNode(Node):
         if literal:
             self.params = replace(self.params, blocked_target_update=False)
         self.initial = runtime.read_tables_parameter("tables_in", self.tables_in) if self.tables_in else None
-        runtime.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "envs", "tables_in",
+        runtime.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "envs",
+                                      "tables_in",
                                       "tables_out"])
         self.agent = None  # made when the map (the grid's extent) arrives
         self.rejects = codec.Rejects(self.get_logger())
@@ -112,7 +113,8 @@ class TrainingNode(Node):
 
     def _handle(self, o: codec.ObservationBatch) -> None:
         final = o.final
-        directions = self.batch.step(o.copy, o.step, o.x, o.y, o.reached, o.collided, o.moved, final, o.learning)
+        directions = self.batch.step(o.copy, o.step, o.x, o.y, o.reached, o.collided, o.moved, final,
+                                     o.learning)
         self.direction_pub.publish(self._direction.fill(o.stamp, o.copy, directions))
         if final.any():
             self.publish_value(o.stamp)
