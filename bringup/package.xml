@@ -15,7 +15,13 @@
   <exec_depend>learning_agents</exec_depend>
   <exec_depend>training_agent</exec_depend>
   <exec_depend>intermediate_agent</exec_depend>
+  <exec_depend>piano_recorder</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
