@@ -1,6 +1,6 @@
 """The shipped Foxglove layout (docs/foxglove/piano.json), as Lichtblick 1.10 / Foxglove read it:
 panel titles from `foxglovePanelTitle` (every plot has one, all different), the 3D panel's camera
-target from `cameraState.targetOffset` (the centre of the default world, mouse: 800 x 800), and
+target from `cameraState.targetOffset` (the centre of the main job's world, room: 400 x 520), and
 only topics (and message fields) the graph publishes (piano_contract.names)."""
 
 from __future__ import annotations
@@ -78,8 +78,8 @@ def test_the_3d_camera_looks_at_the_default_worlds_centre(layout):
     (three,) = [c for p, c in layout["configById"].items() if _kind(p) == "3D"]
     assert three["followTf"] == names.MAP_FRAME and three["followMode"] == "follow-none"
     camera = three["cameraState"]
-    x0, y0, width, height = _map_extent("mouse")
-    assert camera["targetOffset"] == [x0 + width / 2, y0 + height / 2, 0] == [400, 400, 0]
+    x0, y0, width, height = _map_extent("room")  # the world of the main job (scripts/main.sh)
+    assert camera["targetOffset"] == [x0 + width / 2, y0 + height / 2, 0] == [200, 260, 0]
     assert camera["target"] == [0, 0, 0]  # not added to it a second time by a viewer that reads both
     assert camera["distance"] > max(width, height)  # the whole world in view, from above
     assert (camera["perspective"], camera["phi"]) == (False, 0)
