@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchlib import DOC, ROOT, descendants, machine, piano, provenance, write_section
+from benchlib import DOC, ROOT, cpu_seconds, descendants, machine, piano, provenance, write_section
 
 HEADING = "Node graph"
 SECTION = f"## {HEADING}"
@@ -82,12 +82,16 @@ def run_mode(mode: str, envs: int, args: argparse.Namespace, out: Path) -> dict:
     started = time.perf_counter()
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peaks: dict[str, int] = {}
+    cpu: dict[str, float] = {}  # the last CPU seconds read of each process (start-up included)
     while process.poll() is None:
         for pid in [process.pid, *descendants(process.pid)]:
             hwm = _status_kib(pid, "VmHWM")
+            label = "bringup (piano)" if pid == process.pid else _label(pid)
             if hwm is not None:
-                label = "bringup (piano)" if pid == process.pid else _label(pid)
                 peaks[label] = max(peaks.get(label, 0), hwm)
+            seconds = cpu_seconds(pid)
+            if seconds is not None:
+                cpu[label] = max(cpu.get(label, 0.0), seconds)
         time.sleep(0.2)
     stdout, stderr = process.communicate()
     wall = time.perf_counter() - started
@@ -103,6 +107,7 @@ def run_mode(mode: str, envs: int, args: argparse.Namespace, out: Path) -> dict:
         "process_s": round(wall, 2),
         "startup_s": (summary.get("graph") or {}).get("startup_s"),
         "peak_kib": peaks,
+        "cpu_s": cpu,
         "successes": summary["successes"],
     }
 
@@ -191,6 +196,12 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
     for r in results:
         for label, kib in sorted(r["peak_kib"].items()):
             lines.append(f"| {r['mode']} | {r['envs']} | {label} | {kib / 1024:.0f} |")
+    lines += ["", "CPU of each process over the whole run, start-up included (sampled every 0.2 s; the "
+              "bringup process is the composed graph in composed mode), in microseconds per env-step:", "",
+              "| mode | envs | process | CPU us / env-step |", "|---|---|---|---|"]
+    for r in results:
+        for label, seconds in sorted(r["cpu_s"].items()):
+            lines.append(f"| {r['mode']} | {r['envs']} | {label} | {1e6 * seconds / r['total_steps']:,.1f} |")
     total = {f"{r['mode']} (envs {r['envs']})": sum(r["peak_kib"].values()) / 1024 for r in results}
     lines += [
         "",
