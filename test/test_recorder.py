@@ -36,8 +36,8 @@ from piano_recorder.batch import BatchError, batch_layout
 from piano_recorder.episode_filter import EpisodeFilter
 from piano_recorder.qos import default_profile, dump_profiles, load_profiles
 from piano_recorder.repair import repair_bag
-from piano_recorder.schema import leading_stamp, message_definition, type_hash
-from piano_recorder.stamp import cdr_leading_stamp_ns
+from piano_recorder.schema import leading_sequence_stamp, leading_stamp, message_definition, type_hash
+from piano_recorder.stamp import cdr_first_element_stamp_ns, cdr_leading_stamp_ns
 
 QOS = dump_profiles([default_profile()])
 LATCHED = dump_profiles([default_profile(durability="transient_local", depth=1)])
@@ -118,6 +118,14 @@ def test_leading_stamp_from_cdr():
     assert cdr_leading_stamp_ns(serialize_message(scan)) == 12_000_000_345
     assert cdr_leading_stamp_ns(serialize_message(Clock(clock=Time(sec=3, nanosec=4)))) == 3_000_000_004
     assert cdr_leading_stamp_ns(b"\x00\x01") is None
+    # a MarkerArray: no stamp of its own, its first marker's
+    assert leading_sequence_stamp("visualization_msgs/msg/MarkerArray")
+    for name in ("nav_msgs/msg/Path", "std_msgs/msg/String", "piano_interfaces/msg/Observation"):
+        assert not leading_sequence_stamp(name)
+    markers = MarkerArray(markers=[Marker(), Marker()])
+    markers.markers[0].header.stamp = Time(sec=4, nanosec=5)
+    assert cdr_first_element_stamp_ns(serialize_message(markers)) == 4_000_000_005
+    assert cdr_first_element_stamp_ns(serialize_message(MarkerArray())) is None
 
 
 def test_qos_yaml_round_trip():
@@ -562,7 +570,7 @@ def make_filter(copies, every=1, **kwargs) -> EpisodeFilter:
     flt = EpisodeFilter(every, ["/piano/map", "/piano/episode_stats", "/clock"], copies=copies, **kwargs)
     for topic, type_name in PIANO_TOPICS.items():
         flt.add_topic(topic, batch_layout(type_name))
-    for topic in ("/piano/pose", "/piano/viz/rays", "/clock", "/piano/map"):
+    for topic in ("/piano/pose", "/piano/viz/rays", "/clock", "/piano/map"):  # no copies
         flt.add_topic(topic, None)
     return flt
 
@@ -648,6 +656,10 @@ def test_record_every_with_copies():
             messages = messages + [pose]
         written += offer_all(flt, messages)
     written += offer_all(flt, [("/clock", Clock(clock=Time(sec=0, nanosec=t[1])), 9000)])
+    # a MarkerArray (publish time = receive time) goes by the stamp given, its first marker's
+    rays = serialize_message(MarkerArray(markers=[Marker()]))
+    assert flt.offer(("/piano/viz/rays", rays, 9001, None), t[3]) == [("/piano/viz/rays", rays, 9001, None)]
+    assert flt.offer(("/piano/viz/rays", rays, 9002, None), t[2]) == []  # copy 0 in episode 1 at t_2
     assert flt.waiting == 0
     kept = {}  # (topic, stamp) -> copies written
     for topic, data, _, stamp in written:
@@ -661,7 +673,7 @@ def test_record_every_with_copies():
             assert kept.get((topic, t[k]), []) == copies, (topic, k)
         assert ((("/piano/pose", t[k]) in kept) == (episodes[k][0] % 2 == 0)), k  # lead copy 0's episode
     assert kept[("/clock", t[1])] == "whole"
-    assert flt.dropped == 2 * 7 + 3  # steps 1 and 4: nothing of the batches; no pose at 1, 2, 4
+    assert flt.dropped == 2 * 7 + 3 + 1  # steps 1 and 4: nothing of the batches; no pose at 1, 2, 4; rays
 
     # an answer whose observation never comes goes, at expiry, with each copy's current episode; an
     # observation older than it does not decide it

@@ -80,9 +80,19 @@ def _stamp(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-def _records(messages: dict[str, list]) -> list[tuple[int, ...]]:
-    """(episode, step) of every /piano/step record, in stamp order."""
-    return [(int(m.position[0]), int(m.position[1])) for m in sorted(messages["/piano/step"], key=_stamp)]
+def _records(messages: dict[str, list], copy: int = 0) -> list[tuple[int, ...]]:
+    """(episode, step) of `copy` in every /piano/observation, in stamp order."""
+    out = []
+    for m in sorted(messages["/piano/observation"], key=_stamp):
+        copies = [int(c) for c in m.copy]
+        if copy in copies:
+            row = copies.index(copy)
+            out.append((int(m.episode[row]), int(m.step[row])))
+    return out
+
+
+def _copy_row(msg, copy: int = 0) -> int:
+    return [int(c) for c in msg.copy].index(copy)
 
 
 def _contiguous(records: list[tuple[int, int]]) -> None:
@@ -114,46 +124,82 @@ def test_bag_holds_every_message_of_the_run(recorded):
         assert len(by_mcap.get(name, [])) == count, name
     assert meta["message_count"] == sum(counts.values())
 
-    # no message missing: one record per observation, i.e. steps + one reset observation per episode
+    # no message missing: one observation per step and one per reset, each answered (the last too)
     with open(recorded / "metrics.csv", newline="") as f:
         episodes = list(csv.DictReader(f))
     observations = sum(int(r["steps"]) for r in episodes) + len(episodes)
-    assert counts["/piano/step"] == observations == 903
-    for topic in ("/clock", "/piano/pose", "/piano/footprint", "/piano/corner0/scan", "/piano/corner3/bit",
-                  "/piano/viz/rays"):
+    assert counts["/piano/observation"] == observations == 903
+    for topic in ("/piano/command", "/piano/direction", *(f"/piano/corner{i}/proposal" for i in range(4)),
+                  "/piano/pose", "/piano/footprint", "/piano/viz/rays"):
         assert counts[topic] == observations, topic
-    for topic in ("/piano/command", "/piano/direction", "/piano/corner2/proposal"):
-        assert counts[topic] == observations - len(episodes), topic  # final records are not answered
+    assert counts["/piano/viz/direction"] == observations - len(episodes)  # none where an episode ended
     assert counts["/piano/episode_stats"] == counts["/piano/value"] == len(episodes)
     assert counts["/piano/map"] == counts["/piano/viz/goal"] == 1
+    assert 0 < counts["/clock"] < observations  # every clock_period of sim time
     _contiguous(_records(by_mcap))
 
     # decoded values equal the run's trace (poses) and its commands (joint actions)
     with open(recorded / "trace.csv", newline="") as f:
-        trace = {(int(r["episode"]), int(r["step"])): r for r in csv.DictReader(f)}
+        trace = {(int(r["episode"]), int(r["step"])): r for r in csv.DictReader(f) if r["copy"] == "0"}
     for messages in (by_rosbags, by_mcap):
-        steps = sorted(messages["/piano/step"], key=_stamp)
+        steps = sorted(messages["/piano/observation"], key=_stamp)
         commands = {_stamp(m): m for m in messages["/piano/command"]}
+        assert all([int(c) for c in m.copy] == [0] for m in steps + list(commands.values()))
         previous = None
         checked = 0
         for m in steps:
-            episode, step = int(m.position[0]), int(m.position[1])
+            episode, step = int(m.episode[0]), int(m.step[0])
             if step > 0:
                 row = trace[(episode, step)]
-                assert [m.position[2], m.position[3], m.position[4]] == \
-                    [float(row["x"]), float(row["y"]), float(row["theta"])]
-                actions = [int(a) for a in commands[_stamp(previous)].position]
-                assert sum(a * 4 ** i for i, a in enumerate(actions)) == int(row["joint_action"])
+                assert [m.x[0], m.y[0], m.theta[0]] == [float(row["x"]), float(row["y"]), float(row["theta"])]
+                push = [int(a) for a in commands[_stamp(previous)].push]
+                assert sum(a * 4 ** i for i, a in enumerate(push)) == int(row["joint_action"])
                 checked += 1
             previous = m
         assert checked == len(trace) == 900
-        stats = sorted(messages["/piano/episode_stats"], key=lambda m: m.position[0])
-        assert [[int(v) for v in s.position[:4]] for s in stats] == \
-            [[int(r["episode"]), int(r["steps"]), int(r["collisions"]), int(r["reached"])] for r in episodes]
+        stats = sorted(messages["/piano/episode_stats"], key=lambda m: m.episode)
+        fields = ("copy", "episode", "steps", "collisions", "reached")
+        assert [[int(getattr(s, k)) for k in fields] for s in stats] == \
+            [[int(r[k]) for k in fields] for r in episodes]
         grid = messages["/piano/map"][0]
         assert grid.header.frame_id == "map" and len(grid.data) == grid.info.width * grid.info.height
         rays = messages["/piano/viz/rays"][0]
         assert len(rays.markers) == 4 and all(len(mk.points) == 10 for mk in rays.markers)
+
+
+def _help_mentions(option: str) -> bool:
+    result = subprocess.run(_piano("run", "--help"), env=_env(), capture_output=True, text=True, timeout=60)
+    return option in result.stdout
+
+
+@pytest.mark.parametrize("copies", [None, "0,2"])
+def test_copies_of_a_batched_run(tmp_path, copies):
+    """--envs 3: the bag's batch topics hold copy 0 alone (the default), or copies 0 and 2
+    (--record-copies 0,2) while they train and copy 0 alone in the evaluation; each recorded copy's
+    episodes are contiguous, and `piano plot BAG` draws copy 0's."""
+    if copies is not None and not _help_mentions("--record-copies"):
+        pytest.skip("piano run has no --record-copies option yet")
+    out = tmp_path / "run"
+    extra = ["--record-copies", copies] if copies else []
+    command = _piano("run", "open", "--envs", "3", "--episodes", "2", "--eval-episodes", "1",
+                     "--max-steps", "40", "--no-progress", "--no-pictures", "-o", str(out), *extra)
+    result = subprocess.run(command, env=_env(), capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr[-3000:]
+    chosen = [0] if copies is None else [0, 2]
+    messages = _mcap_messages(out / "bag")
+    for topic in ("/piano/observation", "/piano/command", "/piano/direction", "/piano/corner1/proposal"):
+        held = {tuple(int(c) for c in m.copy) for m in messages[topic]}
+        assert held <= {tuple(chosen), (0,)} and tuple(chosen) in held, (topic, held)
+    with open(out / "metrics.csv", newline="") as f:
+        episodes = list(csv.DictReader(f))
+    for copy in chosen:
+        records = _records(messages, copy)
+        _contiguous(records)
+        mine = [r for r in episodes if int(r["copy"]) == copy]
+        assert len(records) == sum(int(r["steps"]) + 1 for r in mine)
+    plot = subprocess.run(_piano("plot", str(out / "bag")), env=_env(), capture_output=True, text=True,
+                          timeout=120)
+    assert plot.returncode == 0, plot.stderr
 
 
 def test_bag_cli_and_plot(recorded):
@@ -161,7 +207,7 @@ def test_bag_cli_and_plot(recorded):
     info = subprocess.run(_piano("bag", "info", str(bag)), env=_env(), capture_output=True, text=True,
                           timeout=60)
     assert info.returncode == 0, info.stderr
-    assert "/piano/step" in info.stdout and "903 msgs" in info.stdout
+    assert "/piano/observation" in info.stdout and "903 msgs" in info.stdout
     plot = subprocess.run(_piano("plot", str(bag)), env=_env(), capture_output=True, text=True, timeout=120)
     assert plot.returncode == 0, plot.stderr
     assert (bag / "trajectory.png").stat().st_size > 10_000
@@ -239,7 +285,7 @@ def test_sigint_mid_run_gives_a_complete_bag(tmp_path):
     assert read_bag_stats(bag).info()["message_count"] == sum(counts.values())
     by_rosbags, by_mcap = _rosbags_messages(bag), _mcap_messages(bag)
     assert {k: len(v) for k, v in by_rosbags.items()} == counts == {k: len(v) for k, v in by_mcap.items()}
-    assert counts["/piano/step"] > 50
+    assert counts["/piano/observation"] > 50
     _contiguous(_records(by_mcap))
 
 
@@ -259,5 +305,49 @@ def test_recorder_killed_mid_run_is_repaired(tmp_path):
     counts = _meta_counts(bag)
     by_rosbags, by_mcap = _rosbags_messages(bag), _mcap_messages(bag)
     assert {k: len(v) for k, v in by_rosbags.items()} == counts == {k: len(v) for k, v in by_mcap.items()}
-    assert counts["/piano/step"] > 20
+    assert counts["/piano/observation"] > 20
     _contiguous(_records(by_mcap))
+
+
+def test_recorder_parameters_of_a_run(tmp_path):
+    """What the bringup gives the recorder (copies) and the viz node (the smallest copy), and the
+    counts it waits for after the run (no graph here)."""
+    from piano_bringup.recording import Recording, recorder_copies
+
+    assert recorder_copies(None) == [0] and recorder_copies("all") == recorder_copies([-1]) == [-1]
+    assert recorder_copies("2,0") == recorder_copies([2, 0, 2]) == [0, 2]
+    for bad in ([70000], [-2], "zero"):
+        with pytest.raises(ValueError):
+            recorder_copies(bad)
+    recording = Recording(tmp_path / "bag", 1, 1.0, [3, 5])
+    assert recording.parameters() == {"output": str(tmp_path / "bag"), "record_every": 1, "flush_period": 1.0,
+                                      "copies": [3, 5]}
+    assert recording.viz_copy == 3 and Recording(tmp_path, 1, 1.0, "all").viz_copy == 0
+    one = Recording(tmp_path, 1, 1.0)
+    counts = one.expected_counts(100)
+    assert counts["/piano/observation"] == counts["/piano/command"] == 100
+    assert counts["/piano/corner3/proposal"] == counts["/piano/direction"] == 100
+    assert counts["/piano/viz/rays"] == counts["/piano/pose"] == 100 and "/clock" not in counts
+    one.envs = 64  # the viz copy's episodes may end before the others': its drawings are not counted
+    assert one.expected_counts(100)["/piano/viz/rays"] is None
+    assert one.expected_counts(100, drawn=90)["/piano/footprint"] == 90
+
+
+def test_record_every_of_a_run(tmp_path):
+    """--record-every 2: the step-rate topics hold episodes 0 and 2 whole (41 observations each, their
+    answers, the viz node's drawings, the MarkerArray of rays by its markers' stamp); the episode
+    statistics of all four episodes."""
+    out = tmp_path / "run"
+    command = _piano("run", "open", "--episodes", "3", "--eval-episodes", "1", "--max-steps", "40",
+                     "--record-every", "2", "--no-progress", "--no-pictures", "-o", str(out))
+    result = subprocess.run(command, env=_env(), capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr[-3000:]
+    messages = _mcap_messages(out / "bag")
+    counts = {topic: len(v) for topic, v in messages.items()}
+    for topic in ("/piano/observation", "/piano/command", "/piano/direction", "/piano/corner0/proposal",
+                  "/piano/pose", "/piano/footprint", "/piano/viz/rays"):
+        assert counts[topic] == 2 * 41, topic
+    assert counts["/piano/viz/direction"] == 2 * 40 and counts["/piano/episode_stats"] == 4
+    assert sorted({r[0] for r in _records(messages)}) == [0, 2]
+    kept = {_stamp(m) for m in messages["/piano/observation"]}
+    assert {_stamp(m.markers[0]) for m in messages["/piano/viz/rays"]} == kept

@@ -72,6 +72,7 @@ class Recording:
         self.record_every = record_every
         self.drain = drain
         self.copies = recorder_copies(copies)  # the recorder's parameter ([-1]: all)
+        self.envs = 1  # copies of the world the run steps
         self.viz_copy = 0 if self.copies == ALL_COPIES else self.copies[0]  # the copy the viz node draws
         self.launch: Launcher | None = None
         self.side_nodes: list[NodeSpec] = []  # composed: the viz node, launched with the recorder
@@ -98,6 +99,7 @@ class Recording:
             raise GraphError(f"--record-copies: {exc}") from None
         folder.parent.mkdir(parents=True, exist_ok=True)
         recording = cls(folder, options.record_every, options.record_drain, copies)
+        recording.envs = max([int(spec.parameters.get("envs", 1)) for spec in plan.nodes] or [1])
         # No sim time: its stamps are the observations', and it needs no /clock.
         viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
                        {"scenario": str(scenario.path), "use_sim_time": False, "copy": recording.viz_copy})
@@ -150,34 +152,40 @@ class Recording:
             executor.spin_once(timeout_sec=0.05)
         return time.monotonic() - started
 
-    def expected_counts(self, observations: int) -> dict[str, int]:
+    def expected_counts(self, observations: int, drawn: int | None = None) -> dict[str, int | None]:
         """What the recorder takes (before its copies and record_every filter) of a run of
         `observations` observations: each observation and its answers (four proposals, a direction,
-        a command: the run's last observation is answered too); the viz node's pose, footprint and
-        rays of each observation, when it draws copy 0, which every observation holds (evaluation
-        steps copy 0 alone). /clock (every clock_period) and the path (every path_period) are not
-        counted."""
-        expected = {names.OBSERVATION_TOPIC: observations}
+        a command: the run's last observation is answered too); and the viz node's pose, footprint
+        and rays of each observation holding its copy: `drawn` of them, or every observation in a
+        run of one copy; None where the count is not known (several copies: the viz copy's episodes
+        may end before the others'). /clock (every clock_period) and the path (every path_period)
+        are not counted."""
+        expected: dict[str, int | None] = {names.OBSERVATION_TOPIC: observations}
         expected.update({t: observations for t in answer_topics()})
-        if self.viz_copy == 0:
-            drawn = (names.POSE_TOPIC, names.FOOTPRINT_TOPIC, names.RAYS_TOPIC)
-            expected.update({t: observations for t in drawn})
+        if drawn is None and self.envs == 1 and self.viz_copy == 0:
+            drawn = observations
+        expected.update({t: drawn for t in (names.POSE_TOPIC, names.FOOTPRINT_TOPIC, names.RAYS_TOPIC)})
         return expected
 
     def catch_up(self, node, executor, records: int, episodes: int | None = None,
-                 timeout: float = 30.0) -> None:
+                 timeout: float = 30.0, drawn: int | None = None) -> None:
         """After the run: until the recorder has taken every message of the run (`records`
-        observations, expected_counts), the viz node's drawings among them; neither is in lockstep,
-        both may lag on a busy machine. At most `timeout` s. (`episodes`: unused, every observation
-        is answered.)"""
+        observations; expected_counts), and the viz node's drawings of them (counts not known: until
+        they stop growing, two polls in a row); neither is in lockstep, both may lag on a busy
+        machine. At most `timeout` s. (`episodes`: unused, every observation is answered.)"""
         import json
 
         from std_srvs.srv import Trigger
 
-        expected = self.expected_counts(records)
+        expected = self.expected_counts(records, drawn)
+        unknown = [t for t, n in expected.items() if n is None]
+        last: list[dict] = []  # the counts of the topics not known, at the polls since the rest was complete
 
         def complete(taken: dict) -> bool:
-            return all(taken.get(t, 0) >= n for t, n in expected.items())
+            if not all(taken.get(t, 0) >= n for t, n in expected.items() if n is not None):
+                return False
+            last.append({t: taken.get(t, 0) for t in unknown})
+            return not unknown or (len(last) >= 3 and last[-1] == last[-2] == last[-3])
 
         deadline = time.monotonic() + timeout
         client = node.create_client(Trigger, f"/{names.RECORDER_NODE}/status")

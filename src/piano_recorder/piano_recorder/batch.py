@@ -84,54 +84,72 @@ def _parse_fields(type_name: str, depth: int = 0) -> tuple[Field, ...]:
     return tuple(fields)
 
 
-class _Reader:
-    """Walks a CDR payload field by field (positions are absolute offsets into `data`)."""
-
-    __slots__ = ("data", "end", "order", "u32")
-
-    def __init__(self, data: bytes | memoryview, order: str):
-        self.data = data
-        self.end = len(data)
-        self.order = order
-        self.u32 = _UINT32[order]
-
-    def align(self, pos: int, size: int) -> int:
-        rel = (pos - 4) % size
-        return pos + (size - rel if rel else 0)
-
-    def count(self, pos: int) -> tuple[int, int]:
-        pos = self.align(pos, 4)
-        if pos + 4 > self.end:
-            raise BatchError("cut short: the message ends inside a length")
-        return self.u32.unpack_from(self.data, pos)[0], pos + 4
-
-    def skip(self, field: Field, pos: int) -> int:
+def _skip_ops(fields: tuple[Field, ...]) -> list[tuple]:
+    """The fields before `copy` as flat skip operations: (0, size) a primitive, (1,) a string, (2, size)
+    a sequence of primitives, (3, size, n) a fixed array of them; nested messages inline; (9, field)
+    for the rest (arrays of strings or of messages), walked one element at a time."""
+    ops: list[tuple] = []
+    for field in fields:
         if field.array is None:
-            return self.skip_one(field, pos)
-        n = field.array
-        if n < 0:
-            n, pos = self.count(pos)
-        if field.size and n:
-            pos = self.align(pos, field.size) + n * field.size
-            if pos > self.end:
-                raise BatchError(f"cut short: {field.name} runs past the message's end")
-            return pos
-        for _ in range(n if not field.size else 0):
-            pos = self.skip_one(field, pos)
-        return pos
-
-    def skip_one(self, field: Field, pos: int) -> int:
-        if field.size:
-            pos = self.align(pos, field.size) + field.size
-        elif field.type == "string":
-            length, pos = self.count(pos)
-            pos += length
+            if field.size:
+                ops.append((0, field.size))
+            elif field.type == "string":
+                ops.append((1,))
+            else:
+                ops += _skip_ops(field.nested)
+        elif field.size:
+            ops.append((2, field.size) if field.array < 0 else (3, field.size, field.array))
         else:
-            for sub in field.nested:
-                pos = self.skip(sub, pos)
-        if pos > self.end:
-            raise BatchError(f"cut short: {field.name} runs past the message's end")
-        return pos
+            ops.append((9, field))
+    return ops
+
+
+def _skip(ops: list[tuple], data, pos: int, u32) -> int:
+    """Position after the fields of `ops` (classic CDR; alignment from the end of the 4-byte header)."""
+    end = len(data)
+    for op in ops:
+        kind = op[0]
+        if kind == 0 or kind == 3:
+            size = op[1]
+            rel = (pos - 4) % size
+            if rel:
+                pos += size - rel
+            pos += size if kind == 0 else size * op[2]
+        elif kind == 1 or kind == 2:
+            rel = (pos - 4) & 3
+            if rel:
+                pos += 4 - rel
+            if pos + 4 > end:
+                raise BatchError("cut short: the message ends inside a length")
+            count = u32.unpack_from(data, pos)[0]
+            pos += 4
+            if kind == 2 and count:
+                size = op[1]
+                rel = (pos - 4) % size
+                if rel:
+                    pos += size - rel
+                pos += count * size
+            elif kind == 1:
+                pos += count
+        else:
+            field = op[1]
+            element = Field(field.name, field.type, field.size, None, field.nested)
+            if field.array < 0:
+                rel = (pos - 4) & 3
+                if rel:
+                    pos += 4 - rel
+                if pos + 4 > end:
+                    raise BatchError("cut short: the message ends inside a length")
+                count = u32.unpack_from(data, pos)[0]
+                pos += 4
+            else:
+                count = field.array
+            element_ops = _skip_ops((element,))
+            for _ in range(count):
+                pos = _skip(element_ops, data, pos, u32)
+        if pos > end:
+            raise BatchError("cut short: a field runs past the message's end")
+    return pos
 
 
 @dataclass(slots=True)
@@ -144,13 +162,26 @@ class Batch:
     copy: np.ndarray  # (N,) int64
     spans: list[tuple[int, int, int]]  # per field from `copy` on: (position of its count or value,
     #                                    count, position of its values); only up to `upto` if read so
+    next_at: int  # where the first field not read yet begins (the end once all are read)
 
     def __len__(self) -> int:
         return len(self.copy)
 
+    @property
+    def complete(self) -> bool:
+        return len(self.spans) == len(self.layout.tail)
+
+    def finish(self) -> Batch:
+        """Read the fields not read yet (after a read with `upto`); returns self."""
+        if not self.complete:
+            self.layout._read_tail(self)
+        return self
+
     def values(self, name: str) -> np.ndarray:
         """A per-copy sequence field as numpy, shape (N,) or (N, k)."""
         index = self.layout.index(name)
+        if index >= len(self.spans):
+            self.finish()
         field = self.layout.tail[index]
         _, count, start = self.spans[index]
         values = np.frombuffer(self.data, self.order + _DTYPES[field.type], count, start)
@@ -167,17 +198,21 @@ class Batch:
             return self.data
         if not kept:
             raise ValueError("select needs at least one row")
-        if len(self.spans) != len(self.layout.tail):
-            raise ValueError("select needs the whole message read (upto=None)")
+        self.finish()
         # the rows as runs of consecutive copies [a, b): byte slices beat numpy for a few runs
-        breaks = np.flatnonzero(np.diff(rows) != 1) + 1 if kept > 1 else ()
-        runs = [(int(r[0]), int(r[-1]) + 1) for r in np.split(rows, breaks)] if len(breaks) < 8 else None
+        first, last = int(rows[0]), int(rows[-1])
+        if last - first + 1 == kept:
+            runs = [(first, last + 1)]
+        else:
+            breaks = np.flatnonzero(np.diff(rows) != 1) + 1
+            runs = None if len(breaks) >= 8 else [
+                (int(rows[a]), int(rows[b - 1]) + 1) for a, b in zip(np.r_[0, breaks], np.r_[breaks, kept],
+                                                                     strict=True)]
         pack = _UINT32[self.order].pack
         data = self.data
         out = bytearray(data[:self.spans[0][0]])
-        for field, (_, count, start) in zip(self.layout.tail, self.spans, strict=True):
-            size = field.size
-            if field.array is None:  # a scalar after `copy`: its bytes, aligned anew
+        for (_, size, scalar), (_, count, start) in zip(self.layout._plan, self.spans, strict=True):
+            if scalar:  # a scalar after `copy`: its bytes, aligned anew
                 rel = (len(out) - 4) % size
                 if rel:
                     out += bytes(size - rel)
@@ -220,6 +255,7 @@ class BatchLayout:
                 raise BatchError(f"{type_name}.{field.name}: after {COPY_FIELD}, only primitives and "
                                  "sequences of primitives can be sliced")
         self._index = {f.name: i for i, f in enumerate(self.tail)}
+        self._head_ops = _skip_ops(self.head)
         self._plan = [(f.name, f.size, f.array is None) for f in self.tail]
 
     def index(self, name: str) -> int:
@@ -230,30 +266,35 @@ class BatchLayout:
         return name in self._index and self.tail[self._index[name]].array == -1
 
     def read(self, data: bytes, upto: str | None = None) -> Batch:
-        """Read a serialized message (to the end, or only up to field `upto`)."""
-        end = len(data)
-        if end < 4:
+        """Read a serialized message: to the end, or only up to field `upto` (Batch.finish reads on)."""
+        if len(data) < 4:
             raise BatchError("cut short: no encapsulation header")
         order = _ENDIAN.get(data[1]) if data[0] == 0 else None
         if order is None:
             raise BatchError(f"encapsulation {bytes(data[:2]).hex()} is not plain CDR")
-        reader = _Reader(data, order)
-        pos = 4
-        for field in self.head:
-            pos = reader.skip(field, pos)
-        unpack = reader.u32.unpack_from
-        spans = []
-        n = 0
-        for name, size, scalar in self._plan:
-            rel = (pos - 4) % size if scalar else (pos - 4) & 3
-            if rel:
-                pos += (size if scalar else 4) - rel
+        pos = _skip(self._head_ops, data, 4, _UINT32[order])
+        batch = Batch(self, data, order, np.zeros(0, np.int64), [], pos)
+        self._read_tail(batch, upto)
+        return batch
+
+    def _read_tail(self, batch: Batch, upto: str | None = None) -> None:
+        data, spans, pos = batch.data, batch.spans, batch.next_at
+        end = len(data)
+        unpack = _UINT32[batch.order].unpack_from
+        n = len(batch.copy)
+        for name, size, scalar in self._plan[len(spans):]:
             if scalar:
+                rel = (pos - 4) % size
+                if rel:
+                    pos += size - rel
                 spans.append((pos, 1, pos))
                 pos += size
                 if pos > end:
                     raise BatchError(f"cut short: {name} runs past the message's end")
             else:
+                rel = (pos - 4) & 3
+                if rel:
+                    pos += 4 - rel
                 if pos + 4 > end:
                     raise BatchError(f"cut short: the message ends inside the length of {name}")
                 count = unpack(data, pos)[0]
@@ -262,10 +303,15 @@ class BatchLayout:
                     rel = (start - 4) % size
                     if rel:
                         start += size - rel
-                if not n:
+                if not spans:  # the copy field
                     if not count:
                         raise BatchError("copy is empty: a batch holds at least one copy")
+                    if start + 2 * count > end:
+                        raise BatchError(f"cut short: {name} has {count} values, more than the message holds")
                     n = count
+                    batch.copy = copy = np.frombuffer(data, batch.order + "u2", n, start).astype(np.int64)
+                    if n > 1 and not (copy[1:] > copy[:-1]).all():
+                        raise BatchError("copy must be strictly ascending")
                 elif count % n:
                     raise BatchError(f"{name} has {count} values, not a multiple of the {n} copies")
                 spans.append((pos, count, start))
@@ -274,10 +320,7 @@ class BatchLayout:
                     raise BatchError(f"cut short: {name} has {count} values, more than the message holds")
             if name == upto:
                 break
-        copy = np.frombuffer(data, order + "u2", n, spans[0][2]).astype(np.int64)
-        if n > 1 and not (copy[1:] > copy[:-1]).all():
-            raise BatchError("copy must be strictly ascending")
-        return Batch(self, data, order, copy, spans)
+        batch.next_at = pos
 
     def copies(self, data: bytes) -> np.ndarray:
         """Only the copies a serialized message holds."""

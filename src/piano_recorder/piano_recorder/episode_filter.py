@@ -12,8 +12,9 @@ everything that answers observation k is stamped t_k, so a Proposal, Direction o
 the episodes of the Observation with its stamp. One newer than the last Observation waits for it
 (at most `wait` s: flush calls `expire`), one older and never matched goes with each copy's
 current episode. The other step-rate topics (the viz node's, of one copy) follow the episodes of
-the *lead copy*, the smallest chosen one (copy 0 when all are); a message without a stamp
-(MarkerArray) goes with the lead copy's current episode. Topics in `keep_topics` (the map,
+the *lead copy*, the smallest chosen one (copy 0 when all are); a MarkerArray goes by its first
+marker's stamp (the recorder reads it from the bytes), a message without any stamp with the lead
+copy's current episode. Topics in `keep_topics` (the map,
 per-episode statistics, /clock, ...) are always written whole.
 
 A batch message that cannot be read (not plain CDR, cut short, per-copy arrays that do not match
@@ -34,6 +35,7 @@ Message = tuple[str, bytes, int, int | None]  # topic, data, receive time ns, pu
 EPISODE_TOPIC = "/piano/observation"  # the Observation: each copy's episode
 EPISODE_FIELD = "episode"
 ALL = None  # copies: every copy
+PUBLISHED = object()  # offer's stamp: the message's publish time
 _COPIES = 1 << 16  # copy indices are uint16
 
 
@@ -84,22 +86,22 @@ class EpisodeFilter:
         return episode % self.every == 0
 
     # ---- messages --------------------------------------------------------------------------------
-    def offer(self, message: Message) -> list[Message]:
-        """What to write now, for one message (itself, a slice of it, nothing; maybe waiting ones)."""
-        topic, data, _, stamp = message
+    def offer(self, message: Message, stamp: int | None | object = PUBLISHED) -> list[Message]:
+        """What to write now, for one message (itself, a slice of it, nothing; maybe waiting ones).
+        `stamp`: the step it belongs to (default its publish time, message[3]; None: unknown)."""
+        topic, data = message[0], message[1]
+        stamp = message[3] if stamp is PUBLISHED else stamp
         if topic in self.keep_topics:
             return [message]
         layout = self._layouts.get(topic)
         if layout is None:
-            return self._offer_plain(message)
+            return self._offer_plain(message, stamp)
         observation = self.every > 1 and topic == self.episode_topic and layout.has(EPISODE_FIELD)
         try:
-            if self.every == 1 and self.copies is not None:
-                # the copies alone decide: only read further when some must go
-                copy = layout.copies(data)
-                if self._chosen[copy].all():
-                    return [message]
-            batch = layout.read(data)
+            batch = layout.read(data, upto="copy")
+            if self.every == 1 and self._chosen[batch.copy].all():
+                return [message]  # the copies alone decide, and all of them are chosen
+            batch.finish()
             if observation:
                 episode = batch.values(EPISODE_FIELD)
         except BatchError as err:
@@ -107,7 +109,7 @@ class EpisodeFilter:
             self.last_error = f"{topic}: {err}"
             return [message]
         if self.every == 1:
-            return self._slice(message, batch, np.ones(len(batch), dtype=bool))
+            return self._slice(message, batch, None)
         if observation and stamp is not None:
             return self._on_observation(message, batch, stamp, episode)
         if stamp is not None and stamp not in self._known and stamp > self._last_stamp:
@@ -132,11 +134,10 @@ class EpisodeFilter:
         return len(self._pending)
 
     # ---- inside --------------------------------------------------------------------------------------
-    def _offer_plain(self, message: Message) -> list[Message]:
+    def _offer_plain(self, message: Message, stamp: int | None) -> list[Message]:
         """A topic without copies: whole, or by the lead copy's episode at its stamp."""
         if self.every == 1:
             return [message]
-        stamp = message[3]
         if stamp is not None and stamp not in self._known and stamp > self._last_stamp:
             self._pending.append((stamp, message, None))
             return []
@@ -183,9 +184,9 @@ class EpisodeFilter:
         self.dropped += 1
         return []
 
-    def _slice(self, message: Message, batch: Batch, keep: np.ndarray) -> list[Message]:
-        """The message with the copies that are chosen and whose episode is kept."""
-        keep = keep & self._chosen[batch.copy]
+    def _slice(self, message: Message, batch: Batch, keep: np.ndarray | None) -> list[Message]:
+        """The message with the copies that are chosen and whose episode is kept (None: every episode)."""
+        keep = self._chosen[batch.copy] if keep is None else keep & self._chosen[batch.copy]
         rows = np.flatnonzero(keep)
         if not len(rows):
             self.dropped += 1

@@ -38,8 +38,8 @@ from .bag import BagError, BagWriter, DiskFullError
 from .batch import BatchError, batch_layout
 from .episode_filter import EPISODE_TOPIC, EpisodeFilter
 from .qos import dump_profiles
-from .schema import leading_stamp, split_type_name
-from .stamp import cdr_leading_stamp_ns
+from .schema import leading_sequence_stamp, leading_stamp, split_type_name
+from .stamp import cdr_first_element_stamp_ns, cdr_leading_stamp_ns
 
 NODE_NAME = "piano_recorder"
 SUBSCRIPTION_DEPTH = 1000
@@ -141,6 +141,9 @@ class RecorderNode(Node):
         self.failed: str | None = None
         self._recorded: dict[str, object] = {}  # topic -> subscription, in the TakenByTimer group
         self._stamped: dict[str, bool] = {}  # topic -> its type starts with a stamp (leading_stamp)
+        # topic -> its type starts with a sequence of stamped messages (a MarkerArray: the first
+        # marker's stamp tells record_every the message's step; its publish time stays the receive time)
+        self._element_stamped: dict[str, bool] = {}
         self._taken_group = TakenByTimer()
         clock = self.get_clock()
         # receive time: the middleware's (system clock), or the ROS clock with use_sim_time
@@ -184,6 +187,7 @@ class RecorderNode(Node):
                 continue
             qos = request_qos([p.qos_profile for p in publishers])
             self._stamped[name] = leading_stamp(type_name)
+            self._element_stamped[name] = not self._stamped[name] and leading_sequence_stamp(type_name)
             if self.episode_filter is not None:
                 try:
                     layout = batch_layout(type_name)
@@ -214,7 +218,8 @@ class RecorderNode(Node):
         if self.episode_filter is None:
             self._write(topic, data, received, published)
             return
-        self._write_all(self.episode_filter.offer((topic, data, received, published)))
+        stamp = cdr_first_element_stamp_ns(data) if self._element_stamped[topic] else published
+        self._write_all(self.episode_filter.offer((topic, data, received, published), stamp))
         if self.episode_filter.unreadable != self._unreadable:
             self._unreadable = self.episode_filter.unreadable
             self.get_logger().warning(

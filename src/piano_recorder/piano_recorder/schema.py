@@ -150,3 +150,33 @@ def leading_stamp(type_name: str) -> bool:
         return field[0] in {"std_msgs/Header", "builtin_interfaces/Time"} or (
             package == "std_msgs" and field[0] == "Header")
     return False
+
+
+@functools.cache
+def leading_sequence_stamp(type_name: str) -> bool:
+    """True when the first field of the type is a sequence (T[] or T[<=N]) of a message type whose
+    own first field is a stamp (leading_stamp): visualization_msgs/MarkerArray's Marker[] markers."""
+    try:
+        text = msg_text(type_name)
+    except (DefinitionNotFoundError, ValueError):
+        return False
+    package = split_type_name(type_name)[0]
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        field = line.split()
+        if len(field) < 2 or "=" in line:
+            continue
+        spelled = field[0]
+        if not (spelled.endswith("[]") or "[<=" in spelled):
+            return False
+        element = spelled.split("[", 1)[0]
+        if element in PRIMITIVE_TYPES or element.startswith("string"):
+            return False
+        element = element if "/" in element else f"{package}/{element}"
+        try:
+            return leading_stamp(element)
+        except ValueError:
+            return False
+    return False

@@ -29,3 +29,22 @@ def cdr_leading_stamp_ns(data: bytes | memoryview) -> int | None:
         return None
     value = sec * 1_000_000_000 + nanosec
     return value if value >= 0 else None
+
+
+def cdr_first_element_stamp_ns(data: bytes | memoryview) -> int | None:
+    """Nanoseconds of the stamp that opens the first element of a CDR payload whose first field is a
+    sequence of stamped messages (visualization_msgs/MarkerArray: its first Marker's header), or
+    None when the sequence is empty or unreadable. Layout: the 4-byte encapsulation header, the
+    uint32 count, then the first element's int32 sec and uint32 nanosec."""
+    if len(data) < 16:
+        return None
+    kind = data[1]
+    if kind in (0x01, 0x07, 0x03, 0x09, 0x0B):
+        order = "<"
+    elif kind in (0x00, 0x06, 0x02, 0x08, 0x0A):
+        order = ">"
+    else:
+        return None
+    if struct.unpack_from(order + "I", data, 4)[0] == 0:
+        return None
+    return cdr_leading_stamp_ns(bytes(data[:4]) + bytes(data[8:16]))
