@@ -14,7 +14,7 @@ The recorded topics' messages are taken in batches, every `take_period` s, and n
 per message: the executor never waits on those subscriptions, their messages wait in the
 middleware's queue (depth SUBSCRIPTION_DEPTH) and a timer takes all of them. Waking for each
 message cost twice the CPU per message (docs/BENCHMARKS.md, "Taking messages"), and the graph
-sends about twenty per step. The log time is the middleware's receive time of each message.
+sends eleven per step. The log time is the middleware's receive time of each message.
 """
 
 from __future__ import annotations
