@@ -186,6 +186,7 @@ class GraphOptions:
     external: str | None = None  # a node name not started: an outside process plays it (docs/faults.md)
     record: str | Path | None = None  # bag folder: record the run (recorder + viz node); None: do not
     record_every: int = 1  # step-rate topics of every N-th episode only (per-episode topics always)
+    record_copies: list[int] | str | None = None  # the copies the bag keeps (None: copy 0; "all")
     record_replace: bool = False  # an old bag in `record` is replaced (the default <output>/bag)
     record_drain: float = 1.0  # s the recorder gets, once the others stopped, to take what is in flight
     cpu_affinity: str = "auto"  # auto: a recorded composed run keeps a CPU for the graph (affinity.py); off
