@@ -1,11 +1,11 @@
 """`piano run --external NODE` with stand-in drivers written here, not the project's nodes: they follow
-docs/interfaces.md ("Driving a real robot") with plain rclpy messages.
+docs/interfaces.md ("Driving a real robot") with plain rclpy and the piano_interfaces messages.
 
 - SIM_DRIVER replaces the simulator: its own point-mass kinematics (the pushes' resultant moves the
-  centre, no rotation), an empty 800 x 800 world whose walls are its only collision, scans that
-  see nothing.
-- CORNER_DRIVER replaces corner1: a scripted pusher that always proposes the same Q-values and
-  publishes bit 0.
+  centre, no rotation), an empty 800 x 800 world whose walls are its only collision, sensors that
+  see nothing; one copy of the world (N = 1).
+- CORNER_DRIVER replaces corner1: a scripted pusher that answers every observation with the same
+  Q-values in both states and bit 0.
 Each run completes. Needs `. scripts/setup.sh`.
 """
 
@@ -25,13 +25,11 @@ COMMON = textwrap.dedent("""\
     import rclpy, rclpy.executors
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
-    from sensor_msgs.msg import JointState, LaserScan
-    STEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+    from piano_interfaces.msg import Command, Observation, Proposal
+    STEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
     LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    FIELDS = ["episode", "step", "x", "y", "theta", "collided", "moved", "reached", "terminated",
-              "truncated", "learning", "done", "path_length", "collisions"]
     def ns_of(stamp):
         return stamp.sec * 1_000_000_000 + stamp.nanosec
     def set_ns(stamp, ns):
@@ -45,7 +43,6 @@ COMMON = textwrap.dedent("""\
 """)
 
 SIM_DRIVER = COMMON + textwrap.dedent("""\
-    from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import OccupancyGrid
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
@@ -64,12 +61,12 @@ SIM_DRIVER = COMMON + textwrap.dedent("""\
             m.data = [0] * (80 * 80)
             self.create_publisher(OccupancyGrid, "/piano/map", LATCHED).publish(m)
             self.clock = self.create_publisher(Clock, "/clock", STEP)
-            self.scans = [self.create_publisher(LaserScan, f"/piano/corner{i}/scan", STEP) for i in range(4)]
-            self.pose = self.create_publisher(PoseStamped, "/piano/pose", STEP)
-            self.step_pub = self.create_publisher(JointState, "/piano/step", STEP)
-            self.create_subscription(JointState, "/piano/command", self.on_command, STEP)
+            self.observation = self.create_publisher(Observation, "/piano/observation", STEP)
+            self.create_subscription(Command, "/piano/command", self.on_command, STEP)
             self.create_service(Trigger, "/piano/start", self.on_start)
-            self.k, self.episode, self.started, self.awaiting = -1, -1, False, False
+            self.k, self.episode, self.started, self.finished = -1, -1, False, False
+            self.final = self.done = False
+            self.commands = 0
 
         def on_start(self, request, response):
             response.success = not self.started
@@ -85,11 +82,22 @@ SIM_DRIVER = COMMON + textwrap.dedent("""\
             self.publish(False, False, False, False, False)
 
         def on_command(self, msg):
-            if not self.awaiting or ns_of(msg.header.stamp) != self.k * PERIOD:
+            # Only the command answering the current observation, of its one copy; every observation is
+            # answered, a final one too (its pushes are ignored).
+            if not self.started or self.finished or ns_of(msg.header.stamp) != self.k * PERIOD \\
+                    or list(msg.copy) != [0] or len(msg.push) != 4:
                 return
-            actions = [int(a) for a in msg.position]
-            dx = sum(math.cos(PUSH[a]) for a in actions)
-            dy = sum(math.sin(PUSH[a]) for a in actions)
+            self.commands += 1
+            if self.done:
+                self.finished = True  # the command answering the done observation ends the run
+                self.get_logger().info(f"run done: {self.k + 1} observations, {self.commands} commands")
+                return
+            if self.final:
+                self.reset()  # the next episode's step 0
+                return
+            pushes = [int(a) for a in msg.push]
+            dx = sum(math.cos(PUSH[a]) for a in pushes)
+            dy = sum(math.sin(PUSH[a]) for a in pushes)
             nx, ny = self.x + dx, self.y + dy
             collided = not (25.0 <= nx <= 775.0 and 25.0 <= ny <= 775.0)
             moved = not collided and (abs(dx) + abs(dy)) > 1e-9
@@ -100,39 +108,29 @@ SIM_DRIVER = COMMON + textwrap.dedent("""\
             self.t += 1
             reached = abs(self.x - GOAL[0]) <= HALF and abs(self.y - GOAL[1]) <= HALF
             self.publish(collided, moved, reached, reached, self.t >= MAX_STEPS and not reached)
-            if (reached or self.t >= MAX_STEPS) and self.episode < EPISODES + EVAL - 1:
-                self.reset()
 
         def publish(self, collided, moved, reached, terminated, truncated):
             self.k += 1
             ns = self.k * PERIOD
-            final = terminated or truncated
-            done = final and self.episode == EPISODES + EVAL - 1
-            self.awaiting = not final
-            c = Clock()
+            self.final = terminated or truncated
+            self.done = self.final and self.episode == EPISODES + EVAL - 1
+            c = Clock()  # every observation here; the contract needs only every clock_period
             set_ns(c.clock, ns)
             self.clock.publish(c)
-            for i in range(4):
-                s = LaserScan()
-                s.header.frame_id = f"piano/corner{i}"
-                set_ns(s.header.stamp, ns)
-                s.angle_min, s.angle_max, s.angle_increment = -math.pi / 2, math.pi / 2, math.pi / 4
-                s.range_min, s.range_max = 0.0, 30.0
-                s.ranges = [math.inf] * 5
-                self.scans[i].publish(s)
-            p = PoseStamped()
-            p.header.frame_id = "map"
-            set_ns(p.header.stamp, ns)
-            p.pose.position.x, p.pose.position.y, p.pose.orientation.w = self.x, self.y, 1.0
-            self.pose.publish(p)
-            r = JointState()
-            r.header.frame_id = "map"
-            set_ns(r.header.stamp, ns)
-            r.name = FIELDS
-            r.position = [float(v) for v in (self.episode, self.t, self.x, self.y, 0.0, collided, moved,
-                                             reached, terminated, truncated, self.episode < EPISODES, done,
-                                             self.length, self.collisions)]
-            self.step_pub.publish(r)
+            o = Observation()
+            o.header.frame_id = "map"
+            set_ns(o.header.stamp, ns)
+            o.done = self.done
+            o.copy = [0]  # N = 1: every per-copy array has one value (ranges: 20)
+            o.episode, o.step = [self.episode], [self.t]
+            o.x, o.y, o.theta = [self.x], [self.y], [0.0]
+            o.collided, o.moved, o.reached = [int(collided)], [int(moved)], [int(reached)]
+            o.terminated, o.truncated = [int(terminated)], [int(truncated)]
+            o.learning = [int(self.episode < EPISODES)]
+            o.path_length, o.collisions = [self.length], [self.collisions]
+            o.range_max = 30.0
+            o.ranges = [math.inf] * 20  # corner 0..3, ray 0..4: nothing within range_max
+            self.observation.publish(o)
 
     rclpy.init()
     spin(PointMassSim())
@@ -146,31 +144,26 @@ CORNER_DRIVER = COMMON + textwrap.dedent("""\
         def __init__(self):
             # use_sim_time: like every node but the simulator, it follows /clock (docs/interfaces.md)
             super().__init__("pusher_driver", parameter_overrides=[Parameter("use_sim_time", value=True)])
-            self.bit = self.create_publisher(JointState, f"/piano/corner{CORNER}/bit", STEP)
-            self.proposal = self.create_publisher(JointState, f"/piano/corner{CORNER}/proposal", STEP)
-            self.create_subscription(LaserScan, f"/piano/corner{CORNER}/scan", self.on_scan, STEP)
-            for j in range(4):
-                if j != CORNER:
-                    self.create_subscription(JointState, f"/piano/corner{j}/bit", lambda m: None, STEP)
-            self.create_subscription(JointState, "/piano/step", self.on_step, STEP)
-            self.create_subscription(JointState, "/piano/command", lambda m: None, STEP)
-            self.proposals = 0
+            self.proposal = self.create_publisher(Proposal, f"/piano/corner{CORNER}/proposal", STEP)
+            self.create_subscription(Observation, "/piano/observation", self.on_observation, STEP)
+            self.create_subscription(Command, "/piano/command", self.on_command, STEP)
+            self.proposals = self.commands = 0
 
-        def on_scan(self, msg):
-            b = JointState()
-            b.header.stamp, b.header.frame_id = msg.header.stamp, f"piano/corner{CORNER}"
-            b.name, b.position = ["obstacle_near"], [0.0]
-            self.bit.publish(b)
-
-        def on_step(self, msg):
-            values = dict(zip(msg.name, msg.position))
-            if values["terminated"] or values["truncated"] or values["done"]:
-                return
-            p = JointState()
+        def on_observation(self, msg):
+            # Every observation is answered (a final one too), for every copy it holds, in its order.
+            n = len(msg.copy)
+            p = Proposal()
             p.header.stamp, p.header.frame_id = msg.header.stamp, f"piano/corner{CORNER}"
-            p.name, p.position = ["push_0", "push_1", "push_2", "push_3"], [2.0, 2.0, 2.0, 2.0]
+            p.corner = CORNER
+            p.copy = msg.copy
+            p.obstacle_near = [0] * n
+            p.q_clear = [2.0] * (4 * n)  # pushes 0..3 when no peer senses an obstacle
+            p.q_near = [2.0] * (4 * n)  # and when one does
             self.proposal.publish(p)
             self.proposals += 1
+
+        def on_command(self, msg):
+            self.commands += 1  # a learner would learn here: its push msg.push[4 c + CORNER], the bits
 
     rclpy.init()
     spin(ScriptedPusher())
@@ -185,7 +178,7 @@ def _run_with_driver(tmp_path: Path, external: str, driver: str, driver_args: li
     err = tmp_path / "stderr.txt"
 
     command = _piano("run", *run_args, "--external", external, "--no-progress", "--no-pictures", "-o",
-                     str(out), "--startup-timeout", "40", "--no-record")
+                     str(out), "--startup-timeout", "60", "--no-record")
     with open(err, "w") as err_file:
         run = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=err_file, text=True)
     driver_log = open(tmp_path / "driver.log", "w")
@@ -195,7 +188,7 @@ def _run_with_driver(tmp_path: Path, external: str, driver: str, driver_args: li
                   "the bringup to wait for the external node")
         drv = subprocess.Popen([sys.executable, str(script), *driver_args], env=env, stdout=driver_log,
                                stderr=subprocess.STDOUT)
-        stdout, _ = run.communicate(timeout=80)
+        stdout, _ = run.communicate(timeout=150)
     finally:
         if run.poll() is None:
             run.kill()
@@ -208,24 +201,27 @@ def _run_with_driver(tmp_path: Path, external: str, driver: str, driver_args: li
         driver_log.close()
     text = err.read_text()
     assert run.returncode == 0, text[-3000:] + (tmp_path / "driver.log").read_text()[-2000:]
-    return out, text
+    return out, text, (tmp_path / "driver.log").read_text()
 
 
 @needs_graph
 def test_external_simulator_with_its_own_kinematics(tmp_path):
-    out, text = _run_with_driver(tmp_path, "sim", SIM_DRIVER, ["3", "1", "150"],
-                                 ["open", "--episodes", "3", "--eval-episodes", "1", "--max-steps", "150"])
-    assert "waiting up to 40 s for the external piano_sim" in text
+    run_args = ["open", "--episodes", "3", "--eval-episodes", "1", "--max-steps", "150"]
+    out, text, driver_log = _run_with_driver(tmp_path, "sim", SIM_DRIVER, ["3", "1", "150"], run_args)
+    assert "waiting up to 60 s for the external piano_sim" in text
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] == 3 and summary["eval_episodes"] == 1 and summary["external"] == "piano_sim"
     assert summary["total_steps"] > 0
+    # Every observation was answered by one command, the done observation's too (it ended the driver's run).
+    observations = summary["total_steps"] + 4
+    assert f"run done: {observations} observations, {observations} commands" in driver_log
     logs = sorted(p.stem for p in (out / "logs").iterdir())
     assert "piano_sim" not in logs and "intermediate_agent" in logs
 
 
 @needs_graph
 def test_external_corner_scripted_pusher(tmp_path):
-    out, text = _run_with_driver(tmp_path, "corner1", CORNER_DRIVER, ["1"],
+    out, _, _ = _run_with_driver(tmp_path, "corner1", CORNER_DRIVER, ["1"],
                                  ["open", "--episodes", "3", "--eval-episodes", "1", "--max-steps", "150"])
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] == 3 and summary["external"] == "corner1"

@@ -2,7 +2,8 @@
 bringup in another, joined only by a veth pair (10.231.0.1/24 <-> 10.231.0.2/24, private, inside our
 own namespaces: nothing is sent anywhere else). Fast DDS discovers across the veth through
 ROS_STATIC_PEERS (and ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET), with UDP only (no shared memory, so
-the data do cross the veth). A few episodes on `open` give the same trace as `piano train`.
+the data do cross the veth). A few episodes on `open` give the same trace as `piano train`: every
+observation, proposal, direction and command of the lockstep crossed between the two.
 
 Needs root and the `ip` command (skipped with the reason otherwise) and `. scripts/setup.sh`.
 The namespaces are always deleted (finally).
@@ -10,12 +11,14 @@ The namespaces are always deleted (finally).
 
 from __future__ import annotations
 
+import csv
 import os
 import shutil
 import subprocess
+from pathlib import Path
 
 import pytest
-from test_bringup import _piano, _read_trace, needs_graph
+from test_bringup import _piano, needs_graph
 
 ARGS = ["open", "--episodes", "2", "--max-steps", "400", "--eval-episodes", "1", "--seed", "0"]
 SIM_ADDR, AGENTS_ADDR = "10.231.0.1", "10.231.0.2"
@@ -30,6 +33,15 @@ def _why_not() -> str | None:
     if probe.returncode != 0:
         return f"ip netns does not work here: {probe.stderr.strip()}"
     return None
+
+
+def _read_trace(path: Path) -> list[tuple]:
+    """trace.csv rows (copy, episode, step, x, y, theta, joint_action), as piano train and run write it."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows, path
+    columns = ("copy", "episode", "step", "x", "y", "theta", "joint_action")
+    return [tuple(float(r[k]) if k in ("x", "y", "theta") else int(r[k]) for k in columns) for r in rows]
 
 
 def _ip(*args: str) -> None:
@@ -72,7 +84,7 @@ def test_simulator_and_agents_in_two_namespaces(tmp_path):
         launcher.write_params_file(params, [launcher.NodeSpec(
             "piano_sim", "piano_sim", "sim_node",
             {"scenario": "open", "episodes": 2, "eval_episodes": 1, "max_steps": 400, "seed": 0,
-             "step_period": 0.01, "step_length": 4.0})])
+             "step_period": 0.01, "step_length": 4.0, "envs": 1})])
         sim_exe = str(launcher.executable_path("piano_sim", "sim_node"))
         sim_log = open(tmp_path / "sim.log", "w")
         sim = subprocess.Popen(["ip", "netns", "exec", ns_sim, sim_exe, "--ros-args", "-r",

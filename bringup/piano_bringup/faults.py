@@ -1,12 +1,14 @@
 """Faults of a graph run (docs/faults.md): nodes that die, nodes run from outside, resuming a run.
 
-- A corner learner that dies does not stop the run: the intermediate agent and the other corners
-  go on without it after their timeouts; the bringup says so in one line and, with --respawn,
-  starts it again from its last checkpoint (nodes/corner{i}_q.checkpoint.npy), copied first to
-  nodes/corner{i}_q.respawn{n}.npy, the table it resumes from.
+- A corner learner that dies does not stop the run: the intermediate agent waits `proposal_timeout`
+  for its proposal once, then decides every observation without it (its bit 0, its Q rows all
+  zeros) until it proposes again; the other corners need nothing from it (they learn on the
+  command). The bringup says so in one line and, with --respawn, starts it again from its last
+  checkpoint (nodes/corner{i}_q.checkpoint.npy), copied first to nodes/corner{i}_q.respawn{n}.npy,
+  the table it resumes from.
 - The simulator, the training agent or the intermediate agent dying stops the run: the others
   get SIGINT and save their tables; `interrupted.json` in the run folder says who died and how many
-  episodes were complete, and `piano run --resume DIR` continues from them.
+  training episodes every copy had completed, and `piano run --resume DIR` continues from them.
 - `--external NODE`: that node is not started; the bringup waits for an outside process that speaks
   the contract (docs/interfaces.md, "Driving a real robot").
 """
@@ -81,8 +83,8 @@ class Supervisor:
             else:
                 self.launch.detach(death.name)
                 self.dead.add(death.name)
-                self.announce(f"{death.message()}; the run goes on without it (the others take its "
-                              "proposal as all-equal Q-values and its bit as 0)")
+                self.announce(f"{death.message()}; the run goes on without it (the intermediate agent "
+                              "decides without it: its bit 0, its Q-values all zeros)")
             self.events.append(event)
 
     @staticmethod
@@ -106,19 +108,35 @@ def fallback_corner_table(tables_out: Path, tables_in: str) -> np.ndarray | None
     return None
 
 
-def write_interrupted(out: Path, message: str, episodes_done: int, config) -> Path:
+def episodes_complete(results, copies: int) -> int:
+    """The training episodes every copy has completed (a copy's episodes end in order)."""
+    done = [0] * max(1, copies)
+    for result in results:
+        if result.phase == "train" and 0 <= result.copy < len(done):
+            done[result.copy] += 1
+    return min(done)
+
+
+def write_interrupted(out: Path, message: str, episodes_done: int, config, results=None) -> Path:
+    """interrupted.json: the error, the training episodes complete on every copy (from `results`,
+    the run's EpisodeResults, when given; else `episodes_done`), the episodes finished in all, the
+    run's configuration."""
     path = Path(out) / INTERRUPTED
-    path.write_text(json.dumps({"error": message, "episodes_done": episodes_done,
-                                "config": config.to_dict()}, indent=2) + "\n")
+    finished = episodes_done
+    if results is not None:
+        episodes_done, finished = episodes_complete(results, config.envs), len(results)
+    record = {"error": message, "episodes_done": episodes_done, "episodes_finished": finished,
+              "envs": config.envs, "config": config.to_dict()}
+    path.write_text(json.dumps(record, indent=2) + "\n")
     return path
 
 
 def resume_tables(run_dir: str | Path, into: Path, scenario_name: str) -> tuple[Path, str, int, list[str]]:
     """The tables an interrupted run's nodes saved, as one tables.npz in `into`.
 
-    -> (tables path, init_parts "all" or "corners", episodes complete, notes). A corner without a
-    saved table resumes from its checkpoint, else from initial values; without the training agent's
-    tables only the corners are resumed.
+    -> (tables path, init_parts "all" or "corners", training episodes complete on every copy, notes).
+    A corner without a saved table resumes from its checkpoint, else from initial values; without the
+    training agent's tables only the corners are resumed.
     """
     from .tables import save_tables
 
@@ -135,7 +153,8 @@ def resume_tables(run_dir: str | Path, into: Path, scenario_name: str) -> tuple[
             raise FaultError(f"--resume: {record_path}: unreadable ({type(exc).__name__})") from None
     elif (run / "summary.json").exists():
         try:
-            episodes_done = int(json.loads((run / "summary.json").read_text())["episodes"])
+            summary = json.loads((run / "summary.json").read_text())
+            episodes_done = int(summary["episodes"]) // max(1, int(summary.get("envs") or 1))  # per copy
         except (ValueError, KeyError, TypeError) as exc:
             raise FaultError(f"--resume: {run / 'summary.json'}: unreadable ({type(exc).__name__})") from None
     else:

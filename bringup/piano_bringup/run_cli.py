@@ -69,13 +69,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                      help="record the step-rate topics of every N-th episode only; the per-episode "
                      "statistics of every episode are kept (default 1: everything)")
     run.add_argument("--respawn", action="store_true",
-                     help="restart a corner learner that dies, from its last checkpoint (docs/faults.md)")
+                     help="restart a corner learner that dies, from its last checkpoint (separate processes "
+                     "only; docs/faults.md)")
     run.add_argument("--external", metavar="NODE",
                      help="do not start NODE (sim, corner0..corner3, training, intermediate): wait for an "
                      "outside process that speaks the contract (docs/interfaces.md, Driving a real robot)")
     run.add_argument("--resume", metavar="DIR", type=Path,
                      help="continue an earlier run folder from the tables its nodes saved, running the "
-                     "training episodes it had not done yet")
+                     "training episodes it had not done yet (on every copy; docs/faults.md)")
     run.add_argument("--config", help="a YAML file of option defaults (keys = long option names), or the "
                      "name of one in bringup/config (e.g. main); options given on the command line win")
     run.set_defaults(func=cmd_run, parser=run)
@@ -95,6 +96,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     try:
         external = external_node(args.external)
+        if args.respawn and args.composed:
+            raise FaultError("--respawn restarts a node's process: it needs separate processes, not "
+                             "--composed")
         if args.resume is not None:
             if args.init is not None:
                 raise FaultError("--resume and --init exclude each other")
@@ -102,8 +106,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
             args.init, args.init_parts, done, notes = resume_tables(args.resume, Path(output), scenario.name)
             config = replace(config, episodes=max(0, config.episodes - done))
-            _announce(f"resuming {args.resume} after {done} episodes: {config.episodes} training episodes "
-                      f"to go{''.join('; ' + n for n in notes)}")
+            each = " of each copy" if config.envs > 1 else ""
+            _announce(f"resuming {args.resume} after {done} episodes{each}: {config.episodes} training "
+                      f"episodes to go{each}{''.join('; ' + n for n in notes)}")
     except FaultError as exc:
         raise UserError(str(exc)) from None
     options = GraphOptions(composed=args.composed, startup_timeout=args.startup_timeout,
