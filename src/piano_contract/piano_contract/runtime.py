@@ -64,9 +64,17 @@ def declare(node, name: str, default: Any, description: str, *, int_range: tuple
     return value
 
 
+# Parameters rclpy's Node declares itself that are fixed all the same: use_sim_time is read when a node
+# starts (its timers, the recorder's receive stamps, the bringup's checks); flipped at run time it would
+# change the clock under a running node. rclpy's TimeSource applies it in an on-set callback of its own,
+# registered before ours; rclpy calls the callbacks last-added first, so ours refuses before it acts.
+FIXED_RCLPY_PARAMETERS = ("use_sim_time",)
+
+
 def refuse_changes(node, owned: list[str]):
-    """on-set-parameters callback: every parameter in owned is fixed once the node runs."""
-    owned_set = set(owned)
+    """on-set-parameters callback: every parameter in owned, and use_sim_time, is fixed once the node
+    runs (`ros2 param set` gets successful = false and the reason)."""
+    owned_set = set(owned) | set(FIXED_RCLPY_PARAMETERS)
 
     def callback(params) -> SetParametersResult:
         for p in params:
@@ -92,48 +100,184 @@ def make_executor():
         return SingleThreadedExecutor()
 
 
-def spin(executor, context=None) -> None:
-    """Spin until the context shuts down. spin_once in a loop, not spin(): on this machine's Jazzy
-    wheels EventsExecutor.spin() busy-waits (~50% of a core when idle) and ignores SIGINT/SIGTERM,
-    while spin_once(timeout) sleeps when idle and returns once rclpy's signal handler shut down."""
+class StopSignals:
+    """SIGINT and SIGTERM as a request to stop spinning, not as an exception.
+
+    rclpy's own handlers shut the context down at once and let Python raise KeyboardInterrupt wherever
+    the main thread is, most often inside a callback: the EventsExecutor then logs an empty FATAL line
+    (`Exception in 'timers' callback: `) and the node's last words (the save at shutdown) are logged on
+    a context already invalid (`Failed to publish log message to rosout`). Here a signal only sets
+    `signum`; the spin loop sees it within its timeout and the node saves and shuts down in order, with
+    the context still valid. Installed on the main thread only (elsewhere a no-op); `restore()` puts
+    back the handlers it replaced, `ignore()` ignores both signals from then on.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._saved: dict[int, Any] = {}
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    def __call__(self, signum, frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+    def install(self) -> StopSignals:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._saved[sig] = signal.signal(sig, self)
+        return self
+
+    def ignore(self) -> None:
+        """SIG_IGN for both, where installed: run_node's end. The process is about to exit; a second
+        signal (Ctrl-C again, or the bringup's SIGINT after the terminal's) must not end it by the signal
+        (status -2 instead of the node's): Python's finalization puts SIG_DFL back for a signal it handles,
+        but leaves an ignored one ignored."""
+        import signal
+
+        for sig in self._saved:
+            signal.signal(sig, signal.SIG_IGN)
+
+    def restore(self) -> None:
+        import signal
+
+        for sig, handler in self._saved.items():
+            signal.signal(sig, handler)
+        self._saved.clear()
+
+
+def spin(executor, context=None, stop: StopSignals | None = None) -> None:
+    """Spin until the context shuts down (or `stop` is requested). spin_once in a loop, not spin(): on
+    this machine's Jazzy wheels EventsExecutor.spin() busy-waits (~50% of a core when idle) and ignores
+    SIGINT/SIGTERM, while spin_once(timeout) sleeps when idle and returns within its timeout."""
     import rclpy
 
-    while rclpy.ok(context=context):
+    while rclpy.ok(context=context) and not (stop is not None and stop.requested):
         executor.spin_once(timeout_sec=0.2)
 
 
-def run_node(factory, name: str, args=None, executor_factory=None) -> int:
-    """The body of every node executable's main(): init, build the node, spin, shut down.
+SHUTDOWN_DEADLINE = 2.0  # s from the end of the spin (tables saved) to the process's exit, at most
 
-    A ParameterError is one fatal line and exit status 2; Ctrl-C and an external shutdown end
-    quietly. A node may offer `save()` (called before it is destroyed: tables are saved at
-    shutdown) and `exit_code` (the status it wants, e.g. after refusing a tables file).
+
+def _bounded_exit(name: str, deadline: float, code_of):
+    """Arm two watchdogs for the teardown of a node (destroying it, the executor, the context; then the
+    interpreter's own exit), which must not hang: once, on SIGINT, the training node spun at 100% of a
+    core inside destroy_node (the EventsExecutor's event handling), never exiting. After `deadline` s a
+    Python thread says so in one line and ends the process with the status it was to exit with; should
+    that thread not get to run (the hang holding the GIL), faulthandler's C thread ends it 1 s later
+    (status 1, with the stacks of the threads: a hang worth reporting). Returns the Python timer."""
+    import faulthandler
+    import os
+    import sys
+    import threading
+
+    def expire() -> None:
+        print(f"[{name}] shutdown took more than {deadline:g} s: exiting without finishing it",
+              file=sys.stderr, flush=True)
+        try:
+            sys.stdout.flush()
+        finally:
+            os._exit(code_of())
+
+    timer = threading.Timer(deadline, expire)
+    timer.daemon = True
+    timer.start()
+    faulthandler.dump_traceback_later(deadline + 1.0, exit=True)
+    return timer
+
+
+def run_node(factory, name: str, args=None, executor_factory=None, *,
+             shutdown_deadline: float = SHUTDOWN_DEADLINE, exit_process: bool = True) -> int:
+    """The body of every node executable's main(): init, build the node, spin, save, shut down.
+
+    A ParameterError is one fatal line and exit status 2; SIGINT, SIGTERM and an external shutdown end
+    quietly (no FATAL line, no traceback). A node may offer `save()` (called when the spin ends, with the
+    context still valid, before the node is destroyed: tables are saved at shutdown) and `exit_code` (the
+    status it wants, e.g. after refusing a tables file). From the end of the spin the process exits
+    within `shutdown_deadline` s, whatever the teardown does (_bounded_exit). With `exit_process` (the
+    node executables) the process then ends at once with os._exit(status), stdio flushed: once the
+    context is shut down (rclpy's logging finished with it) nothing is left to do, and the interpreter's
+    own finalization (about half a second here, and a place where an executor's destructor could hang
+    beyond any watchdog) is skipped. Otherwise the status is returned.
     `executor_factory`: the executor to spin it on (default make_executor(): the EventsExecutor).
     """
+    import traceback
+
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args)
-    node = None
+    stop = StopSignals().install()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = executor = None
     code = 0
     try:
         node = factory()
-        executor = (executor_factory or make_executor)()
-        executor.add_node(node)
-        spin(executor)
+        if not stop.requested:  # a signal during start-up: no spin, the same orderly end
+            executor = (executor_factory or make_executor)()
+            executor.add_node(node)
+            spin(executor, stop=stop)
     except ParameterError as exc:
         rclpy.logging.get_logger(name).fatal(str(exc))
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if rclpy.ok():
-            raise  # a real error; when shut down by a signal during start-up, exit quietly
+        if rclpy.ok() and not stop.requested:  # a real error; when stopped during start-up, exit quietly
+            code = 1
+            if not exit_process:
+                raise
+            traceback.print_exc()  # as Python would, before the os._exit below
     finally:
-        if node is not None:
-            code = code or getattr(node, "exit_code", 0)
-            if hasattr(node, "save"):
+        code = code or getattr(node, "exit_code", 0)
+        try:
+            if node is not None and hasattr(node, "save"):
                 node.save()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        finally:
+            watchdog = _bounded_exit(name, shutdown_deadline, lambda: code)
+            _teardown(executor, node)
+            if exit_process:
+                stop.ignore()
+                _exit_now(code)
+            _disarm(watchdog)
+            stop.restore()
     return code
+
+
+def _disarm(timer) -> None:
+    """The teardown is over and this process goes on (exit_process false): no watchdog may end it."""
+    import faulthandler
+
+    timer.cancel()
+    faulthandler.cancel_dump_traceback_later()
+
+
+def _exit_now(code: int) -> None:
+    import os
+    import sys
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed or gone: nothing more to say
+            pass
+    os._exit(code)
+
+
+def _teardown(executor, node) -> None:
+    """The executor first (it lets go of the node's entities), then the node, then the context."""
+    import rclpy
+
+    if executor is not None:
+        try:
+            executor.shutdown(timeout_sec=1.0)
+        except Exception:  # noqa: BLE001 - an executor that cannot shut down is dropped all the same
+            pass
+    if node is not None:
+        node.destroy_node()
+    rclpy.try_shutdown()
