@@ -132,9 +132,10 @@ def _get(field, dtype, length: int, what: str) -> np.ndarray:
 
 def _flags(field, length: int, what: str) -> np.ndarray:
     """0/1 values -> bool (a view when the field is a uint8 array.array)."""
+    values = _get(field, np.uint8, length, what)  # the length first: max() of an empty field fails
     if length and max(field) > 1:  # Python's max on a short array.array beats a numpy reduction
         raise CodecError(f"{what} must hold 0 or 1, got {max(field)}")
-    return _get(field, np.uint8, length, what).view(np.bool_)
+    return values.view(np.bool_)
 
 
 def _finite(values: np.ndarray, what: str) -> np.ndarray:
