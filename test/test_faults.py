@@ -455,9 +455,6 @@ def test_corner_gives_up_a_lost_command_and_goes_on(ros_context, tmp_path):
         node.destroy_node()
 
 
-@pytest.mark.xfail(strict=True, reason="learning_agents.corner_node ignores a command of an observation it "
-                   "has not reached yet, so a corner that fell behind (respawned) never catches up: the "
-                   "patch is in the fault-handling report")
 def test_a_corner_behind_catches_up_on_the_commands_of_later_observations(ros_context):
     """A respawned corner whose first observations were decided without it (silent for the intermediate
     agent) hears their commands before, or while, it works through them: it skips what is decided and

@@ -42,6 +42,19 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _copy_list(text: str) -> list[int] | str:
+    """--record-copies: `all`, or copy indices 0..65535 separated by commas."""
+    if text.strip() == "all":
+        return "all"
+    try:
+        copies = [int(c) for c in text.split(",") if c.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected all or copy indices like 0,2, got {text!r}") from None
+    if not copies or any(not 0 <= c <= 65535 for c in copies):
+        raise argparse.ArgumentTypeError(f"expected all or copy indices 0..65535, got {text!r}")
+    return copies
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     run = sub.add_parser("run", help="run the ROS 2 node graph (separate processes, or --composed)",
                          description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -68,6 +81,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--record-every", type=_positive_int, default=1, metavar="N",
                      help="record the step-rate topics of every N-th episode only; the per-episode "
                      "statistics of every episode are kept (default 1: everything)")
+    run.add_argument("--record-copies", metavar="C,C,...|all", type=_copy_list, default=None,
+                     help="with --envs: the copies of the world the bag keeps in the step topics (default 0; "
+                     "all: every copy)")
     run.add_argument("--respawn", action="store_true",
                      help="restart a corner learner that dies, from its last checkpoint (separate processes "
                      "only; docs/faults.md)")
@@ -116,6 +132,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                            step_period=args.step_period or DEFAULT_STEP_PERIOD, announce=_announce,
                            record=None if args.no_record else (args.record or Path(output) / "bag"),
                            record_every=args.record_every, record_replace=args.record is None,
+                           record_copies=args.record_copies,
                            cpu_affinity=args.cpu_affinity)
     options.respawn, options.external = args.respawn, external  # docs/faults.md
     previous = signal.getsignal(signal.SIGTERM)

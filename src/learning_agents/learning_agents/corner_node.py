@@ -64,6 +64,7 @@ class CornerNode(Node):
         self.queue: list[codec.ObservationBatch] = []  # observations not yet proposed on, in stamp order
         self.proposed: codec.ObservationBatch | None = None  # the observation whose command is awaited
         self.last_stamp = -1  # of the last observation proposed on: older messages are stale
+        self.decided = -1  # stamp of the latest command seen: observations up to it need no proposal
         self.saved = False
         self.steady = health.steady_clock()
         self.waiting_since: int | None = None
@@ -79,6 +80,8 @@ class CornerNode(Node):
         if obs.copy[-1] >= self.envs:
             return self.rejects.reject(topic, f"copy {int(obs.copy[-1])} is outside the batch of envs = "
                                        f"{self.envs}")
+        if obs.stamp <= self.decided:
+            return  # decided without this corner already (it is catching up): nothing to answer
         if obs.stamp <= self.last_stamp or (self.queue and obs.stamp <= self.queue[-1].stamp):
             return self.rejects.reject(topic, f"stamp {obs.stamp * 1e-9:.9f} s is of an observation "
                                        "already handled")
@@ -92,6 +95,9 @@ class CornerNode(Node):
             return self.rejects.reject(names.COMMAND_TOPIC, str(exc))
         obs = self.proposed
         if obs is None or command.stamp != obs.stamp:
+            if command.stamp > self.decided:  # of an observation decided without this corner: catch up
+                self.decided = command.stamp
+                self._skip_decided()
             return  # of an observation this corner did not propose on (it joined late, or gave up)
         if not np.array_equal(command.copy, obs.copy):
             return self.rejects.reject(names.COMMAND_TOPIC, f"copies {command.copy.tolist()[:8]} are not "
@@ -100,6 +106,25 @@ class CornerNode(Node):
         self.batch.command(command.push[:, i], command.peer_bits()[:, i], obs.learning, obs.final)
         self.proposed, self.waiting_since = None, None
         self._after(obs)
+        self._advance()
+
+    def _skip_decided(self) -> None:
+        """A command of an observation this corner has not answered yet: the intermediate agent decided
+        it without this corner (it joined late, or fell behind). Drop the awaited and the queued
+        observations decided so far (their commands are gone), learn nothing across the gap, go on
+        with the first observation not decided yet."""
+        obs = self.proposed
+        skipped = [o for o in self.queue if o.stamp <= self.decided]
+        if obs is not None and obs.stamp <= self.decided:
+            skipped.insert(0, obs)
+            self.proposed, self.waiting_since = None, None
+        if not skipped:
+            return
+        self.queue = [o for o in self.queue if o.stamp > self.decided]
+        self.batch.forget()
+        self.get_logger().warning(f"{len(skipped)} observation(s) up to {self.decided * 1e-9:.9f} s were "
+                                  "decided without this corner: skipped, not learning across the gap",
+                                  throttle_duration_sec=5.0)
         self._advance()
 
     # -- one observation -------------------------------------------------------------------------
