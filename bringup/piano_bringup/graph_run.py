@@ -276,8 +276,10 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
         bringup.follow(executor, check)
         wall = time.perf_counter() - started
         if recording is not None:
-            recording.catch_up(bringup.node, executor, bringup.follower.records,
-                               len(bringup.follower.results))
+            # A corner that died or came back missed some proposals: its count is not known.
+            faulty = {*(supervisor.dead if supervisor else ()), *(supervisor.respawns if supervisor else ())}
+            unsure = [names.proposal_topic(i) for i in range(4) if names.corner_node(i) in faulty]
+            recording.catch_up(bringup.node, executor, bringup.follower.records, unsure=unsure)
         if launch:
             launch.expected_exit = True
         gone = {options.external, *(supervisor.dead if supervisor else ())} - {None}

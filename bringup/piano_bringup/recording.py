@@ -167,17 +167,19 @@ class Recording:
         expected.update({t: drawn for t in (names.POSE_TOPIC, names.FOOTPRINT_TOPIC, names.RAYS_TOPIC)})
         return expected
 
-    def catch_up(self, node, executor, records: int, episodes: int | None = None,
-                 timeout: float = 30.0, drawn: int | None = None) -> None:
+    def catch_up(self, node, executor, records: int, *, timeout: float = 30.0, drawn: int | None = None,
+                 unsure=()) -> None:
         """After the run: until the recorder has taken every message of the run (`records`
         observations; expected_counts), and the viz node's drawings of them (counts not known: until
         they stop growing, two polls in a row); neither is in lockstep, both may lag on a busy
-        machine. At most `timeout` s. (`episodes`: unused, every observation is answered.)"""
+        machine. At most `timeout` s. `unsure`: topics whose count is not known either (the proposals
+        of a corner that died or was respawned)."""
         import json
 
         from std_srvs.srv import Trigger
 
         expected = self.expected_counts(records, drawn)
+        expected.update({topic: None for topic in unsure})
         unknown = [t for t, n in expected.items() if n is None]
         last: list[dict] = []  # the counts of the topics not known, at the polls since the rest was complete
 
