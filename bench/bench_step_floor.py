@@ -119,13 +119,15 @@ def serve(role: str, envs: int, steps: int) -> None:
 
     from piano_contract import runtime
 
+    from rclpy.executors import ExternalShutdownException
+
     rclpy.init()
     node = make_node(role, envs, steps)
     executor = runtime.make_executor()
     executor.add_node(node)
     try:
         runtime.spin(executor)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
 
 
