@@ -116,10 +116,9 @@ def make_node(role: str, envs: int, steps: int, context=None):
 def serve(role: str, envs: int, steps: int) -> None:
     """A process of one role (separate mode): spin until SIGTERM."""
     import rclpy
+    from rclpy.executors import ExternalShutdownException
 
     from piano_contract import runtime
-
-    from rclpy.executors import ExternalShutdownException
 
     rclpy.init()
     node = make_node(role, envs, steps)
