@@ -122,10 +122,17 @@ def test_killed_corner_run_completes(tmp_path, respawn):
         assert len(_records(messages)) == sum(int(r["steps"]) + 1 for r in csv.DictReader(f))
     proposed = {_stamp(m) for m in messages["/piano/corner2/proposal"]}
     without = [m for m in messages["/piano/command"] if _stamp(m) not in proposed]
-    # A proposal sent as the corner was killed can reach the intermediate agent and not the recorder
-    # (the writer died before its reliable resend to the recorder): at most that one command has its bit.
     told = [m for m in without if int(m.obstacle_near[2]) != 0]
-    assert without and len(told) <= 1, [_stamp(m) for m in told]
+    if not respawn:
+        # A proposal sent as the corner was killed can reach the intermediate agent and not the recorder
+        # (the writer died before its reliable resend to the recorder): at most that one has its bit.
+        assert without and len(told) <= 1, [_stamp(m) for m in told]
+    else:
+        # The respawned corner's first proposals can reach the intermediate agent before the recorder has
+        # matched the new writer (reliable, volatile: a reader that matches late misses what came
+        # before; docs/faults.md): those commands hold its bit with no proposal in the bag. After them
+        # its proposals are in the bag again.
+        assert without and max(proposed) > max(_stamp(m) for m in without)
     statuses = _proposal_statuses(messages)
     assert any(level == 2 and "corner2" in message for level, message in statuses), statuses
     from piano_bringup.tables import load_tables
