@@ -29,7 +29,7 @@ from training_agent.batch import TrainingBatch
 from training_agent.td import Grid
 
 from .follower import RunFollower
-from .tables import TablesError, load_intermediate_tables, load_tables
+from .tables import load_into
 from .trainer import RunConfig, _progress_bar, summarise, write_outputs
 
 
@@ -52,25 +52,7 @@ class BatchRun:
 
     def load(self, path: str | Path, *, parts: str = "all") -> dict[str, Any]:
         """Start from a saved tables file; parts = 'all' or 'corners' (as Agents.load)."""
-        q_tables, training, meta = load_tables(path)
-        for learner, q in zip(self.learners, q_tables, strict=True):
-            try:
-                learner.load_table(q)
-            except ValueError as exc:
-                raise TablesError(f"{path}: {exc}") from None
-        if parts == "all":
-            try:
-                self.training.load_tables(training)
-            except ValueError as exc:
-                raise TablesError(f"{path}: {exc} (learned in {meta.get('scenario')!r}; "
-                                  "use --init-parts corners to load only the corners)") from None
-            intermediate = load_intermediate_tables(path)
-            if intermediate:
-                try:
-                    self.intermediate.load_tables(intermediate)
-                except ValueError as exc:
-                    raise TablesError(f"{path}: {exc}") from None
-        return meta
+        return load_into(path, self.learners, self.training, self.intermediate, parts)
 
     def run(self, follower: RunFollower) -> None:
         """Every step of the run, each observation and command given to the follower."""

@@ -78,3 +78,28 @@ def load_intermediate_tables(path: str | Path) -> dict[str, np.ndarray]:
             return {k[len(prefix):]: np.array(data[k]) for k in data.files if k.startswith(prefix)}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
         raise TablesError(f"{path}: not a readable tables file ({exc})") from None
+
+
+def load_into(path: str | Path, learners, training, intermediate, parts: str = "all") -> dict[str, Any]:
+    """Start a run's agents from a saved tables file: the corners' learners always, the training and the
+    intermediate agent (anything with load_tables) when parts = 'all'. Returns the file's meta;
+    TablesError names the file and what does not fit."""
+    q_tables, training_tables, meta = load_tables(path)
+    for learner, q in zip(learners, q_tables, strict=True):
+        try:
+            learner.load_table(q)
+        except ValueError as exc:
+            raise TablesError(f"{path}: {exc}") from None
+    if parts == "all":
+        try:
+            training.load_tables(training_tables)
+        except ValueError as exc:
+            raise TablesError(f"{path}: {exc} (learned in {meta.get('scenario')!r}; "
+                              "use --init-parts corners to load only the corners)") from None
+        tables = load_intermediate_tables(path)
+        if tables:  # a file from a run whose intermediate agent learned nothing leaves it empty
+            try:
+                intermediate.load_tables(tables)
+            except ValueError as exc:
+                raise TablesError(f"{path}: {exc}") from None
+    return meta

@@ -36,7 +36,7 @@ from training_agent.params import TrainingParams
 from training_agent.registry import make_training_agent
 from training_agent.td import Grid
 
-from .tables import TablesError, load_intermediate_tables, load_tables, save_tables
+from .tables import load_into, save_tables
 
 METRIC_FIELDS = ["phase", "copy", "episode", "steps", "collisions", "reached", "path_length", "wall_time_s",
                  "steps_per_s"]
@@ -114,25 +114,7 @@ class Agents:
 
     def load(self, path: str | Path, *, parts: str = "all") -> dict[str, Any]:
         """Start from a saved tables file; parts = 'all' or 'corners' (e.g. from another world)."""
-        q_tables, training, meta = load_tables(path)
-        for learner, q in zip(self.learners, q_tables, strict=True):
-            try:
-                learner.load_table(q)
-            except ValueError as exc:
-                raise TablesError(f"{path}: {exc}") from None
-        if parts == "all":
-            try:
-                self.training.load_tables(training)
-            except ValueError as exc:
-                raise TablesError(f"{path}: {exc} (learned in {meta.get('scenario')!r}; "
-                                  "use --init-parts corners to load only the corners)") from None
-            intermediate = load_intermediate_tables(path)
-            if intermediate:  # a file from a run whose intermediate agent learned nothing leaves it empty
-                try:
-                    self.intermediate.load_tables(intermediate)
-                except ValueError as exc:
-                    raise TablesError(f"{path}: {exc}") from None
-        return meta
+        return load_into(path, self.learners, self.training, self.intermediate, parts)
 
 
 class InProcessRun:
