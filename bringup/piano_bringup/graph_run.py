@@ -165,9 +165,6 @@ def contract_endpoints() -> list[tuple[str, int, int]]:
     return endpoints
 
 
-StepFollower = RunFollower  # the name of earlier versions
-
-
 # -- the run ----------------------------------------------------------------------------------------
 
 @dataclass
