@@ -41,6 +41,7 @@ class CheckReport:
     goal_problem: str | None
     narrowest_passage: float | None  # bottleneck width (world units) from start to goal; None: no route
     route_problem: str | None
+    unknown_cells: int = 0  # cells the map marks unknown (-1): obstacles for the object
 
     @property
     def needs_rotation(self) -> bool | None:
@@ -167,7 +168,7 @@ def check_scenario(scenario: Scenario | str | Path) -> CheckReport:
         object_length=spec.length, object_width=spec.width,
         start_valid=start_problem is None, start_problem=start_problem,
         goal_valid=goal_problem is None, goal_problem=goal_problem,
-        narrowest_passage=narrowest, route_problem=route_problem)
+        narrowest_passage=narrowest, route_problem=route_problem, unknown_cells=world.unknown_cells)
 
 
 def format_report(report: CheckReport) -> str:
@@ -181,6 +182,7 @@ def format_report(report: CheckReport) -> str:
         f"  size: {report.width:g} x {report.height:g} world units ({report.cols} x {report.rows} cells, "
         f"resolution {report.resolution:g}, origin ({report.origin[0]:g}, {report.origin[1]:g}))",
         f"  free fraction: {report.free_fraction:.3f}",
+        f"  unknown cells: {report.unknown_cells} (counted as obstacles)",
         f"  object: {report.object_length:g} x {report.object_width:g}",
         f"  start valid: {verdict(report.start_valid, report.start_problem)}",
         f"  goal valid: {verdict(report.goal_valid, report.goal_problem)}",

@@ -1,7 +1,9 @@
 """Worlds: ROS map_server maps, and scenario files that name a map and a task.
 
 A map is a map_server map YAML (image, resolution, origin, negate, occupied_thresh,
-free_thresh, mode) with a PGM or PNG image, so any map made for nav2 loads here. A scenario
+free_thresh, mode) with a PGM or PNG image (any image Pillow reads), read the way nav2's
+map_server reads it (load_map, occupancy_from_gray; docs/worlds.md), so any map made for nav2
+loads here, in its own units (metres) and origin. A scenario
 YAML names the map (relative to the scenario file), the start pose, the goal square and
 optionally the object's size. Every problem is reported as a WorldError whose message is one
 line naming the file and the field.
@@ -37,7 +39,8 @@ class OccupancyMap:
     """Obstacles on a grid. occupied[iy, ix] is the cell at x = origin_x + (ix + 0.5) * resolution.
 
     Row 0 is the lowest y (map_server's image row 0 is the top edge; it is flipped on load).
-    Unknown cells count as obstacles: the object may only move where the map says free.
+    The object may only move where the map says free (0): unknown cells (-1) and partly occupied
+    ones (1..99 of a scale map) count as obstacles.
     """
 
     occupied: np.ndarray
@@ -66,6 +69,11 @@ class OccupancyMap:
     def contains(self, x: float, y: float) -> bool:
         return (self.origin_x <= x < self.origin_x + self.width
                 and self.origin_y <= y < self.origin_y + self.height)
+
+    @property
+    def unknown_cells(self) -> int:
+        """Cells the map marks unknown (-1): obstacles for the object."""
+        return int((self.occupancy_values() < 0).sum())
 
     def occupancy_values(self) -> np.ndarray:
         """Cells as OccupancyGrid values (0 free, 100 occupied, -1 unknown), row 0 lowest y."""
@@ -175,7 +183,12 @@ def _mapping(path: Path, data: dict[str, Any], key: str, *, required: bool = Tru
 
 
 def load_map(path: str | Path) -> OccupancyMap:
-    """Load a map_server map YAML and its image, with map_server's thresholds and origin."""
+    """Load a map_server map YAML and its image as nav2's map_server (Jazzy) reads them.
+
+    Required like nav2: image, resolution, origin, negate, occupied_thresh, free_thresh; mode is
+    optional (trinary). Refused where nav2 would load something the object cannot use: a rotated
+    origin (nav2's costmaps ignore the yaw), thresholds out of order (0 <= free < occupied <= 1).
+    """
     path = Path(path)
     data = _read_yaml(path)
     image_name = data.get("image")
@@ -186,73 +199,119 @@ def load_map(path: str | Path) -> OccupancyMap:
     resolution = _number(path, data, "resolution")
     if resolution <= 0:
         raise WorldError(path, "resolution", f"must be positive, got {resolution}")
+    origin_x, origin_y = _origin(path, data)
+    negate = _negate(path, data)
+    free_thresh, occupied_thresh = _thresholds(path, data)
+    mode = _mode(path, data)
+    gray, alpha = _read_image(path, path.parent / image_name)  # an absolute image path stays as it is
+    occupancy = occupancy_from_gray(gray, alpha, negate=negate, mode=mode,
+                                    occupied_thresh=occupied_thresh, free_thresh=free_thresh)
+    occupancy = np.ascontiguousarray(occupancy[::-1])  # image row 0 is the top: flip so row 0 = lowest y
+    return OccupancyMap(occupied=np.ascontiguousarray(occupancy != 0), resolution=resolution,
+                        origin_x=origin_x, origin_y=origin_y, source=str(path), occupancy=occupancy)
+
+
+def _origin(path: Path, data: dict[str, Any]) -> tuple[float, float]:
     origin = data.get("origin")
     if origin is None:
         raise WorldError(path, "origin", "missing")
     if (not isinstance(origin, list) or len(origin) != 3
-            or any(isinstance(v, bool) or not isinstance(v, int | float) for v in origin)):
-        raise WorldError(path, "origin", f"expected [x, y, yaw], got {origin!r}")
+            or any(isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                   for v in origin)):
+        raise WorldError(path, "origin", f"expected [x, y, yaw] (finite numbers), got {origin!r}")
     if origin[2] != 0:
+        # map_server publishes the yaw, but nav2's costmaps and AMCL ignore it: no agreed meaning
         raise WorldError(path, "origin", f"a rotated map (yaw {origin[2]}) is not supported; use yaw 0")
-    negate = data.get("negate", 0)
-    if negate not in (0, 1) or isinstance(negate, float | bool):
-        raise WorldError(path, "negate", f"expected 0 or 1, got {negate!r}")
-    occupied_thresh = _number(path, data, "occupied_thresh", default=0.65)
-    free_thresh = _number(path, data, "free_thresh", default=0.25)
-    if not 0.0 <= free_thresh <= occupied_thresh <= 1.0:
-        raise WorldError(path, "free_thresh",
-                         f"need 0 <= free_thresh ({free_thresh}) <= occupied_thresh ({occupied_thresh}) <= 1")
-    mode = data.get("mode", "trinary")
-    if mode not in MAP_MODES:
-        raise WorldError(path, "mode", f"expected one of {', '.join(MAP_MODES)}, got {mode!r}")
+    return float(origin[0]), float(origin[1])
 
-    image_path = (path.parent / image_name)
-    pixels, alpha = _read_image(path, image_path)
-    occupancy = _occupancy_from_pixels(pixels, alpha, negate=bool(negate), mode=mode,
-                                       occupied_thresh=occupied_thresh, free_thresh=free_thresh)
-    occupancy = np.ascontiguousarray(occupancy[::-1])  # image row 0 is the top: flip so row 0 = lowest y
-    return OccupancyMap(occupied=np.ascontiguousarray(occupancy != 0), resolution=resolution,
-                        origin_x=float(origin[0]), origin_y=float(origin[1]), source=str(path),
-                        occupancy=occupancy)
+
+def _negate(path: Path, data: dict[str, Any]) -> bool:
+    if "negate" not in data:
+        raise WorldError(path, "negate", "missing (0: black is occupied, 1: white is occupied)")
+    negate = data["negate"]
+    if isinstance(negate, float | bool) or negate not in (0, 1):
+        raise WorldError(path, "negate", f"expected 0 or 1, got {negate!r}")
+    return bool(negate)
+
+
+def _thresholds(path: Path, data: dict[str, Any]) -> tuple[float, float]:
+    free = _number(path, data, "free_thresh")
+    occupied = _number(path, data, "occupied_thresh")
+    if not 0.0 <= free:
+        raise WorldError(path, "free_thresh", f"must be at least 0, got {free}")
+    if not occupied <= 1.0:
+        raise WorldError(path, "occupied_thresh", f"must be at most 1, got {occupied}")
+    if not free < occupied:
+        raise WorldError(path, "free_thresh",
+                         f"need 0 <= free_thresh ({free}) < occupied_thresh ({occupied}) <= 1")
+    return free, occupied
+
+
+def _mode(path: Path, data: dict[str, Any]) -> str:
+    mode = data.get("mode", "trinary")
+    name = mode.lower() if isinstance(mode, str) else mode  # map_server takes any case
+    if name not in MAP_MODES:
+        raise WorldError(path, "mode", f"expected one of {', '.join(MAP_MODES)}, got {mode!r}")
+    return name
 
 
 def _read_image(map_path: Path, image_path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """The image as 8-bit grey levels (uint8, row 0 = top) and its alpha channel (None: opaque)."""
     try:
         with Image.open(image_path) as image:
             image.load()
-            has_alpha = image.mode in ("LA", "RGBA", "PA") or "transparency" in image.info
-            if has_alpha:
-                rgba = np.asarray(image.convert("RGBA")).astype(np.float64)
-                return rgba[..., :3].mean(axis=2), rgba[..., 3]
-            if image.mode in ("I", "I;16", "F"):
-                grey = np.asarray(image).astype(np.float64)
-                return grey * (255.0 / max(1.0, float(grey.max()))), None
-            if image.mode in ("RGB", "RGBX", "CMYK", "YCbCr", "P"):
-                # map_server averages the colour channels (not a weighted luminance)
-                return np.asarray(image.convert("RGB")).astype(np.float64).mean(axis=2), None
-            return np.asarray(image.convert("L")).astype(np.float64), None
+            return _gray_and_alpha(image)
     except FileNotFoundError:
         raise WorldError(map_path, "image", f"image file {image_path} not found") from None
+    except IsADirectoryError:
+        raise WorldError(map_path, "image", f"{image_path} is a directory, not an image") from None
     except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise WorldError(map_path, "image", f"{image_path} is not a readable image ({exc})") from None
 
 
-def _occupancy_from_pixels(pixels: np.ndarray, alpha: np.ndarray | None, *, negate: bool, mode: str,
-                           occupied_thresh: float, free_thresh: float) -> np.ndarray:
-    """map_server's rule: p = (255 - v) / 255 (or v / 255 with negate); p > occupied -> 100."""
+def _gray_and_alpha(image: Image.Image) -> tuple[np.ndarray, np.ndarray | None]:
+    if image.mode in ("I", "I;16", "I;16B", "I;16L", "I;16N"):
+        # 16-bit grey (PGM with maxval > 255, 16-bit PNG): to 8 bits as map_server's 8-bit read does
+        wide = np.asarray(image, dtype=np.float64)
+        return np.clip(np.floor(wide / 257.0 + 0.5), 0, 255).astype(np.uint8), None
+    if image.mode == "F":
+        raise ValueError("floating-point pixels; save the map as 8- or 16-bit grey")
+    has_alpha = image.mode in ("LA", "La", "RGBA", "RGBa", "PA") or "transparency" in image.info
+    if image.mode in ("1", "L") and not has_alpha:
+        return np.asarray(image.convert("L"), dtype=np.uint8), None
+    rgba = np.asarray(image.convert("RGBA"), dtype=np.float64)
+    # a colour pixel's grey is the mean of R, G and B (test_worlds fixes this rule; see docs/worlds.md)
+    gray = np.floor(rgba[..., :3].mean(axis=2) + 0.5).astype(np.uint8)
+    return gray, (rgba[..., 3].astype(np.uint8) if has_alpha else None)
+
+
+def occupancy_from_gray(gray: np.ndarray, alpha: np.ndarray | None, *, negate: bool, mode: str,
+                        occupied_thresh: float, free_thresh: float) -> np.ndarray:
+    """OccupancyGrid values (int8: 0 free, 100 occupied, -1 unknown) of 8-bit grey pixels, as nav2.
+
+    nav2's map_server (Jazzy) computes in float32: p = 1 - v / 255 (v / 255 with negate); p >=
+    occupied_thresh -> 100, then p <= free_thresh -> 0, else -1 (trinary) or, in scale mode,
+    round(100 (p - free) / (occupied - free)); a pixel with alpha < 255 is -1 in both modes.
+    Raw mode takes v itself when 0 <= v <= 100, else -1 (negate and alpha not used).
+    """
+    gray = np.asarray(gray, dtype=np.uint8)
     if mode == "raw":
-        values = np.clip(pixels, 0, 255).astype(np.int16)
-        return np.where(values <= 100, values, -1).astype(np.int8)
-    p = pixels / 255.0 if negate else (255.0 - pixels) / 255.0
-    out = np.full(pixels.shape, -1, dtype=np.int8)
-    out[p > occupied_thresh] = 100
-    out[p < free_thresh] = 0
+        return np.where(gray <= 100, gray, -1).astype(np.int8)
+    f32 = np.float32
+    p = gray.astype(f32) / f32(255.0)
+    if not negate:
+        p = f32(1.0) - p
+    out = np.full(gray.shape, -1, dtype=np.int8)
+    out[p >= f32(occupied_thresh)] = 100
+    out[p <= f32(free_thresh)] = 0
     if mode == "scale":
-        between = (p >= free_thresh) & (p <= occupied_thresh)
-        scaled = 99.0 * (p - free_thresh) / max(1e-12, occupied_thresh - free_thresh)
-        out[between] = np.clip(np.rint(scaled[between]), 1, 99).astype(np.int8)
+        between = (p > f32(free_thresh)) & (p < f32(occupied_thresh))
+        scaled = (p - f32(free_thresh)) / f32(occupied_thresh - free_thresh) * f32(100.0)
+        low = np.floor(scaled)
+        rounded = np.where(scaled - low >= f32(0.5), low + f32(1.0), low)  # std::round (all >= 0 here)
+        out[between] = rounded[between].astype(np.int8)
     if alpha is not None:
-        out[alpha < 255] = -1  # map_server: a transparent pixel is unknown
+        out[np.asarray(alpha) < 255] = -1
     return out
 
 
