@@ -1,5 +1,7 @@
 """piano experiment: the smoke config end to end, the frozen greedy evaluations leave training
-alone, and the robustness pair (route-given training agent, tabu intermediate agent) on `open`."""
+alone, and the robustness pair (route-given training agent, tabu intermediate agent) on `open`.
+These run on the process pool engine (no Ray); the Ray engine is test_experiment_ray.py's, inside
+a loopback-only network namespace."""
 
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ def test_smoke_config_end_to_end(tmp_path):
 
     config = load_config(CONFIGS / "smoke.yaml")
     started = time.perf_counter()
-    rows = run_experiment(config, tmp_path, jobs=2, log=lambda line: None)
+    rows = run_experiment(config, tmp_path, jobs=2, engine="pool", log=lambda line: None)
     assert time.perf_counter() - started < 60
     with open(tmp_path / "results.csv", newline="") as f:
         reader = csv.DictReader(f)
@@ -39,7 +41,7 @@ def test_smoke_config_end_to_end(tmp_path):
             assert len(set(image.convert("L").tobytes())) > 10  # not a blank canvas
     # run again: every job is found done and kept
     lines = []
-    run_experiment(config, tmp_path, jobs=1, log=lines.append)
+    run_experiment(config, tmp_path, jobs=1, engine="pool", log=lines.append)
     assert sum("done earlier" in line for line in lines) == 3
 
 

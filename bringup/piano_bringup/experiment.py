@@ -13,9 +13,12 @@ A config (bringup/config/experiments/*.yaml) holds:
     name of another run of the config: its tables of the same seed seed this run's corners, as
     `piano train --init-parts corners`), in_table (false: a helper run, left out of the table).
 
-Each (run, seed) is a job, run in its own spawned process (`--jobs` at a time), writing its
-run folder OUTPUT/<run>/seed<k>/ (what `piano train` writes, plus greedy.csv and pictures).
-A job whose folder already has a summary.json of the same job is not run again.
+Each (run, seed) is a job, a Ray task of one CPU in a fresh worker process (a local Ray with
+`--jobs` CPUs, or the cluster at `--address`; `--engine pool`: the former pool of spawned
+processes), writing its run folder OUTPUT/<run>/seed<k>/ (what `piano train` writes, plus
+greedy.csv and pictures) as it ends. A job whose folder already has a summary.json of the same
+job is not run again, so an interrupted experiment resumes. A job that raises is reported in one
+line with its name; the others carry on, and the experiment then fails naming it.
 
 The frozen greedy evaluations during training (eval_every) run on a deep copy of the run
 (simulator, tables and the agents' generators), so the training run continues exactly as
@@ -295,66 +298,211 @@ def _done(job: dict[str, Any]) -> bool:
     return old == json.loads(json.dumps(mine))
 
 
-def run_experiment(config: dict[str, Any], out: str | Path, *, jobs: int = 1,
-                   log=print) -> list[dict[str, Any]]:
-    """Plan the yardsticks, run every job (jobs at a time, each in a spawned process), write
-    results.csv and results.md in out; return the table's rows."""
+class _PoolEngine:
+    """The hand-made pool: a spawned process per job (--engine pool)."""
+
+    def __init__(self, jobs: int) -> None:
+        self.pool = ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"),
+                                        max_tasks_per_child=1)
+        self.describe = f"process pool, {jobs} at a time"
+
+    def submit(self, fn, *args) -> Any:
+        return self.pool.submit(fn, *args)
+
+    def wait(self, handles: list[Any]) -> list[Any]:
+        done, _ = wait(handles, return_when=FIRST_COMPLETED)
+        return list(done)
+
+    def result(self, handle: Any) -> Any:
+        return handle.result()
+
+    def close(self, handles: list[Any], cancel: bool = False) -> None:
+        self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
+
+
+def _call_in(cwd: str, fn, *args) -> Any:
+    """A task on a Ray worker: in the driver's folder, so the job's relative paths mean the same."""
+    os.chdir(cwd)
+    return fn(*args)
+
+
+class _RayEngine:
+    """Ray tasks, one CPU each, a fresh worker process per task (as the pool's one job per process).
+    Local (a Ray started here with `jobs` CPUs, stopped at the end) or a running cluster (address)."""
+
+    def __init__(self, jobs: int | None, address: str | None) -> None:
+        import ray
+
+        self.ray = ray
+        self.saved_token = None
+        if address:
+            ray.init(address=address, logging_level="warning")
+        else:
+            # Our own throwaway cluster: a token of this run, rather than one Ray saves in ~/.ray.
+            self.saved_token = os.environ.get("RAY_AUTH_TOKEN", "")
+            if not self.saved_token:
+                import secrets
+
+                os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
+            ray.init(num_cpus=jobs or 1, include_dashboard=False, logging_level="warning")
+        # max_retries: a worker that dies (not a job that raises) is run again.
+        self.task = ray.remote(num_cpus=1, max_calls=1, max_retries=2)(_call_in)
+        nodes = [n for n in ray.nodes() if n.get("Alive")]
+        where = ", ".join(sorted(n["NodeManagerAddress"] for n in nodes))
+        cpus = int(ray.cluster_resources().get("CPU", 0))
+        self.describe = (f"ray {'at ' + address if address else '(local)'}: {len(nodes)} node(s) "
+                         f"[{where}], {cpus} CPUs")
+
+    def submit(self, fn, *args) -> Any:
+        return self.task.remote(os.getcwd(), fn, *args)
+
+    def wait(self, handles: list[Any]) -> list[Any]:
+        ready, _ = self.ray.wait(handles, num_returns=1)
+        return ready
+
+    def result(self, handle: Any) -> Any:
+        return self.ray.get(handle)
+
+    def close(self, handles: list[Any], cancel: bool = False) -> None:
+        if cancel:
+            for handle in handles:
+                self.ray.cancel(handle, force=True)
+        self.ray.shutdown()
+        if self.saved_token == "":
+            os.environ.pop("RAY_AUTH_TOKEN", None)
+
+
+ENGINES = ("ray", "pool")
+
+
+def _engine(engine: str, jobs: int | None, address: str | None):
+    if engine == "pool":
+        if address:
+            raise ExperimentError("--address needs the ray engine")
+        return _PoolEngine(jobs or 1)
+    if engine == "ray":
+        try:
+            return _RayEngine(jobs, address)
+        except ImportError:
+            raise ExperimentError("the ray engine needs Ray (pip install -r requirements.txt)") from None
+        except ConnectionError as exc:
+            raise ExperimentError(f"ray at {address}: {_reason(exc)}") from None
+    raise ExperimentError(f"unknown engine {engine!r} (one of {', '.join(ENGINES)})")
+
+
+def _reason(exc: BaseException) -> str:
+    """One line: the exception's type and first line (a Ray task error carries the job's own)."""
+    cause = getattr(exc, "cause", None) or exc
+    lines = str(cause).strip().splitlines()
+    return f"{type(cause).__name__}: {lines[0] if lines else ''}".rstrip(": ")
+
+
+def run_experiment(config: dict[str, Any], out: str | Path, *, jobs: int | None = None, engine: str = "ray",
+                   address: str | None = None, log=print) -> list[dict[str, Any]]:
+    """Plan the yardsticks, run every job (on Ray, local with `jobs` CPUs or the cluster at address;
+    or a pool of `jobs` spawned processes), write results.csv and results.md in out; return the
+    table's rows. Each job writes its own folder as it ends, so an interruption keeps them."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    base = config["baseline"]
-    worlds = sorted({r["world"] for r in config["runs"]})
-    todo = _jobs(config, out)
-    pending_plans = {w: str(out / "baseline" / f"{w}.json") for w in worlds}
-    plans: dict[str, dict[str, Any]] = {}
-    finished: set[str] = set()
-    ctx = get_context("spawn")
-    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx, max_tasks_per_child=1) as pool:
-        running: dict[Any, tuple[str, Any]] = {}
-        for world, path in pending_plans.items():
-            running[pool.submit(plan_world, world, base["planner"], float(base["time_budget"]),
-                                int(base["seed"]), path)] = ("plan", world)
-        while running or todo:
-            for job in list(todo):
-                key = f"{job['name']}/seed{job['seed']}"
-                if job.get("depends") and job["depends"] not in finished:
-                    continue
-                if job["world"] not in plans:
-                    continue  # the yardstick's length (and the route agent's route) first
-                plan = plans[job["world"]]
-                job["ompl_length"] = plan["length"]
-                if job["training_agent"] == "route":
-                    job["route"] = plan["path"]
-                todo.remove(job)
-                if _done(job):
-                    log(f"{key}: done earlier, kept ({job['output']})")
-                    finished.add(key)
-                    continue
-                running[pool.submit(run_job, job)] = ("job", key)
-            if not running:
-                if todo:
-                    waiting = sorted({j["depends"] for j in todo if j.get("depends")})
-                    raise ExperimentError("jobs wait for runs that cannot finish: " + ", ".join(waiting))
-                break
-            done, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            for future in done:
-                kind, key = running.pop(future)
-                value = future.result()  # a failed job stops the experiment with its error
-                if kind == "plan":
-                    plans[key] = value
-                    log(f"baseline {key}: {value['planner']} length "
-                        f"{value['length'] if value['length'] is None else round(value['length'], 1)} "
-                        f"({value['planning_time_s']} s)")
-                else:
-                    finished.add(key)
-                    x = value["experiment"]
-                    log(f"{key}: first success {value['first_success_episode']}, eval reached "
-                        f"{value['eval_reached']}/{value['eval_episodes']}, ratio {x['eval_ratio_to_ompl']}, "
-                        f"{value['wall_time_s']:.0f} s [{time.perf_counter() - started:.0f} s]")
+    runner = _engine(engine, jobs, address)
+    log(runner.describe)
+    # With a cluster, --jobs caps the jobs in flight; otherwise the engine's size does.
+    limit = jobs if (jobs and address) else 10**9
+    running: dict[Any, tuple[str, str]] = {}
+    try:
+        plans, failures = _run_all(config, out, runner, running, limit, log, started)
+    except BaseException as exc:
+        runner.close(list(running), cancel=True)
+        if isinstance(exc, KeyboardInterrupt):
+            log(f"interrupted: the finished jobs are kept in {out}/; the same command resumes")
+        raise
+    runner.close([])
+    if failures:
+        raise ExperimentError(f"{len(failures)} job(s) did not finish: " + "; ".join(failures))
     rows = table_rows(config, out, plans)
     write_table(config, out, rows, time.perf_counter() - started)
     comparison_pictures(config, out)
     return rows
+
+
+def _run_all(config: dict[str, Any], out: Path, runner, running: dict[Any, tuple[str, str]], limit: int,
+             log, started: float) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """Submit the yardsticks, then each job once what it needs is there; gather results as they
+    end. A failed job is reported and the rest carry on; returns (plans, what did not finish)."""
+    base = config["baseline"]
+    todo = _jobs(config, out)
+    plans: dict[str, dict[str, Any]] = {}
+    finished: set[str] = set()
+    failed: dict[str, str] = {}
+    for world in sorted({r["world"] for r in config["runs"]}):
+        handle = runner.submit(plan_world, world, base["planner"], float(base["time_budget"]),
+                               int(base["seed"]), str(out / "baseline" / f"{world}.json"))
+        running[handle] = ("plan", world)
+    while running or todo:
+        _drop_blocked(todo, failed, log)
+        for job in list(todo):
+            if len(running) >= limit:
+                break
+            key = f"{job['name']}/seed{job['seed']}"
+            if job.get("depends") and job["depends"] not in finished:
+                continue
+            if job["world"] not in plans:
+                continue  # the yardstick's length (and the route agent's route) first
+            plan = plans[job["world"]]
+            job["ompl_length"] = plan["length"]
+            if job["training_agent"] == "route":
+                job["route"] = plan["path"]
+            todo.remove(job)
+            if _done(job):
+                log(f"{key}: done earlier, kept ({job['output']})")
+                finished.add(key)
+                continue
+            running[runner.submit(run_job, job)] = ("job", key)
+        if not running:
+            if todo:
+                waiting = sorted({j["depends"] for j in todo if j.get("depends")})
+                raise ExperimentError("jobs wait for runs that cannot finish: " + ", ".join(waiting))
+            break
+        for handle in runner.wait(list(running)):
+            kind, key = running.pop(handle)
+            try:
+                value = runner.result(handle)
+            except Exception as exc:  # noqa: BLE001 - any job's error: reported with its name, the rest go on
+                name = key if kind == "job" else f"baseline {key}"
+                failed[name] = _reason(exc)
+                log(f"{name}: failed: {failed[name]}")
+                continue
+            _log_result(kind, key, value, plans, finished, log, started)
+    return plans, [f"{name} ({why})" for name, why in failed.items()]
+
+
+def _drop_blocked(todo: list[dict[str, Any]], failed: dict[str, str], log) -> None:
+    """Jobs that need a failed job's tables or a failed yardstick cannot run: drop them, saying why."""
+    for job in list(todo):
+        need = job.get("depends") if job.get("depends") in failed else None
+        if f"baseline {job['world']}" in failed:
+            need = f"baseline {job['world']}"
+        if need:
+            key = f"{job['name']}/seed{job['seed']}"
+            todo.remove(job)
+            failed[key] = f"not run: needs {need}"
+            log(f"{key}: not run, needs {need}")
+
+
+def _log_result(kind: str, key: str, value: dict[str, Any], plans: dict[str, dict[str, Any]],
+                finished: set[str], log, started: float) -> None:
+    if kind == "plan":
+        plans[key] = value
+        log(f"baseline {key}: {value['planner']} length "
+            f"{value['length'] if value['length'] is None else round(value['length'], 1)} "
+            f"({value['planning_time_s']} s)")
+        return
+    finished.add(key)
+    x = value["experiment"]
+    log(f"{key}: first success {value['first_success_episode']}, eval reached "
+        f"{value['eval_reached']}/{value['eval_episodes']}, ratio {x['eval_ratio_to_ompl']}, "
+        f"{value['wall_time_s']:.0f} s [{time.perf_counter() - started:.0f} s]")
 
 
 def _median(values: list[float]) -> float | None:

@@ -47,10 +47,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     output = args.output or Path("runs") / "experiments" / config["name"]
     jobs = sum(len(r["seeds"]) for r in config["runs"])
-    print(f"{config['name']}: {len(config['runs'])} runs, {jobs} jobs, {args.jobs} at a time -> {output}/",
-          flush=True)
+    print(f"{config['name']}: {len(config['runs'])} runs, {jobs} jobs -> {output}/", flush=True)
     try:
-        run_experiment(config, output, jobs=args.jobs, log=lambda line: print(line, flush=True))
+        run_experiment(config, output, jobs=args.jobs, engine=args.engine, address=args.address,
+                       log=lambda line: print(line, flush=True))
     except ExperimentError as exc:
         raise UserError(str(exc)) from None
     print((output / "results.md").read_text())
@@ -62,8 +62,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("experiment", help="run an experiment config over seeds, write a results table")
     parser.add_argument("config", help="experiment YAML, or a shipped config name (paper, robustness, "
                                        "short_routes, smoke)")
-    parser.add_argument("--jobs", "-j", type=_positive_int, default=1,
-                        help="training processes at a time (default 1)")
+    parser.add_argument("--jobs", "-j", type=_positive_int,
+                        help="jobs at a time: the CPUs of the local Ray (default 1); with --address, "
+                             "at most this many in flight (default: as many as the cluster's CPUs take)")
+    parser.add_argument("--address", help="join the running Ray cluster at ADDR (host:port of its head, "
+                                          "`ray start --head`) instead of starting a local one")
+    parser.add_argument("--engine", choices=("ray", "pool"), default="ray",
+                        help="ray (default), or pool: the former pool of spawned processes, no Ray")
     parser.add_argument("--output", "-o", type=Path, help="output folder (default runs/experiments/<name>)")
     parser.add_argument("--seeds", type=_count, nargs="+", help="override every run's seeds")
     parser.add_argument("--episodes", type=_count, help="override every run's training episodes")
