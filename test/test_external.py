@@ -241,3 +241,137 @@ def test_external_unknown_node_is_a_user_error(value, capsys):
     assert main(["run", "open", "--external", value]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"--external: unknown node {value!r}" in err[0]
+
+
+# ---------------------------------------------------------------------------------------
+# Joining a run from outside: the waiting line says where, params.yaml has the external node's section
+
+
+def _plan(tmp_path: Path):
+    from piano_bringup.cli import build_parser, run_config
+    from piano_bringup.graph_run import plan_graph
+    from piano_sim.world import load
+
+    config = run_config(build_parser().parse_args(["train", "open", "--episodes", "3", "--max-steps", "150"]))
+    return plan_graph(load("open"), config, tmp_path)
+
+
+@pytest.mark.parametrize("env, words", [
+    ({}, "SUBNET (ROS_AUTOMATIC_DISCOVERY_RANGE not set)"),
+    ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}, "LOCALHOST"),
+    ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_STATIC_PEERS": "10.0.0.2"},
+     "SUBNET, static peers 10.0.0.2"),
+    ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF", "ROS_STATIC_PEERS": "10.0.0.2"}, "OFF"),
+    ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_LOCALHOST_ONLY": "1"},
+     "LOCALHOST (ROS_LOCALHOST_ONLY=1)"),
+    ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "lan"},
+     "LOCALHOST (ROS_AUTOMATIC_DISCOVERY_RANGE='lan' is not a range)"),
+])
+def test_discovery_range_follows_rcl(env, words):
+    from piano_bringup.launcher import discovery_range
+
+    assert discovery_range(env) == words
+
+
+def test_waiting_lines_name_domain_range_and_the_exact_join_command(tmp_path):
+    from piano_bringup.launcher import external_waiting_lines
+
+    sim = _plan(tmp_path).nodes[0]
+    env = {"ROS_DOMAIN_ID": "57", "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+           "FASTRTPS_DEFAULT_PROFILES_FILE": "/opt/profile dir/fastdds.xml", "HOME": "/home/x"}
+    params = tmp_path / "run" / "params.yaml"
+    waiting, join = external_waiting_lines(sim, params, env, 60.0)
+    assert waiting == (f"waiting up to 60 s for the external piano_sim in ROS_DOMAIN_ID 57, discovery range "
+                       f"LOCALHOST; its parameters are in {params}")
+    assert join == ("join with: ROS_DOMAIN_ID=57 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST "
+                    "FASTRTPS_DEFAULT_PROFILES_FILE='/opt/profile dir/fastdds.xml' "
+                    f"ros2 run piano_sim sim_node --ros-args -r __node:=piano_sim --params-file {params}")
+    waiting, _ = external_waiting_lines(sim, params, {}, 5.0)
+    assert "in ROS_DOMAIN_ID 0, discovery range SUBNET" in waiting  # ROS 2's defaults
+
+
+def test_external_nodes_run_real_executables(tmp_path):
+    """The join command's package and executable are each package's console script, installed."""
+    import re
+
+    from piano_bringup import launcher
+
+    root = Path(__file__).resolve().parents[1]
+    for spec in _plan(tmp_path).nodes:
+        setup = (root / "src" / spec.package / "setup.py").read_text()
+        assert re.search(rf"'{spec.executable} = {spec.package}\.\w+:main'", setup), spec
+        assert launcher.executable_path(spec.package, spec.executable).is_file()
+
+
+def test_params_file_has_the_external_nodes_section(tmp_path):
+    from dataclasses import replace
+
+    import yaml
+
+    from piano_bringup.launcher import Launcher
+
+    plan = _plan(tmp_path)
+    corner1 = next(spec for spec in plan.nodes if spec.name.endswith("1"))
+    # the other nodes: stand-ins that exit at once (their sections are written all the same)
+    others = [replace(spec, command=[sys.executable, "-c", "pass"])
+              for spec in plan.nodes if spec is not corner1]
+    with Launcher(others, tmp_path / "run", common={"clock_period": 0.1}, external=[corner1]) as launch:
+        assert sorted(launch.pids) == sorted(spec.name for spec in others)  # the external one is not started
+    doc = yaml.safe_load((tmp_path / "run" / "params.yaml").read_text())
+    assert doc["/**"] == {"ros__parameters": {"clock_period": 0.1}}
+    assert doc[f"/{corner1.name}"]["ros__parameters"] == corner1.parameters
+    assert corner1.parameters["corner"] == 1 and corner1.parameters["use_sim_time"] is True
+    assert list(doc) == ["/**", *(f"/{s.name}" for s in plan.nodes if s is not corner1), f"/{corner1.name}"]
+
+
+@needs_graph
+@pytest.mark.parametrize("composed", [False, True], ids=["graph", "composed"])
+def test_the_printed_command_joins_the_run(tmp_path, composed):
+    """ROS_DOMAIN_ID and the discovery range unset, as a new user has them: the bringup picks its domain;
+    the project's own simulator, started with nothing but the printed line (in a shell that has neither
+    variable), joins, takes its parameters from params.yaml, and the run completes."""
+    import os
+    import re
+    import time
+
+    from piano_bringup import launcher
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY")}
+    out, err = tmp_path / "run", tmp_path / "stderr.txt"
+    command = _piano("run", "open", "--episodes", "2", "--eval-episodes", "1", "--max-steps", "100",
+                     "--external", "sim", "--no-progress", "--no-pictures", "--no-record", "-o", str(out),
+                     "--startup-timeout", "60", *(["--composed"] if composed else []))
+    with open(err, "w") as err_file:
+        run = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=err_file, text=True)
+    joined = None
+    try:
+        line = _wait_for(lambda: re.search(r"join with: (.*)", err.read_text()) or run.poll() is not None, 30,
+                         "the join line")
+        assert run.poll() is None, err.read_text()
+        text = err.read_text()
+        assert re.search(r"for the external piano_sim in ROS_DOMAIN_ID \d+, discovery range LOCALHOST; "
+                         rf"its parameters are in {re.escape(str(out / 'params.yaml'))}", text), text
+        join = line.group(1)
+        assert " ros2 run piano_sim sim_node --ros-args -r __node:=piano_sim --params-file " in join
+        # without a `ros2` command here, a shell function stands in for it, as `ros2 run` finds the executable
+        prefix = launcher.executable_path("piano_sim", "sim_node").parents[2]
+        script = f'ros2() {{ shift; p=$1; e=$2; shift 2; exec "{prefix}/lib/$p/$e" "$@"; }}\n{join}\n'
+        (tmp_path / "join.sh").write_text(script)
+        time.sleep(0.5)
+        with open(tmp_path / "joined.log", "w") as log:
+            joined = subprocess.Popen(["bash", str(tmp_path / "join.sh")], env=env, stdout=log,
+                                      stderr=subprocess.STDOUT)
+        run.communicate(timeout=150)
+    finally:
+        if run.poll() is None:
+            run.kill()
+        if joined is not None:
+            joined.terminate()
+            try:
+                joined.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                joined.kill()
+    assert run.returncode == 0, err.read_text()[-3000:] + (tmp_path / "joined.log").read_text()[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 2 and summary["eval_episodes"] == 1 and summary["external"] == "piano_sim"

@@ -30,7 +30,14 @@ from piano_contract.middleware import PROFILE_ENV, ProfileError
 from . import affinity, faults
 from .composed import compose, make_executor
 from .follower import FollowError, RunFollower
-from .launcher import Launcher, LaunchError, NodeSpec, ros_environment
+from .launcher import (
+    Launcher,
+    LaunchError,
+    NodeSpec,
+    external_waiting_lines,
+    ros_environment,
+    write_params_file,
+)
 from .recording import Recording
 from .tables import TablesError, load_intermediate_tables, load_tables
 from .trainer import EpisodeResult, RunConfig, summarise, write_outputs
@@ -204,6 +211,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                           step_period=options.step_period)
     except TablesError as exc:
         raise GraphError(str(exc)) from None
+    external = [spec for spec in plan.nodes if spec.name == options.external]  # its params.yaml section
     plan.nodes = [spec for spec in plan.nodes if spec.name != options.external]
     supervisor = None
     recording = Recording.prepare(options, plan, scenario)  # None: not recorded
@@ -245,16 +253,20 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
             for node in composed_nodes:
                 executor.add_node(node)
         else:
-            launch = Launcher(plan.nodes, out, env=env, common=plan.common, grace=options.grace)
+            launch = Launcher(plan.nodes, out, env=env, common=plan.common, grace=options.grace,
+                              external=external)
             launch.start()
         bringup = _BringupNode(context, config, options, scenario.name)
         executor.add_node(bringup.node)
         if launch:
             supervisor = faults.Supervisor(launch, respawn=options.respawn, announce=options.announce)
         check = supervisor.check if supervisor else (lambda: None)
-        if options.external and options.announce:
-            options.announce(f"waiting up to {options.startup_timeout:g} s for the external "
-                             f"{options.external}")
+        if external:
+            params = launch.params_file if launch else write_params_file(out / "params.yaml", external,
+                                                                          plan.common)
+            if options.announce:
+                for line in external_waiting_lines(external[0], params, env, options.startup_timeout):
+                    options.announce(line)
         if recording is not None:
             check = _both(check, recording.check)
         started_up = time.perf_counter()

@@ -16,6 +16,10 @@ ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the user set it, so that runs on 
 (tests, several users) do not see each other and never leave the machine; and
 FASTRTPS_DEFAULT_PROFILES_FILE naming the graph's Fast DDS profile unless the user set it
 (piano_contract/middleware.py).
+
+An external node (`piano run --external NODE`) is not started, but its section is in the params
+file all the same, and `external_waiting_lines` says where the run waits for it (domain,
+discovery range) and the `ros2 run` command line that joins.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import contextlib
 import ctypes
 import os
 import random
+import shlex
 import shutil
 import signal
 import socket
@@ -37,7 +42,7 @@ from typing import Any
 
 import yaml
 
-from piano_contract.middleware import with_profile
+from piano_contract.middleware import PROFILE_ENV, with_profile
 
 DOMAIN_RANGE = (1, 101)
 _PR_SET_PDEATHSIG = 1
@@ -129,6 +134,45 @@ def ros_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
         env["ROS_DOMAIN_ID"] = str(pick_domain_id())
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     return env
+
+
+DISCOVERY_RANGES = ("OFF", "LOCALHOST", "SUBNET", "SYSTEM_DEFAULT")
+# what decides whether two ROS 2 processes find each other, in the order a join command sets them
+JOIN_ENV = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS",
+            "RMW_IMPLEMENTATION", PROFILE_ENV)
+
+
+def discovery_range(env: Mapping[str, str]) -> str:
+    """The discovery range a Jazzy node started with `env` uses, by rcl's rules, in words."""
+    if env.get("ROS_LOCALHOST_ONLY") == "1":  # deprecated, but it still wins over the range
+        return "LOCALHOST (ROS_LOCALHOST_ONLY=1)"
+    value = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "")
+    if not value:
+        text = "SUBNET (ROS_AUTOMATIC_DISCOVERY_RANGE not set)"
+    elif value in DISCOVERY_RANGES:
+        text = value
+    else:
+        text = f"LOCALHOST (ROS_AUTOMATIC_DISCOVERY_RANGE={value!r} is not a range)"
+    peers = env.get("ROS_STATIC_PEERS", "")
+    if peers and value != "OFF":
+        text += f", static peers {peers}"
+    return text
+
+
+def join_command(spec: NodeSpec, params_file: str | Path, env: Mapping[str, str]) -> str:
+    """The shell command that starts `spec` from outside so that it joins a run in `env`."""
+    assignments = [f"{key}={shlex.quote(env[key])}" for key in JOIN_ENV if key in env]
+    ros_args = ["--ros-args", "-r", f"__node:={spec.name}", "--params-file", str(Path(params_file).resolve())]
+    return " ".join([*assignments, shlex.join(["ros2", "run", spec.package, spec.executable, *ros_args])])
+
+
+def external_waiting_lines(spec: NodeSpec, params_file: str | Path, env: Mapping[str, str],
+                           timeout: float) -> list[str]:
+    """What the bringup says while it waits for an external node: where it waits, and how to join."""
+    domain = env.get("ROS_DOMAIN_ID") or "0"
+    return [f"waiting up to {timeout:g} s for the external {spec.name} in ROS_DOMAIN_ID {domain}, "
+            f"discovery range {discovery_range(env)}; its parameters are in {Path(params_file).resolve()}",
+            f"join with: {join_command(spec, params_file, env)}"]
 
 
 # -- the params file -----------------------------------------------------------------------------
@@ -240,11 +284,12 @@ class Launcher:
 
     def __init__(self, nodes: Sequence[NodeSpec], output: str | Path, *, env: Mapping[str, str] | None = None,
                  common: Mapping[str, Any] | None = None, grace: float = 3.0,
-                 params_file: str | Path | None = None):
-        names = [n.name for n in nodes]
+                 params_file: str | Path | None = None, external: Sequence[NodeSpec] = ()):
+        names = [n.name for n in [*nodes, *external]]
         if len(set(names)) != len(names):
             raise LaunchError(f"node names must be unique, got {names}")
         self.nodes = list(nodes)
+        self.external = list(external)  # not started (outside processes), but in the params file
         self.output = Path(output)
         self.log_dir = self.output / "logs"
         self.env = dict(os.environ if env is None else env)
@@ -263,7 +308,7 @@ class Launcher:
 
     def start(self) -> None:
         commands = self.commands()
-        write_params_file(self.params_file, self.nodes, self.common)
+        write_params_file(self.params_file, [*self.nodes, *self.external], self.common)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         try:
             for spec in self.nodes:
