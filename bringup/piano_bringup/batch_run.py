@@ -29,6 +29,7 @@ from training_agent.batch import TrainingBatch
 from training_agent.td import Grid
 
 from .follower import RunFollower
+from .fused import FusedLoop, can_fuse
 from .tables import load_into
 from .trainer import RunConfig, _progress_bar, summarise, write_outputs
 
@@ -36,8 +37,10 @@ from .trainer import RunConfig, _progress_bar, summarise, write_outputs
 class BatchRun:
     """The copies and the agents of a run with config.envs copies."""
 
-    def __init__(self, scenario: Scenario, config: RunConfig):
+    def __init__(self, scenario: Scenario, config: RunConfig, *, compiled: bool = True):
+        """compiled: the fused loop where it runs the agents (False: the step-by-step reference)."""
         config.validate()
+        self.compiled = compiled
         self.scenario, self.config = scenario, config
         n = config.envs
         self.vec = VecPianoEnv(scenario, config.sim_params(), n, config.episodes, config.eval_episodes,
@@ -55,7 +58,54 @@ class BatchRun:
         return load_into(path, self.learners, self.training, self.intermediate, parts)
 
     def run(self, follower: RunFollower) -> None:
-        """Every step of the run, each observation and command given to the follower."""
+        """Every step of the run: each observation and command given to the follower, or, for the agents
+        the fused loop runs (piano_bringup.fused), each episode."""
+        if self.compiled and can_fuse(self.learners, self.training.agent, self.intermediate.agent):
+            self._run_fused(follower)
+        else:
+            self._run_steps(follower)
+
+    def _run_fused(self, follower: RunFollower) -> None:
+        """The run's schedule (VecPianoEnv's) over the fused loop, which returns when episodes end."""
+        vec, config = self.vec, self.config
+        loop = FusedLoop(vec._world, vec._motion, self.learners, self.training.agents,  # noqa: SLF001
+                         self.intermediate.agents, config.envs, config.max_steps)
+        first, _ = vec.env.reset(seed=vec.episode_seed(0, 0))  # every episode starts from the same pose
+        start, ranges = (first.x, first.y, first.theta), first.ranges
+        episode = np.full(config.envs, -1, dtype=np.int64)
+        started = np.zeros(config.envs)
+        evaluating = config.episodes == 0
+
+        def reset(c: int) -> None:
+            episode[c] += 1
+            loop.reset(c, start, ranges, bool(episode[c] < config.episodes))
+            started[c] = time.perf_counter()
+
+        def more(c: int) -> bool:
+            return episode[c] + 1 < config.episodes + (config.eval_episodes if evaluating else 0)
+
+        active = [0] if evaluating else list(range(config.envs))
+        for c in active:
+            reset(c)
+        while active:
+            ended = loop.advance(np.array(active, dtype=np.int64)).tolist()
+            now = time.perf_counter()
+            for c in ended:
+                follower.record_episode(c, int(episode[c]), bool(episode[c] < config.episodes),
+                                        loop.stats[c], bool(loop.flags[c, 2]), loop.poses[c], loop.actions[c],
+                                        now - started[c])
+            resets = [c for c in ended if more(c)]
+            for c in resets:
+                reset(c)
+            going = sorted(set(active) - set(ended))
+            if not going and not resets and not evaluating and config.eval_episodes > 0:
+                evaluating = True  # every copy has trained: evaluate on copy 0
+                reset(0)
+                resets = [0]
+            active = sorted(going + resets)
+        follower.finish_episodes()
+
+    def _run_steps(self, follower: RunFollower) -> None:
         p = self.config.learner
         obs = self.vec.start()
         k = 0

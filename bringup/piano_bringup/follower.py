@@ -179,6 +179,38 @@ class RunFollower:
         if self.on_episode is not None:
             self.on_episode(result, self.successes, self.total_steps)
 
+    # whole episodes (the fused loop, piano_bringup.fused)
+    def record_episode(self, c: int, episode: int, learning: bool, stats: np.ndarray, reached: bool,
+                       poses: np.ndarray, actions: np.ndarray, wall_time: float) -> None:
+        """An episode of copy c run in one go: stats (steps, collisions, path length), poses[k] the pose
+        after step k (k = 0..steps), actions[k] the joint action of step k (k = 1..steps)."""
+        if episode != self._finished[c]:
+            raise FollowError(f"copy {c}: episode {episode} ended, expected episode {int(self._finished[c])}")
+        cfg = self.config
+        steps = int(stats[0])
+        result = EpisodeResult("train" if learning else "eval", episode, steps, int(stats[1]), reached,
+                               float(stats[2]), wall_time, copy=c)
+        if c == 0 and (episode >= cfg.episodes or episode % max(1, cfg.path_every) == 0
+                       or episode == cfg.episodes - 1):
+            result.path = poses[:steps + 1].copy()
+            result.actions = actions[1:steps + 1].copy()
+        if self.trace:
+            for k, (pose, joint) in enumerate(zip(poses[1:steps + 1].tolist(), actions[1:steps + 1].tolist(),
+                                                  strict=True), start=1):
+                self._rows[(c, episode, k)] = [c, episode, k, *pose, joint]
+        self._finished[c] += 1
+        self.results.append(result)
+        self.total_steps += steps
+        self.successes += bool(reached and learning)
+        if self.on_episode is not None:
+            self.on_episode(result, self.successes, self.total_steps)
+
+    def finish_episodes(self) -> None:
+        """The run given by record_episode is over."""
+        if len(self.results) != self._expected:
+            raise FollowError(f"the run ended after {len(self.results)} of {self._expected} episodes")
+        self.done = True
+
     @property
     def complete(self) -> bool:
         return not self._waiting

@@ -31,11 +31,13 @@ from learning_agents.qlearning import CornerLearner, update_corners
 from learning_agents.qlearning import corner_states as corner_states_kernel
 from piano_sim.env import PianoEnv
 from piano_sim.params import SimParams
+from piano_sim.vec_env import kernel_args
 from piano_sim.world import Scenario
 from training_agent.params import TrainingParams
 from training_agent.registry import make_training_agent
 from training_agent.td import Grid
 
+from .fused import FusedLoop, can_fuse
 from .tables import load_into, save_tables
 
 METRIC_FIELDS = ["phase", "copy", "episode", "steps", "collisions", "reached", "path_length", "wall_time_s",
@@ -120,7 +122,9 @@ class Agents:
 class InProcessRun:
     """A run of episodes with the simulator core and the agents in this process."""
 
-    def __init__(self, scenario: Scenario, config: RunConfig | None = None):
+    def __init__(self, scenario: Scenario, config: RunConfig | None = None, *, compiled: bool = True):
+        """compiled: run the paper's agents in the fused compiled loop (piano_bringup.fused); False keeps
+        the step-by-step loop below, the reference it is tested against."""
         config = config or RunConfig()
         config.validate()
         self.scenario = scenario
@@ -128,6 +132,7 @@ class InProcessRun:
         self.env = PianoEnv(scenario, config.sim_params())
         self.agents = Agents(scenario, self.env, config)
         self.total_steps = 0
+        self.compiled = compiled
 
     def corner_states(self, ranges: np.ndarray) -> list[int]:
         """The four corners' states at once: the same functions each corner node applies to its own
@@ -143,6 +148,8 @@ class InProcessRun:
                     ) -> EpisodeResult:
         env, agents = self.env, self.agents
         learners, training, intermediate = agents.learners, agents.training, agents.intermediate
+        if self.compiled and can_fuse(learners, training, intermediate):
+            return self._fused_episode(episode, learning, keep_path, on_step)
         corner_actions = env.table.corner_actions
         agents.set_learning(learning)
         started = time.perf_counter()
@@ -207,6 +214,42 @@ class InProcessRun:
                              stats.reached, stats.path_length, time.perf_counter() - started,
                              np.array(poses) if keep_path else None,
                              np.array(actions, dtype=np.int64) if keep_path else None)
+
+
+    def _fused_episode(self, episode: int, learning: bool, keep_path: bool,
+                       on_step: Callable[[int, int, tuple[float, float, float], int], None] | None
+                       ) -> EpisodeResult:
+        """run_episode in the fused compiled loop: one copy, the agents' own tables and generators."""
+        env, agents = self.env, self.agents
+        training, intermediate = agents.training, agents.intermediate
+        agents.set_learning(learning)
+        started = time.perf_counter()
+        obs, _ = env.reset(seed=self.config.seed + episode)
+        training.begin_episode()
+        intermediate.begin_episode()
+        loop = FusedLoop(*kernel_args(env), agents.learners, [training], [intermediate], 1,
+                         self.config.max_steps)
+        loop.reset(0, (obs.x, obs.y, obs.theta), obs.ranges, learning)
+        loop.advance(np.zeros(1, dtype=np.int64))
+        steps, collisions, path_length = int(loop.stats[0, 0]), int(loop.stats[0, 1]), float(loop.stats[0, 2])
+        poses, actions = loop.poses[0, :steps + 1], loop.actions[0, 1:steps + 1]
+        # The objects are left as the step-by-step loop leaves them.
+        env.x, env.y, env.theta = (float(v) for v in loop.state[0])
+        reached = bool(loop.flags[0, 2])
+        env.stats.steps, env.stats.collisions, env.stats.path_length = steps, collisions, path_length
+        env.stats.reached = reached
+        intermediate.still_steps = int(loop.still[0])
+        intermediate.tried[:] = loop.tried[0]
+        training._target = tuple(loop.target[0].tolist()) if loop.has_target[0] else None  # noqa: SLF001
+        training.end_episode(reached)
+        if on_step is not None:
+            for k, (pose, joint) in enumerate(zip(poses[1:].tolist(), actions.tolist(), strict=True),
+                                              start=1):
+                on_step(episode, k, tuple(pose), joint)
+        self.total_steps += steps
+        return EpisodeResult("train" if learning else "eval", episode, steps, collisions, reached,
+                             path_length, time.perf_counter() - started, poses.copy() if keep_path else None,
+                             actions.copy() if keep_path else None)
 
 
 def summarise(results: list[EpisodeResult], wall_time: float, total_steps: int) -> dict[str, Any]:

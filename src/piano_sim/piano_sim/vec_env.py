@@ -54,45 +54,64 @@ class Batch:
 
 
 @numba.njit(cache=True, nogil=True)
+def step_copy(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
+              ray_angles, sensor_range, tx, ty, rotation, moves, goal, max_steps, c, j, state, stats, flags,
+              ranges):
+    """PianoEnv.step of copy c with joint action j: the same arithmetic in the same order (test_vec_env).
+    state (copies, 3) x, y, theta and stats (copies, 3) steps, collisions, path length, updated in place;
+    flags (5,) out: collided, moved, reached, terminated, truncated; ranges (4, 5) out: the observation's
+    ranges (float64, as PianoEnv computes them)."""
+    x, y, theta = state[c, 0], state[c, 1], state[c, 2]
+    co, si = math.cos(theta), math.sin(theta)
+    dx = co * tx[j] - si * ty[j]
+    dy = si * tx[j] + co * ty[j]
+    collided = moves[j] and collision.sweep_blocked(occupied, clearance, resolution, origin_x, origin_y,
+                                                    boundary, reach, x, y, theta, dx, dy, rotation[j],
+                                                    spacing)
+    moved = moves[j] and not collided
+    distance = 0.0
+    if moved:
+        x += dx
+        y += dy
+        theta = (theta + rotation[j] + math.pi) % (2.0 * math.pi) - math.pi
+        distance = math.hypot(dx, dy)
+        state[c, 0], state[c, 1], state[c, 2] = x, y, theta
+    stats[c, 0] += 1
+    stats[c, 1] += 1 if collided else 0
+    stats[c, 2] += distance
+    reached = abs(x - goal[0]) <= goal[2] and abs(y - goal[1]) <= goal[2]
+    flags[0], flags[1], flags[2] = collided, moved, reached
+    flags[3] = reached
+    flags[4] = (not reached) and stats[c, 0] >= max_steps
+    collision.cast_rays(occupied, clearance, resolution, origin_x, origin_y, corners, ray_angles, x, y, theta,
+                        sensor_range, ranges)
+
+
+@numba.njit(cache=True, nogil=True)
 def step_copies(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
                 ray_angles, sensor_range, tx, ty, rotation, moves, goal, max_steps, copies, joints, state,
                 stats, flags, ranges):
-    """PianoEnv.step of every copy in `copies` with its joint action, in one compiled loop: the same
-    arithmetic in the same order (test_vec_env). state (copies, 3) x, y, theta; stats (copies, 3) steps,
-    collisions, path length; flags (n, 5) out: collided, moved, reached, terminated, truncated;
-    ranges (n, 4, 5) out: the observation's ranges (float64, as PianoEnv computes them)."""
-    buf = np.empty((corners.shape[0], ray_angles.shape[1]))
+    """step_copy of every copy in `copies` with its joint action; flags (n, 5), ranges (n, 4, 5) out."""
     for n in range(copies.shape[0]):
-        c = copies[n]
-        j = joints[n]
-        x, y, theta = state[c, 0], state[c, 1], state[c, 2]
-        co, si = math.cos(theta), math.sin(theta)
-        dx = co * tx[j] - si * ty[j]
-        dy = si * tx[j] + co * ty[j]
-        collided = moves[j] and sweep(occupied, clearance, resolution, origin_x, origin_y, boundary, reach,
-                                      x, y, theta, dx, dy, rotation[j], spacing)
-        moved = moves[j] and not collided
-        distance = 0.0
-        if moved:
-            x += dx
-            y += dy
-            theta = (theta + rotation[j] + math.pi) % (2.0 * math.pi) - math.pi
-            distance = math.hypot(dx, dy)
-            state[c, 0], state[c, 1], state[c, 2] = x, y, theta
-        stats[c, 0] += 1
-        stats[c, 1] += 1 if collided else 0
-        stats[c, 2] += distance
-        reached = abs(x - goal[0]) <= goal[2] and abs(y - goal[1]) <= goal[2]
-        flags[n, 0], flags[n, 1], flags[n, 2] = collided, moved, reached
-        flags[n, 3] = reached
-        flags[n, 4] = (not reached) and stats[c, 0] >= max_steps
-        collision.cast_rays(occupied, clearance, resolution, origin_x, origin_y, corners, ray_angles, x, y,
-                            theta,
-                            sensor_range, buf)
-        ranges[n] = buf
+        step_copy(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
+                  ray_angles, sensor_range, tx, ty, rotation, moves, goal, max_steps, copies[n], joints[n],
+                  state, stats, flags[n], ranges[n])
 
 
-sweep = collision.sweep_blocked
+
+
+def kernel_args(env: PianoEnv) -> tuple[tuple, tuple]:
+    """step_copy's arguments for env's world: (world: grid, object, sensors; motion: the joint actions'
+    moves, the goal, max_steps)."""
+    table, goal, params = env.table, env.scenario.goal, env.params
+    world = (*env._grid, env._boundary, env._reach, collision.SAMPLE_SPACING,  # noqa: SLF001
+             env.corners, env.ray_angles, float(params.sensor_range))
+    motion = (np.ascontiguousarray(table.translation[:, 0], dtype=np.float64),
+              np.ascontiguousarray(table.translation[:, 1], dtype=np.float64),
+              np.ascontiguousarray(table.rotation, dtype=np.float64),
+              np.ascontiguousarray(table.moves, dtype=np.bool_),
+              np.array([goal.x, goal.y, goal.half_size], dtype=np.float64), int(params.max_steps))
+    return world, motion
 
 
 class VecPianoEnv:
@@ -110,15 +129,7 @@ class VecPianoEnv:
         self.env = env = PianoEnv(scenario, params)
         self.params = params
         self.copies, self.episodes, self.eval_episodes, self.seed = copies, episodes, eval_episodes, seed
-        table = env.table
-        goal = scenario.goal
-        self._world = (*env._grid, env._boundary, env._reach, collision.SAMPLE_SPACING,  # noqa: SLF001
-                       env.corners, env.ray_angles, float(params.sensor_range))
-        self._motion = (np.ascontiguousarray(table.translation[:, 0], dtype=np.float64),
-                        np.ascontiguousarray(table.translation[:, 1], dtype=np.float64),
-                        np.ascontiguousarray(table.rotation, dtype=np.float64),
-                        np.ascontiguousarray(table.moves, dtype=np.bool_),
-                        np.array([goal.x, goal.y, goal.half_size], dtype=np.float64), int(params.max_steps))
+        self._world, self._motion = kernel_args(env)
         start = scenario.start
         self._start = (float(start.x), float(start.y), float(start.theta))
         self.state = np.zeros((copies, 3))  # x, y, theta of each copy

@@ -1,0 +1,247 @@
+"""The paper's agents and the simulator in one compiled loop: `piano train` without Python per step.
+
+A step of the loop is a step of the node graph (docs/interfaces.md) for every copy of the world in the
+batch, in BatchRun's order:
+  1. per copy, in copy order: each corner's levels and bit, the OR of its peers' bits, and its proposal
+     in that state with the copy's pending Q update applied (learning_agents.batch); the training agent's
+     TD update and indication (training_agent.batch.td_steps); the intermediate agent's observation and
+     choice (intermediate_agent.batch); ties drawn from each copy's own generators, as numpy draws them;
+  2. the corners' pending updates, corner by corner in copy order (learning_agents.batch.commit_updates);
+  3. the simulator steps every copy whose episode goes on (piano_sim.vec_env.step_copy), in parallel
+     over the copies when the batch is large (the copies share nothing there).
+The loop returns to Python when an episode of some copy ends, so the schedule (resets, evaluation) and
+the results stay in Python, once per episode. The kernels are the ones the nodes and the reference loops
+run, so a fused run gives the same trace as InProcessRun's and BatchRun's step-by-step loops
+(test_fused.py).
+
+Fused: training agent `paper` (a grid of more than one cell) with intermediate agent `paper`, and four
+corners of equal parameters. Anything else takes the step-by-step loops.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba.typed import List
+
+from intermediate_agent.selector import _ROWS, IntermediateAgent, _choose_kernel
+from learning_agents.batch import _tentative
+from learning_agents.qlearning import _update
+from piano_sim.vec_env import step_copy
+from training_agent.td import _ANGLES, _STEPS, TDTrainingAgent, _best_neighbours, _td_update
+
+ANGLES = np.array(_ANGLES)
+STEP_ROWS = np.array([dr for dr, _ in _STEPS], dtype=np.int64)
+STEP_COLS = np.array([dc for _, dc in _STEPS], dtype=np.int64)
+PARALLEL_FROM = 8  # copies from which the simulator's step runs on numba's threads
+
+
+def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, bit_digit, alpha, gamma, penalty,
+                 td, angles, step_rows, step_cols, geometry, rule, active, state, stats, flags, ranges,
+                 learning, prev_state, prev_action, armed, prev_x, prev_y, t_learning, has_target, target,
+                 t_rngs, still, tried, last_joint, i_levels, i_rngs, poses, actions, ended, limit):
+    """Steps of every copy in `active` (sorted) until an episode ends (ended[c] set) or `limit` steps;
+    returns the steps made. Per copy c: state (x, y, theta), stats (steps, collisions, path length),
+    flags (collided, moved, reached, terminated, truncated) and ranges (4, 5) are its observation;
+    poses[c, k] and actions[c, k] record step k of its episode."""
+    m = active.shape[0]
+    corners = len(tables)
+    states = np.empty((m, corners), dtype=np.int64)
+    pending = np.empty((m, corners), dtype=np.bool_)
+    rows = np.empty((m, corners, 4))
+    joints = np.zeros(m, dtype=np.int64)
+    best = np.empty((m, corner_actions.shape[0]), dtype=np.int64)
+    top = levels_count - 1
+    cos_narrow, cos_wide, widen_after, any_after, deadlock = rule
+    for made in range(limit):
+        for n in range(m):  # 1. the agents, copy by copy
+            c = active[n]
+            step = stats[c, 0]
+            collided, moved, reached = flags[c, 0], flags[c, 1], flags[c, 2]
+            final = flags[c, 3] or flags[c, 4]
+            x, y, theta = state[c, 0], state[c, 1], state[c, 2]
+            # The corners: levels (of the float32 ranges the observation carries) and bits.
+            raised = 0
+            for i in range(corners):
+                index = 0
+                place = 1
+                lowest = top
+                for k in range(ranges.shape[2]):
+                    level = np.floor(np.float64(np.float32(ranges[c, i, k])) * scale)
+                    value = top if level > top else np.int64(level)  # floor(inf) = inf -> top level
+                    lowest = min(lowest, value)
+                    index += value * place
+                    place *= levels_count
+                states[n, i] = index
+                if lowest < top:
+                    raised |= 1 << i
+            for i in range(corners):
+                heard = 0
+                for other in range(corners):
+                    if other != i and (raised >> other) & 1:
+                        heard = 1
+                s = states[n, i] + heard * bit_digit
+                states[n, i] = s
+                q = tables[i]
+                pending[n, i] = armed[i][c] and step > 0
+                for o in range(q.shape[1]):
+                    rows[n, i, o] = q[s, o]
+                if pending[n, i] and prev_state[i][c] == s:
+                    rows[n, i, prev_action[i][c]] = _tentative(q, s, prev_action[i][c], s, collided, moved,
+                                                               alpha, gamma, penalty)
+            # The training agent (td_steps of one copy, then the tie-break as TrainingBatch draws it).
+            if step == 0:
+                t_learning[c] = learning[c]
+                has_target[c] = False
+            elif t_learning[c]:
+                _td_update(td[1], td[4], td[5], td[6], prev_x[c], prev_y[c], x, y, reached, collided, td[9],
+                           td[10], td[11], td[12], td[13], td[14], has_target[c], target[c, 0], target[c, 1])
+            direction = math.nan
+            if not final:
+                row, col, count = _best_neighbours(td[0], td[2], td[3], td[4], td[5], td[6], td[7], td[8], x,
+                                                   y, best[n])
+                j = best[n, 0] if count == 1 else best[n, t_rngs[c].integers(0, count)]
+                target[c, 0], target[c, 1] = row + step_rows[j], col + step_cols[j]
+                has_target[c] = True
+                direction = angles[j]
+            prev_x[c], prev_y[c] = x, y
+            # The intermediate agent (observe_copies and choose_copies of one copy).
+            if step == 0:
+                still[c] = 0
+                tried[c, :] = False
+            elif moved:
+                still[c] = 0
+                tried[c, :] = False
+            else:
+                still[c] += 1
+                if deadlock:
+                    tried[c, last_joint[c]] = True
+            joints[n] = 0
+            if not final:
+                start = 0
+                if deadlock:
+                    start = 0 if still[c] < widen_after else (1 if still[c] < any_after else 2)
+                relative = direction - theta
+                p = rows[n]
+                count, i_levels[c] = _choose_kernel((p, p, p, p), geometry[0], geometry[1], geometry[2],
+                                                    geometry[3], geometry[4], geometry[5], tried[c],
+                                                    math.cos(relative), math.sin(relative), cos_narrow,
+                                                    cos_wide, start, deadlock, best[n])
+                joint = best[n, 0] if count == 1 else best[n, i_rngs[c].integers(0, count)]
+                joints[n] = joint
+                last_joint[c] = joint
+        for i in range(corners):  # 2. the corners learn, corner by corner in copy order
+            for n in range(m):
+                c = active[n]
+                if pending[n, i]:
+                    _update(tables[i], prev_state[i][c], prev_action[i][c], states[n, i], flags[c, 0],
+                            flags[c, 1], alpha, gamma, penalty)
+                prev_state[i][c] = states[n, i]
+                prev_action[i][c] = corner_actions[joints[n], i]
+                armed[i][c] = learning[c] and not (flags[c, 3] or flags[c, 4])
+        over = False
+        for n in range(m):
+            c = active[n]
+            if flags[c, 3] or flags[c, 4]:
+                ended[c] = True
+                over = True
+        for n in numba.prange(m):  # 3. the simulator steps the copies whose episode goes on
+            c = active[n]
+            if not ended[c]:
+                step_copy(*world, *motion, c, joints[n], state, stats, flags[c], ranges[c])
+                k = np.int64(stats[c, 0])
+                poses[c, k, 0], poses[c, k, 1], poses[c, k, 2] = state[c, 0], state[c, 1], state[c, 2]
+                actions[c, k] = joints[n]
+        if over:
+            return made + 1
+    return limit
+
+
+fused_steps = numba.njit(cache=True, nogil=True)(_fused_steps)
+fused_steps_parallel = numba.njit(cache=True, nogil=True, parallel=True)(_fused_steps)
+
+
+def can_fuse(learners, training, intermediate) -> bool:
+    """The agents the fused loop runs: the paper's training agent (on a grid of more than one cell), the
+    paper's intermediate agent, and four corners of equal parameters with float64 tables."""
+    first = learners[0].params
+    return (type(training) is TDTrainingAgent and training.v.size > 1
+            and type(intermediate) is IntermediateAgent and len(learners) == 4
+            and all(learner.params == first for learner in learners)
+            and all(learner.q.dtype == np.float64 and learner.q.flags.c_contiguous for learner in learners))
+
+
+class FusedLoop:
+    """The state of `copies` copies of the world and of the agents' per-copy memory, in arrays, and the
+    fused kernel over them. The tables are the agents' own arrays (shared, learned in place); each copy's
+    tie-breaking generators are its agents' own (their state advances here).
+
+    training: one TDTrainingAgent per copy sharing its tables (TrainingBatch.agents); intermediate: one
+    IntermediateAgent per copy; learners: the four CornerLearners."""
+
+    def __init__(self, vec_world: tuple, vec_motion: tuple, learners, trainings, intermediates, copies: int,
+                 max_steps: int):
+        p = learners[0].params
+        first, agent = trainings[0], intermediates[0]
+        tp, ip = first.params, agent.params
+        self.copies = copies
+        self._static = (vec_world, vec_motion, tuple(learner.q for learner in learners),
+                        np.ascontiguousarray(agent.corner_actions, dtype=np.int64), int(p.sensor_levels),
+                        (p.sensor_levels - 1) / p.sensor_range, int(p.sensor_levels ** p.rays), p.alpha,
+                        p.gamma, p.penalty,
+                        (first._padded, first.v, first._dr, first._dc, *first._frame, tp.alpha, tp.gamma,  # noqa: SLF001
+                         tp.goal_reward, tp.blocked_penalty, tp.blocked_target_update,
+                         tp.blocked_target_reward),
+                        ANGLES, STEP_ROWS, STEP_COLS,
+                        (_ROWS, agent._actions, agent._ux, agent._uy, agent.translates, agent.moves),  # noqa: SLF001
+                        (math.cos(ip.sector) - 1e-9, math.cos(ip.wide_sector) - 1e-9, int(ip.widen_after),
+                         int(ip.any_after), bool(ip.deadlock_rule)))
+        n = copies
+        self.state = np.zeros((n, 3))
+        self.stats = np.zeros((n, 3))
+        self.flags = np.zeros((n, 5), dtype=np.bool_)
+        self.ranges = np.zeros((n, 4, vec_world[9].shape[1]))
+        self.learning = np.zeros(n, dtype=np.bool_)
+        self.prev_state = tuple(np.zeros(n, dtype=np.int64) for _ in learners)
+        self.prev_action = tuple(np.zeros(n, dtype=np.int64) for _ in learners)
+        self.armed = tuple(np.zeros(n, dtype=np.bool_) for _ in learners)
+        self.prev_x, self.prev_y = np.zeros(n), np.zeros(n)
+        self.t_learning = np.zeros(n, dtype=np.bool_)
+        self.has_target = np.zeros(n, dtype=np.bool_)
+        self.target = np.zeros((n, 2), dtype=np.int64)
+        self.still = np.zeros(n, dtype=np.int64)
+        self.tried = np.zeros((n, len(agent.moves)), dtype=np.bool_)
+        self.last_joint = np.zeros(n, dtype=np.int64)
+        self.levels = np.zeros(n, dtype=np.int64)
+        self.t_rngs, self.i_rngs = List(), List()
+        for training, intermediate in zip(trainings, intermediates, strict=True):
+            self.t_rngs.append(training.rng)
+            self.i_rngs.append(intermediate.rng)
+        self.poses = np.zeros((n, max_steps + 1, 3))
+        self.actions = np.zeros((n, max_steps + 1), dtype=np.int64)
+        self.ended = np.zeros(n, dtype=np.bool_)
+
+    def reset(self, c: int, start: tuple[float, float, float], ranges: np.ndarray, learning: bool) -> None:
+        """Copy c at step 0 of an episode: the start pose and its ranges."""
+        self.state[c] = start
+        self.stats[c] = 0.0
+        self.flags[c] = False
+        self.ranges[c] = ranges
+        self.learning[c] = learning
+        self.poses[c, 0] = start
+        self.ended[c] = False
+
+    def advance(self, active: np.ndarray, limit: int = 1 << 62) -> np.ndarray:
+        """Steps of the copies in `active` (sorted) until some episode ends; the copies whose episode
+        ended."""
+        active = np.ascontiguousarray(active, dtype=np.int64)
+        kernel = fused_steps_parallel if len(active) >= PARALLEL_FROM and numba.config.NUMBA_NUM_THREADS > 1 \
+            else fused_steps
+        kernel(*self._static, active, self.state, self.stats, self.flags,
+               self.ranges, self.learning, self.prev_state, self.prev_action, self.armed, self.prev_x,
+               self.prev_y, self.t_learning, self.has_target, self.target, self.t_rngs, self.still,
+               self.tried, self.last_joint, self.levels, self.i_rngs, self.poses, self.actions, self.ended,
+               limit)
+        return active[self.ended[active]]

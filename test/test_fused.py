@@ -1,0 +1,152 @@
+"""The fused compiled loop (piano_bringup.fused) against the step-by-step loops it replaces: the same
+trace, results, tables and generator states, with one copy (InProcessRun) and with many (BatchRun,
+serial and parallel), learning on and off, the paper's rules as written and refined; and the agents it
+does not run take the step-by-step loops."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from intermediate_agent.params import IntermediateParams
+from learning_agents.params import LearnerParams
+from piano_bringup import fused
+from piano_bringup.batch_run import BatchRun
+from piano_bringup.follower import RunFollower
+from piano_bringup.trainer import InProcessRun, RunConfig
+from piano_sim.world import load
+from training_agent.params import TrainingParams
+
+
+def literal(config: RunConfig) -> RunConfig:
+    """The paper as written: no blocked-target update, no deadlock rule."""
+    return replace(config, training=replace(config.training, blocked_target_update=False),
+                   intermediate=replace(config.intermediate, deadlock_rule=False))
+
+
+def one_copy(world: str, config: RunConfig, compiled: bool, tables=None):
+    run = InProcessRun(load(world), config, compiled=compiled)
+    if tables is not None:
+        for learner, q in zip(run.agents.learners, tables, strict=True):
+            learner.q[...] = q
+    rows, results = [], []
+    for e in range(config.episodes + config.eval_episodes):
+        learning = e < config.episodes
+        result = run.run_episode(e, learning=learning, keep_path=e % 2 == 0,
+                                 on_step=lambda ep, k, pose, joint: rows.append((ep, k, *pose, joint)))
+        results.append(result)
+    return run, rows, results
+
+
+def same_result(a, b) -> bool:
+    keys = ("phase", "episode", "steps", "collisions", "reached", "path_length")
+    if [{k: getattr(r, k) for k in keys} for r in a] != [{k: getattr(r, k) for k in keys} for r in b]:
+        return False
+    for r, s in zip(a, b, strict=True):
+        if (r.path is None) != (s.path is None):
+            return False
+        if r.path is not None and not (np.array_equal(r.path, s.path)
+                                       and np.array_equal(r.actions, s.actions)):
+            return False
+    return True
+
+
+def assert_same_agents(a, b):
+    for x, y in zip(a.agents.learners, b.agents.learners, strict=True):
+        assert np.array_equal(x.q, y.q)
+    assert np.array_equal(a.agents.training.v, b.agents.training.v)
+    assert a.agents.training.rng.bit_generator.state == b.agents.training.rng.bit_generator.state
+    assert a.agents.intermediate.rng.bit_generator.state == b.agents.intermediate.rng.bit_generator.state
+    assert a.env.stats == b.env.stats and (a.env.x, a.env.y, a.env.theta) == (b.env.x, b.env.y, b.env.theta)
+    assert a.total_steps == b.total_steps
+
+
+@pytest.mark.parametrize("world, rules", [("room", "refined"), ("mouse", "refined"), ("rooms", "literal"),
+                                          ("open", "refined")])
+def test_one_copy_equals_the_step_by_step_loop(world, rules):
+    config = RunConfig(episodes=4, eval_episodes=1, max_steps=700, seed=5)
+    config = literal(config) if rules == "literal" else config
+    reference, ref_rows, ref_results = one_copy(world, config, compiled=False)
+    run, rows, results = one_copy(world, config, compiled=True)
+    assert rows == ref_rows and len(rows) == run.total_steps
+    assert same_result(results, ref_results)
+    assert_same_agents(run, reference)
+    assert any(r.collisions for r in results)  # the walls were met: not a trivial trace
+
+
+def test_one_copy_from_learned_tables_reaches_the_goal_as_the_reference():
+    """Frozen and learning episodes from tables that already lead to the goal (ties in the choices
+    and the reached/terminated path of the kernel)."""
+    config = RunConfig(episodes=30, eval_episodes=0, max_steps=1500, seed=2)
+    trained, _, results = one_copy("open", config, compiled=True)
+    assert any(r.reached for r in results)
+    tables = [learner.q.copy() for learner in trained.agents.learners]
+    again = RunConfig(episodes=2, eval_episodes=2, max_steps=1500, seed=7)
+    reference, ref_rows, ref_results = one_copy("open", again, compiled=False, tables=tables)
+    run, rows, results = one_copy("open", again, compiled=True, tables=tables)
+    assert rows == ref_rows and same_result(results, ref_results)
+    assert_same_agents(run, reference)
+
+
+def batch(world: str, config: RunConfig, compiled: bool):
+    run = BatchRun(load(world), config, compiled=compiled)
+    follower = RunFollower(config, config.envs, trace=True)
+    run.run(follower)
+    return run, follower
+
+
+@pytest.mark.parametrize("envs, parallel_from", [(3, 8), (12, 8), (12, 100)])
+def test_copies_equal_the_step_by_step_batch(envs, parallel_from, monkeypatch):
+    """Serial and parallel (numba threads over the copies) simulator steps alike."""
+    monkeypatch.setattr(fused, "PARALLEL_FROM", parallel_from)
+    config = RunConfig(episodes=3, eval_episodes=2, max_steps=400, seed=3, envs=envs)
+    reference, ref_follower = batch("room", config, compiled=False)
+    run, follower = batch("room", config, compiled=True)
+    assert follower.finish() == ref_follower.finish()
+    assert same_result(follower.results, ref_follower.results)
+    assert [r.copy for r in follower.results] == [r.copy for r in ref_follower.results]
+    assert len(follower.results) == envs * 3 + 2 and follower.total_steps == ref_follower.total_steps
+    for x, y in zip(run.learners, reference.learners, strict=True):
+        assert np.array_equal(x.q, y.q)
+    assert np.array_equal(run.training.agent.v, reference.training.agent.v)
+    for a, b in zip(run.training.agents + run.intermediate.agents,
+                    reference.training.agents + reference.intermediate.agents, strict=True):
+        assert a.rng.bit_generator.state == b.rng.bit_generator.state
+
+
+def test_evaluation_only_batch():
+    config = RunConfig(episodes=0, eval_episodes=2, max_steps=300, seed=1, envs=4)
+    _, ref_follower = batch("open", config, compiled=False)
+    _, follower = batch("open", config, compiled=True)
+    assert follower.finish() == ref_follower.finish()
+    assert [(r.phase, r.copy, r.episode) for r in follower.results] == [("eval", 0, 0), ("eval", 0, 1)]
+
+
+@pytest.mark.parametrize("training_agent, intermediate_agent, cell_size",
+                         [("planner", "heading", 10.0), ("paper", "tabu", 10.0), ("paper", "paper", 1e4)])
+def test_other_agents_take_the_step_by_step_loop(training_agent, intermediate_agent, cell_size):
+    config = RunConfig(episodes=1, eval_episodes=0, max_steps=50, training_agent=training_agent,
+                       intermediate_agent=intermediate_agent, training=TrainingParams(cell_size=cell_size))
+    run = InProcessRun(load("open"), config)
+    assert not fused.can_fuse(run.agents.learners, run.agents.training, run.agents.intermediate)
+    assert run.run_episode(0).steps == 50
+
+
+def test_corners_of_different_parameters_take_the_step_by_step_loop():
+    run = InProcessRun(load("open"), RunConfig(episodes=1, max_steps=20))
+    run.agents.learners[2].params = LearnerParams(alpha=0.5)
+    assert not fused.can_fuse(run.agents.learners, run.agents.training, run.agents.intermediate)
+    assert fused.can_fuse(InProcessRun(load("open"), RunConfig()).agents.learners, run.agents.training,
+                          run.agents.intermediate)
+
+
+def test_deadlock_levels_are_reached():
+    """On `mouse` the object gets stuck: the widened and any-move levels of the deadlock rule run."""
+    config = RunConfig(episodes=1, eval_episodes=0, max_steps=1500, seed=0,
+                       intermediate=IntermediateParams(widen_after=1, any_after=2))
+    reference, ref_rows, _ = one_copy("mouse", config, compiled=False)
+    run, rows, _ = one_copy("mouse", config, compiled=True)
+    still = sum(1 for a, b in zip(rows, rows[1:], strict=False) if a[2:5] == b[2:5])
+    assert still > 10  # steps without motion: the wider levels were used
+    assert rows == ref_rows
+    assert_same_agents(run, reference)
