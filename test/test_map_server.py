@@ -157,6 +157,13 @@ def test_raw_mode_ignores_alpha(tmp_path):
     assert values(load_map(path)) == [[0, 60, -1]]
 
 
+def test_a_map_as_map_saver_writes_it(tmp_path):
+    # map_saver (trinary): occupied 0, unknown 205, free 254, with 0.65 and 0.196 in the YAML;
+    # 205: p = 50/255 = 0.19608 > 0.196 -> unknown
+    world = load_map(write_map(tmp_path, [[0, 205, 254]], free_thresh=0.196, mode=None))
+    assert values(world) == [[100, -1, 0]] and world.unknown_cells == 1
+
+
 def test_mode_is_case_insensitive_and_defaults_to_trinary(tmp_path):
     pixels = [[254, 128, 0]]
     assert values(load_map(write_map(tmp_path, pixels, mode=None))) == [[0, -1, 100]]

@@ -89,7 +89,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                      "only; docs/faults.md)")
     run.add_argument("--external", metavar="NODE",
                      help="do not start NODE (sim, corner0..corner3, training, intermediate): wait for an "
-                     "outside process that speaks the contract (docs/interfaces.md, Driving a real robot)")
+                     "outside process that speaks the contract; says the ROS domain and discovery range it "
+                     "waits in and the ros2 run command that joins, and writes NODE's section in params.yaml "
+                     "(docs/interfaces.md, Driving a real robot)")
     run.add_argument("--resume", metavar="DIR", type=Path,
                      help="continue an earlier run folder from the tables its nodes saved, running the "
                      "training episodes it had not done yet (on every copy; docs/faults.md)")
