@@ -21,7 +21,7 @@ so visiting every block finds it; 2 x 2 blocks of 10-unit cells need a goal of 4
 every shipped world has, and cover a room in a quarter of the visits cells would need. A cell
 that has refused refuse_limit entries (summed over the moves into it) is no longer a target: it
 is most likely inside a wall. Once a goal cell is known the agent heads down the shortest path
-to it. Paths are recomputed (Dijkstra, scipy) when a goal cell is found, after replan_after
+to it. Paths are recomputed (Dijkstra) when a goal cell is found, after replan_after
 failed moves, when exploration reaches the cell it was heading for, and whenever failures since
 the last plan make the planned move dearer than planned; between, the direction is read off the
 distance field with the current local edge costs. That last rule keeps every indication a step
@@ -36,6 +36,11 @@ a wall turns elsewhere instead of pointing into it for ever. The copy is dropped
 episode's start (eval_memory=False: the frozen tables alone). Exploration is optimistic, a frozen
 policy is not: with learning off, a move never made costs eval_unknown_cost times more, so the
 evaluation keeps to moves that have worked.
+
+Speed: the rules run as compiled kernels on plain arrays (training_agent.shortest: a binary-heap
+Dijkstra on the cell grid, the indicated move, the update), with exactly the results of the reference
+kept here (numpy edge costs, scipy's dijkstra: `reference_distance`); the seeded tie-break stays in
+Python, drawing from the same generator the same way.
 """
 
 from __future__ import annotations
@@ -44,9 +49,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
+from . import shortest as sp
 from .params import TrainingParams
 from .td import NEIGHBOURS, Grid
 
@@ -75,7 +79,10 @@ class PlannerParams:
 
 
 class PlannerTrainingAgent:
-    """Mode `planner`: learned transition graph + shortest paths (see the module docstring)."""
+    """Mode `planner`: learned transition graph + shortest paths (see the module docstring).
+
+    The tables (visited, block_visited, goal, failures, known) may be replaced by another agent's arrays
+    (training_agent.batch shares them between copies of the world); the kernels read them at each call."""
 
     name = "planner"
 
@@ -89,30 +96,56 @@ class PlannerTrainingAgent:
         self.rng = np.random.default_rng([seed, 1])
         self.learning = True
         shape = (grid.rows, grid.cols)
+        n = grid.rows * grid.cols
         self.visited = np.zeros(shape, dtype=bool)
         b = planner.explore_block
         self._block_of = (np.arange(grid.rows)[:, None] // b, np.arange(grid.cols)[None, :] // b)
         self.block_visited = np.zeros((-(-grid.rows // b), -(-grid.cols // b)), dtype=bool)
         self.goal = np.zeros(shape, dtype=bool)
         self.failures = np.zeros((*shape, 8), dtype=np.float64)
-        self._failures = self.failures  # what the costs read: the table, or this episode's copy (eval)
-        self._entry_penalty = np.zeros(shape)  # per unvisited cell: failed entries into it (at the last plan)
-        self._plan_failures = self.failures.copy()  # the failure counts the distance field was computed with
-        self._unknown_factor = np.ones((*shape, 8))  # cost factor of each move: > 1 for unknown ones in eval
         self.known = np.zeros((*shape, 8), dtype=bool)  # the move to that neighbour has worked
-        self.distance = np.zeros(shape)  # to the current targets (goal cells, or unvisited cells)
-        self._stale = True
-        self._failures_since_plan = 0
-        self._target: tuple[int, int, int] | None = None  # (row, col, k) of the last indication
-        self._stalled = 0  # steps that moved but stayed in the cell, pointed at the same neighbour
-        self._edges = self._edge_index()
-        self._graph = self._reverse_graph()
+        self._failures = self.failures  # what the costs read: the table, or this episode's copy (eval)
+        # The kernels' private state (shortest.py): views into one float buffer and one int buffer.
+        self._work = np.zeros(sp.FLOAT_SLOTS * n)
+        self._plan_failures = self._work[:8 * n].reshape(*shape, 8)  # failures the field was computed with
+        self._unknown_factor = self._work[8 * n:16 * n].reshape(*shape, 8)  # > 1 for unknown moves in eval
+        self._unknown_factor[...] = 1.0
+        self._entry_penalty = self._work[16 * n:17 * n].reshape(shape)  # unvisited cells' failed entries
+        self.distance = self._work[17 * n:18 * n].reshape(shape)  # to the targets (goal or unvisited cells)
+        self._state = sp.int_buffer(n)
+        self._state[[sp.STALE, sp.BLOCK, sp.STALL_STEPS, sp.REPLAN_AFTER]] = (
+            1, b, planner.stall_steps, planner.replan_after)
+        self._params = np.zeros(sp.LENGTHS + 8)
+        self._params[[sp.ORIGIN_X, sp.ORIGIN_Y, sp.CELL, sp.SCALE, sp.REFUSE_LIMIT]] = (
+            grid.origin_x, grid.origin_y, grid.cell_size, planner.failure_scale, planner.refuse_limit)
+        self._params[sp.LENGTHS:] = STEP_LENGTHS * self.grid.cell_size
 
-    # -- the graph ---------------------------------------------------------------------
+    # -- the rules' scalars, kept in the kernels' int buffer ------------------------------------
+    @property
+    def _stale(self) -> bool:
+        return bool(self._state[sp.STALE])
+
+    @_stale.setter
+    def _stale(self, value: bool) -> None:
+        self._state[sp.STALE] = int(value)
+
+    @property
+    def _target(self) -> tuple[int, int, int] | None:
+        """(row, col, k) of the last indication."""
+        s = self._state
+        if not s[sp.HAS_TARGET]:
+            return None
+        return int(s[sp.TARGET_ROW]), int(s[sp.TARGET_COL]), int(s[sp.TARGET_K])
+
+    @property
+    def replans(self) -> int:
+        """Distance fields computed so far."""
+        return int(self._state[sp.REPLANS])
+
+    # -- the reference (numpy and scipy), for tests and comparisons --------------------------------
     def _edge_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(source cell, flat index of the move = source * 8 + k, target cell, length) of every
-        in-grid move, computed once, in the order of the reversed graph's CSR data (by target, then
-        source), so that a replan writes the costs straight into it."""
+        in-grid move, sorted by target, then source (the reversed graph's CSR order)."""
         rows, cols = self.grid.rows, self.grid.cols
         r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
         sources, ks, targets = [], [], []
@@ -127,25 +160,19 @@ class PlannerTrainingAgent:
         s, k, t = s[order], k[order], t[order]
         return s, s * 8 + k, t, STEP_LENGTHS[k] * self.grid.cell_size
 
-    def _reverse_graph(self) -> csr_matrix:
-        """The reversed moves (target -> source) as a CSR matrix built once: replans only rewrite
-        its data (the edges are already in its order)."""
-        s, _, t, _ = self._edges
-        n = self.grid.rows * self.grid.cols
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(t, minlength=n))])
-        return csr_matrix((np.ones(len(s)), s, indptr), shape=(n, n))
-
     def refused(self) -> np.ndarray:
         """Failed entries into each cell, summed over the moves into it (flat)."""
-        _, move, t, _ = self._edges
+        _, move, t, _ = self._edge_index()
         return np.bincount(t, weights=self._failures.ravel()[move], minlength=self.grid.rows * self.grid.cols)
 
-    def edge_costs(self) -> np.ndarray:
-        """Length x (1 + (failures of the move + failed entries into an unvisited target) / failure_scale):
-        a cell never entered that refuses from every side (a wall) gets dear from every side too,
-        instead of staying a free way through for the moves that have not tried it yet."""
-        _, move, t, length = self._edges
-        failures = self._failures.ravel()[move] + self._entry_penalty.ravel()[t]
+    def edge_costs(self, entry_penalty: np.ndarray | None = None) -> np.ndarray:
+        """Length x (1 + (failures of the move + failed entries into an unvisited target) / failure_scale),
+        in _edge_index's order: a cell never entered that refuses from every side (a wall) gets dear from
+        every side too, instead of staying a free way through for the moves that have not tried it yet.
+        entry_penalty (flat): the failed entries counted per cell (default: those of the last plan)."""
+        _, move, t, length = self._edge_index()
+        entry = self._entry_penalty.ravel() if entry_penalty is None else entry_penalty
+        failures = self._failures.ravel()[move] + entry[t]
         costs = length * (1.0 + failures / self.planner.failure_scale)
         if not self.learning:
             costs *= self._unknown_factor.ravel()[move]
@@ -156,142 +183,57 @@ class PlannerTrainingAgent:
         unvisited = ~self.block_visited[self._block_of].ravel()
         return np.flatnonzero(unvisited & (refused < self.planner.refuse_limit))
 
-    def replan(self) -> None:
-        """Distance of every cell to the targets: goal cells once known, else exploration targets."""
+    def reference_distance(self) -> np.ndarray:
+        """The distance field replan computes, as it was computed before the kernels: numpy edge costs
+        and scipy's dijkstra of the reversed move graph (changes nothing)."""
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+
         refused = self.refused()
-        self._entry_penalty = np.where(self.visited, 0.0, refused.reshape(self.visited.shape))
         targets = np.flatnonzero(self.goal.ravel()) if self.goal.any() else self.exploration_targets(refused)
         if len(targets) == 0:
-            self.distance = np.zeros((self.grid.rows, self.grid.cols))
-            self._stale = False
-            return
-        # Reverse edges: distance from a cell to the targets = distance from the targets backwards.
-        graph = self._graph
-        graph.data = self.edge_costs()
-        self._plan_failures = self._failures.copy()
+            return np.zeros((self.grid.rows, self.grid.cols))
+        entry = np.where(self.visited.ravel(), 0.0, refused)
+        s, _, t, _ = self._edge_index()
+        n = self.grid.rows * self.grid.cols
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(t, minlength=n))])
+        graph = csr_matrix((self.edge_costs(entry), s, indptr), shape=(n, n))  # reversed: target -> source
         distance = dijkstra(graph, directed=True, indices=targets, min_only=True)
-        self.distance = distance.reshape(self.grid.rows, self.grid.cols)
-        self._stale = False
-        self._failures_since_plan = 0
+        return distance.reshape(self.grid.rows, self.grid.cols)
 
     # -- the training agent's interface --------------------------------------------------
+    def replan(self) -> None:
+        """Distance of every cell to the targets: goal cells once known, else exploration targets."""
+        sp.replan(self.learning, self.visited, self.block_visited, self.goal, self._failures, self._work,
+                  self._state, self._params, bool(self.goal.any()))
+
     def begin_episode(self) -> None:
-        self._target, self._stalled = None, 0
+        self._state[[sp.HAS_TARGET, sp.STALLED]] = 0
         working = not self.learning and self.planner.eval_memory
         self._failures = self.failures.copy() if working else self.failures
         # Exploration is optimistic, evaluation is not: a frozen policy keeps to moves that have worked.
-        self._unknown_factor = (np.where(self.known, 1.0, self.planner.eval_unknown_cost) if not self.learning
-                                else np.ones_like(self.failures))
-        self._stale = True
+        if self.learning:
+            self._unknown_factor[...] = 1.0
+        else:
+            self._unknown_factor[...] = np.where(self.known, 1.0, self.planner.eval_unknown_cost)
+        self._state[sp.STALE] = 1
 
     def direction(self, x: float, y: float) -> float:
-        row, col = self.grid.cell(x, y)
-        if self.learning and not self.visited[row, col]:
-            self._visit(row, col)
-        exploring = not self.goal.any()
-        # Exploring next to an unvisited cell that has not refused us yet needs no global plan:
-        # step into the cheapest such cell. Cells that keep refusing (walls) go to the global plan.
-        local = exploring and self._has_open_unvisited_neighbour(row, col)
-        # While exploring, the plan holds until the cell it led to is reached (a target's block
-        # visited on the way changes only which target is nearest).
-        if not local and (self._stale or (exploring and self.distance[row, col] == 0.0)):
-            self.replan()
-        best_k, best_value, ties = self._best_moves(row, col, local)
-        if not local and best_value > self.distance[row, col] + 1e-6:
-            # Failures since the plan made the planned way dearer: plan again now, or two cells can
-            # end up pointing at each other with no failure left to trigger a replan.
-            self.replan()
-            best_k, best_value, ties = self._best_moves(row, col, local)
-        if len(ties) > 1:
-            best_k = ties[int(self.rng.integers(len(ties)))]
-        dc, dr = NEIGHBOURS[best_k]
-        if self._target != (row, col, best_k):
-            self._target, self._stalled = (row, col, best_k), 0
-        tx, ty = self.grid.centre(row + int(dr), col + int(dc))
+        row, col, k, ties = sp.direction(x, y, self.learning, self.visited, self.block_visited, self.goal,
+                                         self._failures, self._work, self._state, self._params)
+        if ties & (ties - 1):  # more than one: the seeded draw among them, in increasing k
+            moves = [j for j in range(8) if ties >> j & 1]
+            k = moves[int(self.rng.integers(len(moves)))]
+        tx, ty = sp.aim(self._state, self._params, row, col, k, x, y)
         return math.atan2(ty - y, tx - x)
-
-    def _best_moves(self, row: int, col: int, local: bool) -> tuple[int, float, list[int]]:
-        """The neighbours of least cost (+ distance, unless local): (one of them, the cost, all)."""
-        best_k, best_value, ties = -1, math.inf, []
-        for k, (dc, dr) in enumerate(NEIGHBOURS):
-            r, c = row + int(dr), col + int(dc)
-            if not self.grid.inside(r, c) or (local and not self._explorable(row, col, k)):
-                continue
-            length = STEP_LENGTHS[k] * self.grid.cell_size
-            # Failures since the plan count at once; a forgiven move stays at its planned cost until the
-            # next plan (else two cells whose moves were forgiven can point at each other for ever).
-            failures = (max(self._failures[row, col, k], self._plan_failures[row, col, k])
-                        + self._entry_penalty[r, c])
-            cost = length * (1.0 + failures / self.planner.failure_scale) * self._unknown_factor[row, col, k]
-            value = cost if local else cost + self.distance[r, c]
-            if value < best_value - 1e-9:
-                best_k, best_value, ties = k, value, [k]
-            elif abs(value - best_value) <= 1e-9:
-                ties.append(k)
-        return best_k, best_value, ties
-
-    def _explorable(self, row: int, col: int, k: int) -> bool:
-        """Neighbour k lies in an unvisited block and the move there has failed fewer than
-        failure_scale times (its cost is under twice its length)."""
-        dc, dr = NEIGHBOURS[k]
-        r, c = row + int(dr), col + int(dc)
-        b = self.planner.explore_block
-        return (not self.block_visited[r // b, c // b]
-                and self._failures[row, col, k] < self.planner.failure_scale)
-
-    def _has_open_unvisited_neighbour(self, row: int, col: int) -> bool:
-        for k, (dc, dr) in enumerate(NEIGHBOURS):
-            if self.grid.inside(row + int(dr), col + int(dc)) and self._explorable(row, col, k):
-                return True
-        return False
 
     def update(self, x: float, y: float, next_x: float, next_y: float, *,
                reached: bool, collided: bool, moved: bool) -> None:
         if not self.learning and self._failures is self.failures:
             return  # frozen, and no working memory
-        s = self.grid.cell(x, y)
-        s2 = self.grid.cell(next_x, next_y)
-        if not self.learning:  # frozen: only this episode's copy of the failures changes
-            if s2 == s:
-                self._count_failure(s, collided, moved)
-            return
-        if reached and not self.goal[s2]:
-            self.goal[s2] = True
-            self._stale = True
-        if s2 != s:
-            k = _neighbour_index(s, s2)
-            if k is not None:
-                self.known[s[0], s[1], k] = True
-                self.failures[s[0], s[1], k] *= 0.5  # it works: forgive half its failures
-            if not self.visited[s2]:
-                self._visit(*s2)
-            return
-        self._count_failure(s, collided, moved)
-
-    def _count_failure(self, cell: tuple[int, int], collided: bool, moved: bool) -> None:
-        """A step that stayed in the cell the last indication was made from fails when it collided
-        or did not move; while exploring, also every stall_steps steps that moved without leaving the
-        cell (the object slides or turns along a wall but does not get in: the cell is hard to enter,
-        and as an exploration target it would hold the agent for ever)."""
-        if self._target is None or self._target[:2] != cell:
-            return
-        if moved and not collided:
-            if self.goal.any():
-                return  # with a route known, slow progress (turning through a door) is no failure
-            self._stalled += 1
-            if self._stalled < self.planner.stall_steps:
-                return
-        self._stalled = 0
-        row, col, k = self._target
-        self._failures[row, col, k] += 1.0
-        self._failures_since_plan += 1
-        if self._failures_since_plan >= self.planner.replan_after:
-            self._stale = True
-
-    def _visit(self, row: int, col: int) -> None:
-        self.visited[row, col] = True
-        b = self.planner.explore_block
-        self.block_visited[row // b, col // b] = True
+        sp.update(x, y, next_x, next_y, reached, collided, moved, self.learning, self.visited,
+                  self.block_visited, self.goal, self.failures, self._failures, self.known, self._state,
+                  self._params)
 
     def end_episode(self, reached: bool) -> None:
         pass
@@ -314,10 +256,3 @@ class PlannerTrainingAgent:
         self.block_visited[rows // self.planner.explore_block, cols // self.planner.explore_block] = True
         self._stale = True
 
-
-def _neighbour_index(a: tuple[int, int], b: tuple[int, int]) -> int | None:
-    dr, dc = b[0] - a[0], b[1] - a[1]
-    for k, (ndc, ndr) in enumerate(NEIGHBOURS):
-        if ndr == dr and ndc == dc:
-            return k
-    return None

@@ -1,0 +1,348 @@
+"""Compiled kernels of the planner training agent (training_agent.planner): shortest paths on the cell
+grid, the indicated move and the model's update, on plain arrays, so that a compiled step loop can call
+them as they are.
+
+Same results as the reference (scipy's dijkstra over the reversed move graph, numpy edge costs, the
+Python rules), bit for bit:
+  - edge costs: the same float operations in the same order (length * (1 + failures / scale), times the
+    unknown-move factor), and a cell's refused entries summed over its in-moves in increasing source
+    index, the order np.bincount adds them in;
+  - distances: with positive edge costs the field any Dijkstra computes is the unique solution of
+    d(target) = 0, d(v) = min over moves v -> u of fl(cost + d(u)): each settled d(u) is final, every
+    move into a settled cell is relaxed once with the same rounded sum, and the minimum of the same
+    rounded sums does not depend on the order they were formed in. So the heap's order (its ties)
+    cannot change a distance, and scipy's field is reproduced exactly (test_planner_speed checks it);
+  - the indicated move reads that field with the same tolerances and ties (returned as a bit mask, the
+    seeded draw among them stays with the caller's generator).
+
+The agent's state lives in arrays: the tables (visited, block_visited, goal, failures, known: possibly
+shared with other copies of the world, so nothing derived from them is cached across calls), a private
+float buffer (plan-time failures, unknown-move factors, entry penalties, distances, edge costs) and a
+private int64 buffer (the scalars of the rules, then the heap), laid out as below.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .td import NEIGHBOURS, cell_of
+
+# The int64 state buffer: scalars, then the heap (n cells) and each cell's heap position (n).
+STALE, SINCE_PLAN, HAS_TARGET, TARGET_ROW, TARGET_COL, TARGET_K, STALLED = 0, 1, 2, 3, 4, 5, 6
+BLOCK, STALL_STEPS, REPLAN_AFTER, REPLANS = 7, 8, 9, 10
+HEAP = 16
+# The float64 parameter vector: grid frame, planner parameters, the 8 step lengths.
+ORIGIN_X, ORIGIN_Y, CELL, SCALE, REFUSE_LIMIT, LENGTHS = 0, 1, 2, 3, 4, 8
+# The private float buffer, per cell count n: plan failures [0, 8n), unknown factors [8n, 16n),
+# entry penalties [16n, 17n), distances [17n, 18n), edge costs [18n, 26n).
+FLOAT_SLOTS = 26
+
+DC = np.ascontiguousarray(NEIGHBOURS[:, 0], dtype=np.int64)
+DR = np.ascontiguousarray(NEIGHBOURS[:, 1], dtype=np.int64)
+
+
+def int_buffer(n: int) -> np.ndarray:
+    return np.zeros(HEAP + 2 * n, dtype=np.int64)
+
+
+# -- shortest paths ----------------------------------------------------------------------------
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sift_up(heap, pos, dist, i):
+    node = heap[i]
+    d = dist[node]
+    while i > 0:
+        parent = (i - 1) >> 1
+        other = heap[parent]
+        if dist[other] <= d:
+            break
+        heap[i] = other
+        pos[other] = i
+        i = parent
+    heap[i] = node
+    pos[node] = i
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sift_down(heap, pos, dist, size):
+    node = heap[0]
+    d = dist[node]
+    i = 0
+    while True:
+        child = 2 * i + 1
+        if child >= size:
+            break
+        if child + 1 < size and dist[heap[child + 1]] < dist[heap[child]]:
+            child += 1
+        if dist[heap[child]] >= d:
+            break
+        heap[i] = heap[child]
+        pos[heap[i]] = i
+        i = child
+    heap[i] = node
+    pos[node] = i
+
+
+@numba.njit(cache=True, nogil=True)
+def grid_dijkstra(costs, sources, dist, heap, pos):
+    """Distance of every cell to the nearest source cell along the 8-neighbour moves.
+
+    costs (rows, cols, 8): the cost of the move from a cell to its neighbour k (NEIGHBOURS order),
+    positive; sources (rows * cols,) bool; dist (rows * cols,) out (inf where no source is reachable);
+    heap, pos (rows * cols,) int64 scratch. The same field as scipy's dijkstra(min_only=True) of the
+    reversed graph: the search runs from the sources backwards along the moves.
+    """
+    rows, cols = costs.shape[0], costs.shape[1]
+    n = rows * cols
+    size = 0
+    for i in range(n):
+        pos[i] = -1  # -1: not reached, -2: settled, else its place in the heap
+        dist[i] = np.inf
+    for i in range(n):
+        if sources[i]:
+            dist[i] = 0.0
+            heap[size] = i
+            pos[i] = size
+            size += 1  # all at 0: already a heap
+    while size > 0:
+        v = heap[0]
+        size -= 1
+        pos[v] = -2
+        if size > 0:
+            heap[0] = heap[size]
+            pos[heap[0]] = 0
+            _sift_down(heap, pos, dist, size)
+        d = dist[v]
+        r, c = v // cols, v % cols
+        for k in range(8):
+            rs, cs = r - DR[k], c - DC[k]  # the cell whose move k leads into v
+            if rs < 0 or rs >= rows or cs < 0 or cs >= cols:
+                continue
+            s = rs * cols + cs
+            if pos[s] == -2:
+                continue
+            nd = d + costs[rs, cs, k]
+            if nd < dist[s]:
+                dist[s] = nd
+                if pos[s] == -1:
+                    heap[size] = s
+                    pos[s] = size
+                    size += 1
+                _sift_up(heap, pos, dist, pos[s])
+
+
+# -- the planner's model ------------------------------------------------------------------------
+# The 8 cells whose move leads into (r, c), in increasing flat index (the order np.bincount adds the
+# refused entries in): their offsets, and the move k from each.
+_SOURCE_ROWS = np.array([-1, -1, -1, 0, 0, 1, 1, 1], dtype=np.int64)
+_SOURCE_COLS = np.array([-1, 0, 1, -1, 1, -1, 0, 1], dtype=np.int64)
+_SOURCE_K = np.array([[tuple(m) for m in NEIGHBOURS.tolist()].index((-b, -a))
+                      for a, b in zip(_SOURCE_ROWS.tolist(), _SOURCE_COLS.tolist(), strict=True)],
+                     dtype=np.int64)
+
+
+@numba.njit(cache=True, nogil=True)
+def refused_into(failures, out):
+    """Failed entries into each cell, summed over the moves into it (out: rows * cols)."""
+    rows, cols = failures.shape[0], failures.shape[1]
+    for r in range(rows):
+        for c in range(cols):
+            total = 0.0
+            for j in range(8):
+                rs, cs = r + _SOURCE_ROWS[j], c + _SOURCE_COLS[j]
+                if 0 <= rs < rows and 0 <= cs < cols:
+                    total += failures[rs, cs, _SOURCE_K[j]]
+            out[r * cols + c] = total
+
+
+@numba.njit(cache=True, nogil=True)
+def any_true(flags):
+    """flags.any() of a bool array, in vectorisable chunks."""
+    flat = flags.ravel()
+    n = flat.shape[0]
+    for start in range(0, n, 256):
+        found = False
+        for i in range(start, min(n, start + 256)):
+            found |= flat[i]
+        if found:
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known):
+    """PlannerTrainingAgent.replan: entry penalties, targets (goal cells once known, else the exploration
+    targets), edge costs, and the distance field; the plan's failures and counters as the rules keep them."""
+    rows, cols = visited.shape
+    n = rows * cols
+    plan_failures = work[0:8 * n]
+    unknown = work[8 * n:16 * n]
+    entry = work[16 * n:17 * n]
+    dist = work[17 * n:18 * n]
+    costs = work[18 * n:26 * n].reshape((rows, cols, 8))
+    heap = state[HEAP:HEAP + n]
+    pos = state[HEAP + n:HEAP + 2 * n]
+    refused_into(failures, entry)
+    flat_visited = visited.ravel()
+    flat_goal = goal.ravel()
+    b = state[BLOCK]
+    limit = params[REFUSE_LIMIT]
+    targets = np.zeros(n, dtype=np.bool_)
+    count = 0
+    for i in range(n):
+        if goal_known:
+            target = flat_goal[i]
+        else:
+            target = not block_visited[(i // cols) // b, (i % cols) // b] and entry[i] < limit
+        targets[i] = target
+        count += target
+        if flat_visited[i]:
+            entry[i] = 0.0
+    state[STALE] = 0
+    state[REPLANS] += 1
+    if count == 0:
+        dist[:] = 0.0
+        return
+    scale = params[SCALE]
+    flat_failures = failures.ravel()
+    for r in range(rows):
+        for c in range(cols):
+            base = (r * cols + c) * 8
+            for k in range(8):
+                r2, c2 = r + DR[k], c + DC[k]
+                if 0 <= r2 < rows and 0 <= c2 < cols:
+                    f = flat_failures[base + k] + entry[r2 * cols + c2]
+                    cost = params[LENGTHS + k] * (1.0 + f / scale)
+                    if not learning:
+                        cost *= unknown[base + k]
+                    costs[r, c, k] = cost
+    plan_failures[:] = flat_failures
+    grid_dijkstra(costs, targets, dist, heap, pos)
+    state[SINCE_PLAN] = 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _explorable(block_visited, failures, b, scale, row, col, k):
+    r, c = row + DR[k], col + DC[k]
+    return not block_visited[r // b, c // b] and failures[row, col, k] < scale
+
+
+@numba.njit(cache=True, nogil=True)
+def has_open_unvisited_neighbour(block_visited, failures, b, scale, row, col):
+    rows, cols = failures.shape[0], failures.shape[1]
+    for k in range(8):
+        r, c = row + DR[k], col + DC[k]
+        if 0 <= r < rows and 0 <= c < cols and _explorable(block_visited, failures, b, scale, row, col, k):
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def best_moves(block_visited, failures, work, state, params, row, col, local):
+    """The neighbours of least cost (+ distance, unless local): (the first of them, the cost, the bit
+    mask of all within 1e-9), as PlannerTrainingAgent's rules compare them."""
+    rows, cols = failures.shape[0], failures.shape[1]
+    n = rows * cols
+    b, scale = state[BLOCK], params[SCALE]
+    best_k, best_value, ties = -1, np.inf, 0
+    i = row * cols + col
+    for k in range(8):
+        r, c = row + DR[k], col + DC[k]
+        if not (0 <= r < rows and 0 <= c < cols):
+            continue
+        if local and not _explorable(block_visited, failures, b, scale, row, col, k):
+            continue
+        # Failures since the plan count at once; a forgiven move keeps its planned cost until the next plan.
+        f = max(failures[row, col, k], work[i * 8 + k]) + work[16 * n + r * cols + c]
+        cost = params[LENGTHS + k] * (1.0 + f / scale) * work[8 * n + i * 8 + k]
+        value = cost if local else cost + work[17 * n + r * cols + c]
+        if value < best_value - 1e-9:
+            best_k, best_value, ties = k, value, 1 << k
+        elif abs(value - best_value) <= 1e-9:
+            ties |= 1 << k
+    return best_k, best_value, ties
+
+
+@numba.njit(cache=True, nogil=True)
+def direction(x, y, learning, visited, block_visited, goal, failures, work, state, params):
+    """PlannerTrainingAgent.direction up to the seeded tie-break: visit, plan when the rules say so, and
+    the best moves. Returns (row, col, best_k, ties mask); failures is the working copy the costs read."""
+    rows, cols = visited.shape
+    n = rows * cols
+    row, col = cell_of(params[ORIGIN_X], params[ORIGIN_Y], params[CELL], rows, cols, x, y)
+    b = state[BLOCK]
+    if learning and not visited[row, col]:
+        visited[row, col] = True
+        block_visited[row // b, col // b] = True
+    goal_known = any_true(goal)
+    exploring = not goal_known
+    local = exploring and has_open_unvisited_neighbour(block_visited, failures, b, params[SCALE], row, col)
+    here = 17 * n + row * cols + col
+    if not local and (state[STALE] != 0 or (exploring and work[here] == 0.0)):
+        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known)
+    best_k, best_value, ties = best_moves(block_visited, failures, work, state, params, row, col, local)
+    if not local and best_value > work[here] + 1e-6:
+        # The planned way got dearer since the plan: plan again, or two cells can point at each other.
+        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known)
+        best_k, best_value, ties = best_moves(block_visited, failures, work, state, params, row, col, local)
+    return row, col, best_k, ties
+
+
+@numba.njit(cache=True, nogil=True)
+def aim(state, params, row, col, k, x, y):
+    """Keep (row, col, k) as the last indication (a new one restarts the stall count); the centre of the
+    neighbour cell it points at."""
+    if state[HAS_TARGET] == 0 or state[TARGET_ROW] != row or state[TARGET_COL] != col or state[TARGET_K] != k:
+        state[HAS_TARGET], state[TARGET_ROW], state[TARGET_COL], state[TARGET_K] = 1, row, col, k
+        state[STALLED] = 0
+    kk = k % 8
+    cell = params[CELL]
+    return (params[ORIGIN_X] + (col + DC[kk] + 0.5) * cell, params[ORIGIN_Y] + (row + DR[kk] + 0.5) * cell)
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_failure(goal, working, state, row, col, collided, moved):
+    """A failed step from the cell of the last indication (PlannerTrainingAgent._count_failure)."""
+    if state[HAS_TARGET] == 0 or state[TARGET_ROW] != row or state[TARGET_COL] != col:
+        return
+    if moved and not collided:
+        if any_true(goal):
+            return  # with a route known, slow progress (turning through a door) is no failure
+        state[STALLED] += 1
+        if state[STALLED] < state[STALL_STEPS]:
+            return
+    state[STALLED] = 0
+    working[row, col, state[TARGET_K] % 8] += 1.0
+    state[SINCE_PLAN] += 1
+    if state[SINCE_PLAN] >= state[REPLAN_AFTER]:
+        state[STALE] = 1
+
+
+@numba.njit(cache=True, nogil=True)
+def update(x, y, next_x, next_y, reached, collided, moved, learning, visited, block_visited, goal, failures,
+           working, known, state, params):
+    """PlannerTrainingAgent.update (the caller skips it when frozen without working memory)."""
+    rows, cols = visited.shape
+    ox, oy, size = params[ORIGIN_X], params[ORIGIN_Y], params[CELL]
+    r, c = cell_of(ox, oy, size, rows, cols, x, y)
+    r2, c2 = cell_of(ox, oy, size, rows, cols, next_x, next_y)
+    same = r == r2 and c == c2
+    if not learning:  # frozen: only this episode's copy of the failures changes
+        if same:
+            _count_failure(goal, working, state, r, c, collided, moved)
+        return
+    if reached and not goal[r2, c2]:
+        goal[r2, c2] = True
+        state[STALE] = 1
+    if not same:
+        for k in range(8):
+            if DR[k] == r2 - r and DC[k] == c2 - c:
+                known[r, c, k] = True
+                failures[r, c, k] *= 0.5  # it works: forgive half its failures
+                break
+        if not visited[r2, c2]:
+            b = state[BLOCK]
+            visited[r2, c2] = True
+            block_visited[r2 // b, c2 // b] = True
+        return
+    _count_failure(goal, working, state, r, c, collided, moved)
