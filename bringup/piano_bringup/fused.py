@@ -45,94 +45,31 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, bit
     """Steps of every copy in `active` (sorted) until an episode ends (ended[c] set) or `limit` steps;
     returns the steps made. Per copy c: state (x, y, theta), stats (steps, collisions, path length),
     flags (collided, moved, reached, terminated, truncated) and ranges (4, 5) are its observation;
-    poses[c, k] and actions[c, k] record step k of its episode."""
+    poses[c, k] and actions[c, k] record step k of its episode.
+    What a copy does alone (its corners' proposals, its intermediate agent, its simulator step) runs in
+    parallel over the copies (numba.prange, a plain range when compiled without parallel); what copies
+    share in order (the training agent's V, the corners' updates) runs copy by copy."""
     m = active.shape[0]
     corners = len(tables)
     states = np.empty((m, corners), dtype=np.int64)
     pending = np.empty((m, corners), dtype=np.bool_)
     rows = np.empty((m, corners, 4))
+    directions = np.empty(m)
     joints = np.zeros(m, dtype=np.int64)
     best = np.empty((m, corner_actions.shape[0]), dtype=np.int64)
-    top = levels_count - 1
-    cos_narrow, cos_wide, widen_after, any_after, deadlock = rule
     for made in range(limit):
-        for n in range(m):  # 1. the agents, copy by copy
-            c = active[n]
-            step = stats[c, 0]
-            collided, moved, reached = flags[c, 0], flags[c, 1], flags[c, 2]
-            final = flags[c, 3] or flags[c, 4]
-            x, y, theta = state[c, 0], state[c, 1], state[c, 2]
-            # The corners: levels (of the float32 ranges the observation carries) and bits.
-            raised = 0
-            for i in range(corners):
-                index = 0
-                place = 1
-                lowest = top
-                for k in range(ranges.shape[2]):
-                    level = np.floor(np.float64(np.float32(ranges[c, i, k])) * scale)
-                    value = top if level > top else np.int64(level)  # floor(inf) = inf -> top level
-                    lowest = min(lowest, value)
-                    index += value * place
-                    place *= levels_count
-                states[n, i] = index
-                if lowest < top:
-                    raised |= 1 << i
-            for i in range(corners):
-                heard = 0
-                for other in range(corners):
-                    if other != i and (raised >> other) & 1:
-                        heard = 1
-                s = states[n, i] + heard * bit_digit
-                states[n, i] = s
-                q = tables[i]
-                pending[n, i] = armed[i][c] and step > 0
-                for o in range(q.shape[1]):
-                    rows[n, i, o] = q[s, o]
-                if pending[n, i] and prev_state[i][c] == s:
-                    rows[n, i, prev_action[i][c]] = _tentative(q, s, prev_action[i][c], s, collided, moved,
-                                                               alpha, gamma, penalty)
-            # The training agent (td_steps of one copy, then the tie-break as TrainingBatch draws it).
-            if step == 0:
-                t_learning[c] = learning[c]
-                has_target[c] = False
-            elif t_learning[c]:
-                _td_update(td[1], td[4], td[5], td[6], prev_x[c], prev_y[c], x, y, reached, collided, td[9],
-                           td[10], td[11], td[12], td[13], td[14], has_target[c], target[c, 0], target[c, 1])
-            direction = math.nan
-            if not final:
-                row, col, count = _best_neighbours(td[0], td[2], td[3], td[4], td[5], td[6], td[7], td[8], x,
-                                                   y, best[n])
-                j = best[n, 0] if count == 1 else best[n, t_rngs[c].integers(0, count)]
-                target[c, 0], target[c, 1] = row + step_rows[j], col + step_cols[j]
-                has_target[c] = True
-                direction = angles[j]
-            prev_x[c], prev_y[c] = x, y
-            # The intermediate agent (observe_copies and choose_copies of one copy).
-            if step == 0:
-                still[c] = 0
-                tried[c, :] = False
-            elif moved:
-                still[c] = 0
-                tried[c, :] = False
-            else:
-                still[c] += 1
-                if deadlock:
-                    tried[c, last_joint[c]] = True
-            joints[n] = 0
-            if not final:
-                start = 0
-                if deadlock:
-                    start = 0 if still[c] < widen_after else (1 if still[c] < any_after else 2)
-                relative = direction - theta
-                p = rows[n]
-                count, i_levels[c] = _choose_kernel((p, p, p, p), geometry[0], geometry[1], geometry[2],
-                                                    geometry[3], geometry[4], geometry[5], tried[c],
-                                                    math.cos(relative), math.sin(relative), cos_narrow,
-                                                    cos_wide, start, deadlock, best[n])
-                joint = best[n, 0] if count == 1 else best[n, i_rngs[c].integers(0, count)]
-                joints[n] = joint
-                last_joint[c] = joint
-        for i in range(corners):  # 2. the corners learn, corner by corner in copy order
+        for n in numba.prange(m):  # the corners' proposals and the intermediate agent's observation
+            _propose(tables, levels_count, scale, bit_digit, alpha, gamma, penalty, active[n], stats, flags,
+                     ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
+            _observe(active[n], stats, flags, still, tried, last_joint, rule[4])
+        for n in range(m):  # the training agent, copy by copy: each learns into V before the next reads it
+            directions[n] = _indicate(td, angles, step_rows, step_cols, active[n], state, stats, flags,
+                                      learning, prev_x, prev_y, t_learning, has_target, target, t_rngs,
+                                      best[n])
+        for n in numba.prange(m):  # the intermediate agent's choice
+            joints[n] = _choose(geometry, rule, active[n], state, flags, directions[n], rows[n], still,
+                                tried, last_joint, i_levels, i_rngs, best[n])
+        for i in range(corners):  # the corners learn, corner by corner in copy order
             for n in range(m):
                 c = active[n]
                 if pending[n, i]:
@@ -147,7 +84,7 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, bit
             if flags[c, 3] or flags[c, 4]:
                 ended[c] = True
                 over = True
-        for n in numba.prange(m):  # 3. the simulator steps the copies whose episode goes on
+        for n in numba.prange(m):  # the simulator steps the copies whose episode goes on
             c = active[n]
             if not ended[c]:
                 step_copy(*world, *motion, c, joints[n], state, stats, flags[c], ranges[c])
@@ -157,6 +94,97 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, bit
         if over:
             return made + 1
     return limit
+
+
+@numba.njit(cache=True, nogil=True)
+def _propose(tables, levels_count, scale, bit_digit, alpha, gamma, penalty, c, stats, flags, ranges,
+             prev_state, prev_action, armed, states, pending, rows):
+    """Copy c's corners: levels (of the float32 ranges the observation carries), bits, the state by the
+    OR of the peers' bits, and the proposal in it with the copy's pending update applied (CornerBatch)."""
+    top = levels_count - 1
+    corners = len(tables)
+    raised = 0
+    for i in range(corners):
+        index = 0
+        place = 1
+        lowest = top
+        for k in range(ranges.shape[2]):
+            level = np.floor(np.float64(np.float32(ranges[c, i, k])) * scale)
+            value = top if level > top else np.int64(level)  # floor(inf) = inf -> top level
+            lowest = min(lowest, value)
+            index += value * place
+            place *= levels_count
+        states[i] = index
+        if lowest < top:
+            raised |= 1 << i
+    for i in range(corners):
+        heard = 0
+        for other in range(corners):
+            if other != i and (raised >> other) & 1:
+                heard = 1
+        s = states[i] + heard * bit_digit
+        states[i] = s
+        q = tables[i]
+        pending[i] = armed[i][c] and stats[c, 0] > 0
+        for o in range(q.shape[1]):
+            rows[i, o] = q[s, o]
+        if pending[i] and prev_state[i][c] == s:
+            rows[i, prev_action[i][c]] = _tentative(q, s, prev_action[i][c], s, flags[c, 0], flags[c, 1],
+                                                    alpha, gamma, penalty)
+
+
+@numba.njit(cache=True, nogil=True)
+def _observe(c, stats, flags, still, tried, last_joint, deadlock):
+    """Copy c's intermediate agent: a new episode, or the outcome of its last joint action."""
+    if stats[c, 0] == 0 or flags[c, 1]:
+        still[c] = 0
+        tried[c, :] = False
+    else:
+        still[c] += 1
+        if deadlock:
+            tried[c, last_joint[c]] = True
+
+
+@numba.njit(cache=True, nogil=True)
+def _indicate(td, angles, step_rows, step_cols, c, state, stats, flags, learning, prev_x, prev_y, t_learning,
+              has_target, target, t_rngs, best):
+    """Copy c's training agent (td_steps, then the tie-break as TrainingBatch draws it): the direction,
+    NaN when the episode has ended."""
+    x, y = state[c, 0], state[c, 1]
+    if stats[c, 0] == 0:
+        t_learning[c] = learning[c]
+        has_target[c] = False
+    elif t_learning[c]:
+        _td_update(td[1], td[4], td[5], td[6], prev_x[c], prev_y[c], x, y, flags[c, 2], flags[c, 0], td[9],
+                   td[10], td[11], td[12], td[13], td[14], has_target[c], target[c, 0], target[c, 1])
+    prev_x[c], prev_y[c] = x, y
+    if flags[c, 3] or flags[c, 4]:
+        return math.nan
+    row, col, count = _best_neighbours(td[0], td[2], td[3], td[4], td[5], td[6], td[7], td[8], x, y, best)
+    j = best[0] if count == 1 else best[t_rngs[c].integers(0, count)]
+    target[c, 0], target[c, 1] = row + step_rows[j], col + step_cols[j]
+    has_target[c] = True
+    return angles[j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _choose(geometry, rule, c, state, flags, direction, rows, still, tried, last_joint, i_levels, i_rngs,
+            best):
+    """Copy c's intermediate agent's joint action (choose_copies, then its tie-break); 0 when the episode
+    has ended."""
+    if flags[c, 3] or flags[c, 4]:
+        return 0
+    cos_narrow, cos_wide, widen_after, any_after, deadlock = rule
+    start = 0
+    if deadlock:
+        start = 0 if still[c] < widen_after else (1 if still[c] < any_after else 2)
+    relative = direction - state[c, 2]
+    count, i_levels[c] = _choose_kernel((rows, rows, rows, rows), geometry[0], geometry[1], geometry[2],
+                                        geometry[3], geometry[4], geometry[5], tried[c], math.cos(relative),
+                                        math.sin(relative), cos_narrow, cos_wide, start, deadlock, best)
+    joint = best[0] if count == 1 else best[i_rngs[c].integers(0, count)]
+    last_joint[c] = joint
+    return joint
 
 
 fused_steps = numba.njit(cache=True, nogil=True)(_fused_steps)
