@@ -150,3 +150,22 @@ def test_deadlock_levels_are_reached():
     assert still > 10  # steps without motion: the wider levels were used
     assert rows == ref_rows
     assert_same_agents(run, reference)
+
+
+def test_a_frozen_copy_of_the_run_leaves_it_as_it_was():
+    """As `piano experiment`'s greedy evaluations do: a deep copy runs a frozen episode, the run goes on."""
+    import copy
+
+    config = RunConfig(episodes=4, eval_episodes=0, max_steps=600, seed=4)
+    traces = {}
+    for compiled in (False, True):
+        run = InProcessRun(load("room"), config, compiled=compiled)
+        rows = []
+        record = lambda ep, k, pose, joint, rows=rows: rows.append((ep, k, *pose, joint))  # noqa: E731
+        for e in range(2):
+            run.run_episode(e, on_step=record)
+        copy.deepcopy(run).run_episode(9, learning=False, on_step=record)
+        for e in range(2, 4):
+            run.run_episode(e, on_step=record)
+        traces[compiled] = rows
+    assert traces[True] == traces[False]

@@ -133,6 +133,24 @@ class InProcessRun:
         self.agents = Agents(scenario, self.env, config)
         self.total_steps = 0
         self.compiled = compiled
+        self._fused: tuple[tuple, FusedLoop] | None = None  # (what it was built from, the loop)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies and pickles leave the fused loop out (it holds numba's typed lists): built again."""
+        state = self.__dict__.copy()
+        state["_fused"] = None
+        return state
+
+    def _fused_loop(self) -> FusedLoop:
+        """The one-copy fused loop over the agents as they are now (rebuilt if one was replaced)."""
+        agents = self.agents
+        key = (*(id(learner.q) for learner in agents.learners), id(agents.training), id(agents.intermediate),
+               id(agents.training.rng), id(agents.intermediate.rng))
+        if self._fused is None or self._fused[0] != key:
+            loop = FusedLoop(*kernel_args(self.env), agents.learners, [agents.training],
+                             [agents.intermediate], 1, self.config.max_steps)
+            self._fused = (key, loop)
+        return self._fused[1]
 
     def corner_states(self, ranges: np.ndarray) -> list[int]:
         """The four corners' states at once: the same functions each corner node applies to its own
@@ -227,8 +245,7 @@ class InProcessRun:
         obs, _ = env.reset(seed=self.config.seed + episode)
         training.begin_episode()
         intermediate.begin_episode()
-        loop = FusedLoop(*kernel_args(env), agents.learners, [training], [intermediate], 1,
-                         self.config.max_steps)
+        loop = self._fused_loop()
         loop.reset(0, (obs.x, obs.y, obs.theta), obs.ranges, learning)
         loop.advance(np.zeros(1, dtype=np.int64))
         steps, collisions, path_length = int(loop.stats[0, 0]), int(loop.stats[0, 1]), float(loop.stats[0, 2])
