@@ -21,6 +21,7 @@ import os
 import re
 import secrets
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -72,11 +73,13 @@ def section(rows: list[tuple[str, int, float, float]], same: bool, args: argpars
              "results.md states (from the experiment's start, the engine's included, to its table).", "",
              "| engine | run | command wall s | experiment wall s |", "|---|---|---|---|"]
     lines += [f"| {engine} | {k} | {wall:.1f} | {exp:.0f} |" for engine, k, wall, exp in rows]
-    lines += ["", "| engine | mean command wall s | mean experiment wall s |", "|---|---|---|"]
+    lines += ["", "| engine | command wall s, min | median | experiment wall s, min | median |",
+              "|---|---|---|---|---|"]
     for engine in dict.fromkeys(r[0] for r in rows):
         walls = [r[2] for r in rows if r[0] == engine]
         exps = [r[3] for r in rows if r[0] == engine]
-        lines.append(f"| {engine} | **{sum(walls) / len(walls):.1f}** | {sum(exps) / len(exps):.0f} |")
+        lines.append(f"| {engine} | **{min(walls):.1f}** | {statistics.median(walls):.1f} | "
+                     f"{min(exps):.0f} | {statistics.median(exps):.0f} |")
     load = f" Load avg {os.getloadavg()[0]:.2f} at the end: the machine is shared with other jobs."
     lines += ["", f"Same results table on both engines (columns that do not depend on time): "
                   f"{'yes' if same else 'NO'}.", "", provenance(where) + load]
@@ -87,10 +90,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="smoke", help="experiment config (default smoke)")
-    parser.add_argument("--seeds", nargs="+", default=["0", "1"], help="seeds of every run (default 0 1)")
+    parser.add_argument("--seeds", nargs="+", help="override every run's seeds")
     parser.add_argument("--episodes", type=int, help="override every run's episodes")
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=2, help="runs of each engine (default 2)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each engine (default 3)")
     parser.add_argument("--engines", default="pool,ray")
     parser.add_argument("--write", action="store_true", help=f"update the {HEADING} section of {DOC.name}")
     args = parser.parse_args()

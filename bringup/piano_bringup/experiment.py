@@ -334,16 +334,15 @@ class _RayEngine:
         import ray
 
         self.ray = ray
-        self.saved_token = None
+        # A throwaway local cluster gets a token of this run, rather than one Ray would save in ~/.ray.
+        self.own_token = not address and not os.environ.get("RAY_AUTH_TOKEN")
+        if self.own_token:
+            import secrets
+
+            os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
         if address:
             ray.init(address=address, logging_level="warning")
         else:
-            # Our own throwaway cluster: a token of this run, rather than one Ray saves in ~/.ray.
-            self.saved_token = os.environ.get("RAY_AUTH_TOKEN", "")
-            if not self.saved_token:
-                import secrets
-
-                os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
             ray.init(num_cpus=jobs or 1, include_dashboard=False, logging_level="warning")
         # max_retries: a worker that dies (not a job that raises) is run again.
         self.task = ray.remote(num_cpus=1, max_calls=1, max_retries=2)(_call_in)
@@ -368,7 +367,7 @@ class _RayEngine:
             for handle in handles:
                 self.ray.cancel(handle, force=True)
         self.ray.shutdown()
-        if self.saved_token == "":
+        if self.own_token:
             os.environ.pop("RAY_AUTH_TOKEN", None)
 
 
