@@ -76,9 +76,10 @@ PARTS = [
 
 def profile(scenario, cfg: RunConfig
             ) -> tuple[list[tuple[str, float, int]], list[tuple[str, float, float]], int]:
-    """cProfile a training run: (parts: label, us/step cumulative, calls), (top by own time), steps."""
+    """cProfile a training run of the step-by-step loop (the fused loop is one compiled call per episode,
+    opaque to cProfile): (parts: label, us/step cumulative, calls), (top by own time), steps."""
     profiler = cProfile.Profile()
-    run = InProcessRun(scenario, cfg)
+    run = InProcessRun(scenario, cfg, compiled=False)
     profiler.enable()
     for episode in range(cfg.episodes):
         run.run_episode(episode, learning=True)
@@ -225,11 +226,13 @@ def main(argv: list[str] | None = None) -> int:
 
     {command}
 
-What is timed: `InProcessRun.run_episode` with learning on, as `piano train` runs it (simulator
-step and 20 rays, the corners' states, proposals and Q updates, the training agent's direction and
-TD update, the intermediate agent's choice among 256 joint actions), {args.episodes} training
-episodes of at most {args.max_steps:,} steps on `{scenario.name}` from fresh tables (seed {args.seed}),
-after a warm-up run ({warmup:.1f} s: numba cache); best of {args.repeats} runs, process pinned to one core.
+What is timed: `InProcessRun.run_episode` with learning on, as `piano train` runs it (since the fused
+loop, piano_bringup.fused, one compiled call per episode; bench/bench_budget.py compares it with the
+step-by-step loop side by side): simulator step and 20 rays, the corners' states, proposals and Q
+updates, the training agent's direction and TD update, the intermediate agent's choice among 256
+joint actions; {args.episodes} training episodes of at most {args.max_steps:,} steps on
+`{scenario.name}` from fresh tables (seed {args.seed}), after a warm-up run ({warmup:.1f} s: numba
+cache); best of {args.repeats} runs, process pinned to one core.
 Peak memory is the process's maximum resident set size (`ru_maxrss`) at the end of the timed runs.
 
 | figure | value |
@@ -243,8 +246,10 @@ Peak memory is the process's maximum resident set size (`ru_maxrss`) at the end 
 | date | {dt.date.today().isoformat()} |
 | versions | Python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__} |
 
-Where the time goes: cProfile of {args.profile_episodes} episodes ({prof_steps:,} steps; profiling
-inflates Python-level calls, so the sum exceeds the unprofiled 1e6 / rate). Cumulative time per step:
+Where the time goes in the step-by-step loop (`compiled=False`, which the fused loop replaces; the
+fused loop itself is one compiled call, opaque to cProfile): cProfile of {args.profile_episodes} episodes
+({prof_steps:,} steps; profiling inflates Python-level calls, so the sum exceeds the unprofiled
+1e6 / rate). Cumulative time per step:
 
 | part | us per step | calls per step |
 |---|---|---|
