@@ -138,9 +138,9 @@ class PlannerTrainingAgent:
         return int(s[sp.TARGET_ROW]), int(s[sp.TARGET_COL]), int(s[sp.TARGET_K])
 
     @property
-    def replans(self) -> int:
-        """Distance fields computed so far."""
-        return int(self._state[sp.REPLANS])
+    def replans(self) -> tuple[int, int]:
+        """Distance fields computed so far, and how many of them were repairs of the last one."""
+        return int(self._state[sp.REPLANS]), int(self._state[sp.REPAIRS])
 
     # -- the reference (numpy and scipy), for tests and comparisons --------------------------------
     def _edge_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -216,6 +216,7 @@ class PlannerTrainingAgent:
             self._unknown_factor[...] = 1.0
         else:
             self._unknown_factor[...] = np.where(self.known, 1.0, self.planner.eval_unknown_cost)
+            self._state[sp.FULL] = 1  # every move's cost may have changed
         self._state[sp.STALE] = 1
 
     def direction(self, x: float, y: float) -> float:

@@ -31,19 +31,26 @@ from .td import NEIGHBOURS, cell_of
 # The int64 state buffer: scalars, then the heap (n cells) and each cell's heap position (n).
 STALE, SINCE_PLAN, HAS_TARGET, TARGET_ROW, TARGET_COL, TARGET_K, STALLED = 0, 1, 2, 3, 4, 5, 6
 BLOCK, STALL_STEPS, REPLAN_AFTER, REPLANS = 7, 8, 9, 10
-HEAP = 16
+# The last plan: its field holds for its inputs (else the next plan is a full one), the mode it was made
+# in, how many targets it had, a full plan asked for, and how many plans were repairs.
+VALID, PLAN_LEARNING, PLAN_GOAL_KNOWN, TARGET_COUNT, FULL, REPAIRS = 11, 12, 13, 14, 15, 16
+CHECK, MISMATCHES = 17, 18  # tests: compare every repaired field with a full plan's, count the differences
+HEAP = 24
+# After the scalars, n cells each: heap, heap positions, the targets, the visited and goal tables at the
+# plan, marks, a list of cells; then the block table at the plan (at most n blocks).
+POS, TARGETS, PLAN_VISITED, PLAN_GOAL, MARK, LIST, PLAN_BLOCKS = 1, 2, 3, 4, 5, 6, 7
 # The float64 parameter vector: grid frame, planner parameters, the 8 step lengths.
 ORIGIN_X, ORIGIN_Y, CELL, SCALE, REFUSE_LIMIT, LENGTHS = 0, 1, 2, 3, 4, 8
 # The private float buffer, per cell count n: plan failures [0, 8n), unknown factors [8n, 16n),
-# entry penalties [16n, 17n), distances [17n, 18n), edge costs [18n, 26n).
-FLOAT_SLOTS = 26
+# entry penalties [16n, 17n), distances [17n, 18n), edge costs [18n, 26n), refused entries [26n, 27n).
+FLOAT_SLOTS = 27
 
 DC = np.ascontiguousarray(NEIGHBOURS[:, 0], dtype=np.int64)
 DR = np.ascontiguousarray(NEIGHBOURS[:, 1], dtype=np.int64)
 
 
 def int_buffer(n: int) -> np.ndarray:
-    return np.zeros(HEAP + 2 * n, dtype=np.int64)
+    return np.zeros(HEAP + (PLAN_BLOCKS + 1) * n, dtype=np.int64)
 
 
 # -- shortest paths ----------------------------------------------------------------------------
@@ -92,8 +99,7 @@ def grid_dijkstra(costs, sources, dist, heap, pos):
     heap, pos (rows * cols,) int64 scratch. The same field as scipy's dijkstra(min_only=True) of the
     reversed graph: the search runs from the sources backwards along the moves.
     """
-    rows, cols = costs.shape[0], costs.shape[1]
-    n = rows * cols
+    n = costs.shape[0] * costs.shape[1]
     size = 0
     for i in range(n):
         pos[i] = -1  # -1: not reached, -2: settled, else its place in the heap
@@ -104,6 +110,14 @@ def grid_dijkstra(costs, sources, dist, heap, pos):
             heap[size] = i
             pos[i] = size
             size += 1  # all at 0: already a heap
+    _wave(costs, dist, heap, pos, size)
+
+
+@numba.njit(cache=True, nogil=True)
+def _wave(costs, dist, heap, pos, size):
+    """Dijkstra from the cells in the heap (keyed by dist): settle in increasing distance, relaxing the
+    moves into each settled cell. Cells outside the heap keep their distance unless it improves."""
+    rows, cols = costs.shape[0], costs.shape[1]
     while size > 0:
         v = heap[0]
         size -= 1
@@ -124,7 +138,7 @@ def grid_dijkstra(costs, sources, dist, heap, pos):
             nd = d + costs[rs, cs, k]
             if nd < dist[s]:
                 dist[s] = nd
-                if pos[s] == -1:
+                if pos[s] < 0:
                     heap[size] = s
                     pos[s] = size
                     size += 1
@@ -170,55 +184,311 @@ def any_true(flags):
 
 
 @numba.njit(cache=True, nogil=True)
-def replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known):
-    """PlannerTrainingAgent.replan: entry penalties, targets (goal cells once known, else the exploration
-    targets), edge costs, and the distance field; the plan's failures and counters as the rules keep them."""
+def _segment(state, n, which):
+    return state[HEAP + which * n:HEAP + (which + 1) * n]
+
+
+@numba.njit(cache=True, nogil=True)
+def _is_target(i, cols, goal_known, flat_goal, block_visited, b, refused, limit):
+    if goal_known:
+        return flat_goal[i]
+    return not block_visited[(i // cols) // b, (i % cols) // b] and refused < limit
+
+
+@numba.njit(cache=True, nogil=True)
+def _edge_cost(learning, flat_failures, unknown, entry, params, rows, cols, i, k):
+    """The cost of the move k out of cell i (inside the grid), as edge_costs forms it."""
+    r2, c2 = i // cols + DR[k], i % cols + DC[k]
+    f = flat_failures[i * 8 + k] + entry[r2 * cols + c2]
+    cost = params[LENGTHS + k] * (1.0 + f / params[SCALE])
+    if not learning:
+        cost *= unknown[i * 8 + k]
+    return cost
+
+
+@numba.njit(cache=True, nogil=True)
+def _inside(rows, cols, i, k):
+    r2, c2 = i // cols + DR[k], i % cols + DC[k]
+    return 0 <= r2 < rows and 0 <= c2 < cols
+
+
+@numba.njit(cache=True, nogil=True)
+def _full_plan(learning, visited, block_visited, goal, failures, work, state, params, goal_known):
+    """Everything from the tables: refused entries, entry penalties, targets, edge costs, the field."""
+    rows, cols = visited.shape
+    n = rows * cols
+    unknown = work[8 * n:16 * n]
+    entry = work[16 * n:17 * n]
+    dist = work[17 * n:18 * n]
+    costs = work[18 * n:26 * n]
+    refused = work[26 * n:27 * n]
+    targets = _segment(state, n, TARGETS)
+    plan_visited = _segment(state, n, PLAN_VISITED)
+    plan_goal = _segment(state, n, PLAN_GOAL)
+    plan_blocks = _segment(state, n, PLAN_BLOCKS)
+    refused_into(failures, refused)
+    flat_visited, flat_goal, flat_failures = visited.ravel(), goal.ravel(), failures.ravel()
+    b, limit = state[BLOCK], params[REFUSE_LIMIT]
+    count = 0
+    for i in range(n):
+        targets[i] = _is_target(i, cols, goal_known, flat_goal, block_visited, b, refused[i], limit)
+        count += targets[i]
+        entry[i] = 0.0 if flat_visited[i] else refused[i]
+        plan_visited[i], plan_goal[i] = flat_visited[i], flat_goal[i]
+    flat_blocks = block_visited.ravel()
+    for j in range(flat_blocks.shape[0]):
+        plan_blocks[j] = flat_blocks[j]
+    state[TARGET_COUNT], state[PLAN_LEARNING], state[PLAN_GOAL_KNOWN] = count, learning, goal_known
+    state[FULL] = 0
+    if count == 0:
+        return
+    for i in range(n):
+        for k in range(8):
+            if _inside(rows, cols, i, k):
+                costs[i * 8 + k] = _edge_cost(learning, flat_failures, unknown, entry, params, rows, cols, i,
+                                              k)
+    grid_dijkstra(costs.reshape((rows, cols, 8)), targets, dist, state[HEAP:HEAP + n],
+                  _segment(state, n, POS))
+
+
+@numba.njit(cache=True, nogil=True)
+def _mark(mark, cells, size, i, bit):
+    """Set a mark bit of cell i; a cell enters the list once, at its first mark. Returns the list size."""
+    if mark[i] == 0:
+        cells[size] = i
+        size += 1
+    mark[i] |= bit
+    return size
+
+
+# Mark bits of the repair: the cell's inputs changed, its moves' costs may have, it rose, it fell, it lost
+# its support in the field (its distance rises), it waits in the heap of that search.
+_INPUTS, _MOVES, _ROSE, _FELL, _LOST, _QUEUED = 1, 2, 4, 8, 16, 32
+
+
+@numba.njit(cache=True, nogil=True)
+def _repair(learning, visited, block_visited, goal, failures, work, state, params, goal_known):
+    """The field of the new inputs from the last plan's, changing only what changed (the same fixpoint
+    the full plan computes: see the module docstring). Returns False, having changed nothing that a full
+    plan does not recompute, when too much changed for a repair to pay."""
     rows, cols = visited.shape
     n = rows * cols
     plan_failures = work[0:8 * n]
     unknown = work[8 * n:16 * n]
     entry = work[16 * n:17 * n]
     dist = work[17 * n:18 * n]
-    costs = work[18 * n:26 * n].reshape((rows, cols, 8))
+    costs = work[18 * n:26 * n]
+    refused = work[26 * n:27 * n]
+    targets = _segment(state, n, TARGETS)
+    plan_visited = _segment(state, n, PLAN_VISITED)
+    plan_goal = _segment(state, n, PLAN_GOAL)
+    plan_blocks = _segment(state, n, PLAN_BLOCKS)
+    mark = _segment(state, n, MARK)
+    cells = _segment(state, n, LIST)
     heap = state[HEAP:HEAP + n]
-    pos = state[HEAP + n:HEAP + 2 * n]
-    refused_into(failures, entry)
-    flat_visited = visited.ravel()
-    flat_goal = goal.ravel()
-    b = state[BLOCK]
-    limit = params[REFUSE_LIMIT]
-    targets = np.zeros(n, dtype=np.bool_)
-    count = 0
+    pos = _segment(state, n, POS)
+    flat_visited, flat_goal, flat_failures = visited.ravel(), goal.ravel(), failures.ravel()
+    b, limit = state[BLOCK], params[REFUSE_LIMIT]
+    budget = n // 4
+    size = 0
+    # 1. What changed since the plan: failures (the move's cost, the target's refused entries), visits
+    # (entry penalties), goal cells or visited blocks (targets).
     for i in range(n):
-        if goal_known:
-            target = flat_goal[i]
+        base = i * 8
+        for k in range(8):
+            if flat_failures[base + k] != plan_failures[base + k]:
+                size = _mark(mark, cells, size, i, _MOVES)
+                r2, c2 = i // cols + DR[k], i % cols + DC[k]
+                if 0 <= r2 < rows and 0 <= c2 < cols:
+                    size = _mark(mark, cells, size, r2 * cols + c2, _INPUTS)
+        if flat_visited[i] != plan_visited[i] or (goal_known and flat_goal[i] != plan_goal[i]):
+            size = _mark(mark, cells, size, i, _INPUTS)
+        if size > budget:
+            break
+    if not goal_known and size <= budget:
+        flat_blocks = block_visited.ravel()
+        bcols = block_visited.shape[1]
+        for j in range(flat_blocks.shape[0]):
+            if flat_blocks[j] != plan_blocks[j]:
+                for r in range((j // bcols) * b, min(rows, (j // bcols + 1) * b)):
+                    for c in range((j % bcols) * b, min(cols, (j % bcols + 1) * b)):
+                        size = _mark(mark, cells, size, r * cols + c, _INPUTS)
+    if size > budget:
+        for j in range(size):
+            mark[cells[j]] = 0
+        return False
+    # 2. The changed cells' refused entries, entry penalties and target status; the moves into a cell whose
+    # entry penalty changed change cost too.
+    count = state[TARGET_COUNT]
+    j = 0
+    while j < size:
+        i = cells[j]
+        j += 1
+        if not mark[i] & _INPUTS:
+            continue
+        r, c = i // cols, i % cols
+        total = 0.0
+        for m in range(8):
+            rs, cs = r + _SOURCE_ROWS[m], c + _SOURCE_COLS[m]
+            if 0 <= rs < rows and 0 <= cs < cols:
+                total += flat_failures[(rs * cols + cs) * 8 + _SOURCE_K[m]]
+        refused[i] = total
+        new_entry = 0.0 if flat_visited[i] else total
+        if new_entry != entry[i]:
+            entry[i] = new_entry
+            for k in range(8):
+                rs, cs = r - DR[k], c - DC[k]
+                if 0 <= rs < rows and 0 <= cs < cols:
+                    size = _mark(mark, cells, size, rs * cols + cs, _MOVES)
+        target = _is_target(i, cols, goal_known, flat_goal, block_visited, b, total, limit)
+        if target != (targets[i] != 0):
+            count += 1 if target else -1
+            targets[i] = target
+            mark[i] |= _FELL if target else _ROSE
+        plan_visited[i], plan_goal[i] = flat_visited[i], flat_goal[i]
+    flat_blocks = block_visited.ravel()
+    for q in range(flat_blocks.shape[0]):
+        plan_blocks[q] = flat_blocks[q]
+    state[TARGET_COUNT] = count
+    # 3. New costs of the moves out of the marked cells: a dearer move may cost a cell its distance, a
+    # cheaper one may lower it.
+    for j in range(size):
+        i = cells[j]
+        if not mark[i] & _MOVES:
+            continue
+        for k in range(8):
+            if _inside(rows, cols, i, k):
+                cost = _edge_cost(learning, flat_failures, unknown, entry, params, rows, cols, i, k)
+                if cost > costs[i * 8 + k]:
+                    mark[i] |= _ROSE
+                elif cost < costs[i * 8 + k]:
+                    mark[i] |= _FELL
+                costs[i * 8 + k] = cost
+    if count == 0:  # no targets: the rules' zero field, and the plan's failures stay as they were
+        for j in range(size):
+            mark[cells[j]] = 0
+        state[VALID] = 0
+        dist[:] = 0.0
+        return True
+    for j in range(size):
+        i = cells[j]
+        for k in range(8):
+            plan_failures[i * 8 + k] = flat_failures[i * 8 + k]
+    grid = costs.reshape((rows, cols, 8))
+    # 4. The cells whose distance rises: in increasing (old) distance, a cell that rose loses its
+    # distance unless it is a target or a move to a cell that kept its distance still gives it.
+    for i in range(n):
+        pos[i] = -1  # (a full plan leaves its settled cells at -2)
+    hsize = 0
+    for j in range(size):
+        i = cells[j]
+        if mark[i] & _ROSE:
+            mark[i] |= _QUEUED
+            heap[hsize] = i
+            pos[i] = hsize
+            hsize += 1
+            _sift_up(heap, pos, dist, hsize - 1)
+    lost = size  # the cells that lost their distance are listed after the marked ones
+    while hsize > 0:
+        v = heap[0]
+        hsize -= 1
+        if hsize > 0:
+            heap[0] = heap[hsize]
+            pos[heap[0]] = 0
+            _sift_down(heap, pos, dist, hsize)
+        pos[v] = -1
+        if targets[v]:
+            continue
+        d = dist[v]
+        held = False
+        for k in range(8):
+            if _inside(rows, cols, v, k):
+                u = (v // cols + DR[k]) * cols + v % cols + DC[k]
+                if not mark[u] & _LOST and costs[v * 8 + k] + dist[u] <= d:
+                    held = True
+                    break
+        if held:
+            continue
+        if mark[v] == 0:
+            cells[lost] = v
+            lost += 1
+        mark[v] |= _LOST
+        r, c = v // cols, v % cols
+        for k in range(8):  # the cells whose distance it may have given
+            rs, cs = r - DR[k], c - DC[k]
+            if 0 <= rs < rows and 0 <= cs < cols:
+                s = rs * cols + cs
+                if not mark[s] & (_LOST | _QUEUED) and costs[s * 8 + k] + d <= dist[s]:
+                    if mark[s] == 0:
+                        cells[lost] = s
+                        lost += 1
+                    mark[s] |= _QUEUED
+                    heap[hsize] = s
+                    pos[s] = hsize
+                    hsize += 1
+                    _sift_up(heap, pos, dist, hsize - 1)
+    # 5. Dijkstra from the cells whose distance changed: the lost ones from what the others still give,
+    # the cheaper moves' cells, the new targets.
+    for j in range(lost):
+        v = cells[j]
+        if mark[v] & _LOST:
+            dist[v] = np.inf
+    for j in range(lost):
+        v = cells[j]
+        if targets[v]:
+            best = 0.0
+        elif mark[v] & (_LOST | _FELL):
+            best = dist[v]
+            for k in range(8):
+                if _inside(rows, cols, v, k):
+                    u = (v // cols + DR[k]) * cols + v % cols + DC[k]
+                    value = costs[v * 8 + k] + dist[u]
+                    if value < best:
+                        best = value
         else:
-            target = not block_visited[(i // cols) // b, (i % cols) // b] and entry[i] < limit
-        targets[i] = target
-        count += target
-        if flat_visited[i]:
-            entry[i] = 0.0
+            continue
+        if best < dist[v]:
+            dist[v] = best
+            if pos[v] < 0:
+                heap[hsize] = v
+                pos[v] = hsize
+                hsize += 1
+            _sift_up(heap, pos, dist, pos[v])
+    for j in range(lost):
+        mark[cells[j]] = 0
+    _wave(grid, dist, heap, pos, hsize)
+    state[REPAIRS] += 1
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known):
+    """PlannerTrainingAgent.replan: entry penalties, targets (goal cells once known, else the exploration
+    targets), edge costs, and the distance field; the plan's failures and counters as the rules keep them.
+    A repair of the last plan's field where it holds and little changed, else a full plan."""
+    rows, cols = visited.shape
+    n = rows * cols
+    full = (state[VALID] == 0 or state[FULL] != 0 or state[PLAN_LEARNING] != learning
+            or state[PLAN_GOAL_KNOWN] != goal_known)
+    if full or not _repair(learning, visited, block_visited, goal, failures, work, state, params, goal_known):
+        _full_plan(learning, visited, block_visited, goal, failures, work, state, params, goal_known)
+        if state[TARGET_COUNT] == 0:
+            state[VALID] = 0
+            work[17 * n:18 * n] = 0.0
+        else:
+            state[VALID] = 1
+            work[0:8 * n] = failures.ravel()
+    if state[CHECK] != 0 and state[VALID] != 0:  # tests: the field against a full plan's
+        dist = work[17 * n:18 * n].copy()
+        _full_plan(learning, visited, block_visited, goal, failures, work, state, params, goal_known)
+        for i in range(n):
+            if dist[i] != work[17 * n + i]:
+                state[MISMATCHES] += 1
+                break
     state[STALE] = 0
     state[REPLANS] += 1
-    if count == 0:
-        dist[:] = 0.0
-        return
-    scale = params[SCALE]
-    flat_failures = failures.ravel()
-    for r in range(rows):
-        for c in range(cols):
-            base = (r * cols + c) * 8
-            for k in range(8):
-                r2, c2 = r + DR[k], c + DC[k]
-                if 0 <= r2 < rows and 0 <= c2 < cols:
-                    f = flat_failures[base + k] + entry[r2 * cols + c2]
-                    cost = params[LENGTHS + k] * (1.0 + f / scale)
-                    if not learning:
-                        cost *= unknown[base + k]
-                    costs[r, c, k] = cost
-    plan_failures[:] = flat_failures
-    grid_dijkstra(costs, targets, dist, heap, pos)
-    state[SINCE_PLAN] = 0
+    if state[VALID] != 0:
+        state[SINCE_PLAN] = 0
 
 
 @numba.njit(cache=True, nogil=True)
