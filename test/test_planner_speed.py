@@ -134,3 +134,29 @@ def test_planner_runs_step_for_step_as_with_scipy(world, episodes, max_steps):
     run.run_episode(episodes, learning=False, on_step=on_step)
     h.update(run.agents.training.failures.tobytes())
     assert h.hexdigest() == REFERENCE[(world, episodes, max_steps)]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_repaired_fields_equal_full_plans_through_random_changes(seed):
+    """Failures added and forgiven, cells and blocks visited, a goal found: every replan that repairs the
+    last field gives what a full plan gives (the kernels' check mode), and scipy's field at the end."""
+    agent = random_agent(seed)
+    agent._state[sp.CHECK] = 1
+    rng = np.random.default_rng(seed + 100)
+    rows, cols = agent.visited.shape
+    b = agent.planner.explore_block
+    for step in range(60):
+        for _ in range(int(rng.integers(1, 4))):
+            r, c, k = rng.integers(rows), rng.integers(cols), rng.integers(8)
+            if rng.random() < 0.6:
+                agent._failures[r, c, k] += 1.0
+            else:
+                agent._failures[r, c, k] *= 0.5
+            if rng.random() < 0.3:
+                agent.visited[r, c] = agent.block_visited[r // b, c // b] = True
+        if step == 40 and not agent.goal.any():
+            agent.goal[rng.integers(rows), rng.integers(cols)] = True
+        agent.replan()
+    assert agent._state[sp.MISMATCHES] == 0
+    assert agent.replans[1] >= 40  # most were repairs
+    np.testing.assert_array_equal(agent.distance, agent.reference_distance())
