@@ -19,6 +19,8 @@ processes), writing its run folder OUTPUT/<run>/seed<k>/ (what `piano train` wri
 greedy.csv and pictures) as it ends. A job whose folder already has a summary.json of the same
 job is not run again, so an interrupted experiment resumes. A job that raises is reported in one
 line with its name; the others carry on, and the experiment then fails naming it.
+Plain Ray tasks rather than Ray Tune: the jobs are a fixed grid, not a search; some wait for
+another's tables (init_from) and all for the yardstick; and resume is the job folders' own.
 
 The frozen greedy evaluations during training (eval_every) run on a deep copy of the run
 (simulator, tables and the agents' generators), so the training run continues exactly as
