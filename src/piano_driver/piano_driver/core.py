@@ -6,11 +6,12 @@ observation. One step of the contract, after observation k:
 
 1. the command answering k arrives (`on_command`); at the next tick with fresh sensors the pushes are
    applied and the pose then is remembered (`before`);
-2. they act for `push_periods` control periods (zero at once if the sensors go stale or the command is
-   older than `command_timeout`);
+2. they act for `push_periods` control periods with fresh sensors (zero while the sensors are stale);
 3. then the forces are zero, and at the first tick with fresh sensors and a pose received since the
    pushes began, observation k + 1 is due: its outcome from `before` and that pose (outcome.decide).
 
+Between a step's observation and its command the forces are zero: a graph that goes silent leaves the
+robots stopped, and `silent_for` says for how long (the node reports it past `command_timeout`).
 Stale sensors (older than `sensor_timeout`) hold everything: no push, no observation, and `Tick.held`
 says why. A final observation's command starts the reset: the object is put back at the start by the
 operator (`operator_reset`, refused unless the object is there) or by a stand-in (`reset_replied`
@@ -51,7 +52,7 @@ class Settings:
     push_force: float
     push_periods: int
     sensor_timeout: float  # s
-    command_timeout: float  # s
+    command_timeout: float  # s: silence past it is reported
     move_threshold: float  # world units
     turn_threshold: float  # rad
     start_tolerance: float  # world units; 0: any place
@@ -119,7 +120,6 @@ class DriverCore:
         self.applied_at = -math.inf
         self.push_ticks = 0
         self.since = 0.0  # when the current phase began (silence, reset waits)
-        self.command_time = -math.inf
         self.reset_at = -math.inf
         self.warnings: list[str] = []  # one-line news for the node's log, taken by the node
 
@@ -134,7 +134,6 @@ class DriverCore:
         """The command answering the last observation; a reason when it is not expected now."""
         if self.phase is not Phase.AWAIT_COMMAND:
             return f"no command expected now ({self.phase.value})"
-        self.command_time = now
         last = self.last
         if last.done:
             self._enter(Phase.FINISHED, now)
@@ -185,8 +184,6 @@ class DriverCore:
         if self.phase is Phase.PUSHING:
             if self.push_ticks < self.s.push_periods:
                 self.push_ticks += 1
-                if now - self.command_time > self.s.command_timeout:
-                    return Tick(ZERO, held=f"the command is {now - self.command_time:.2f} s old")
                 return Tick(self.forces)
             self._enter(Phase.OBSERVE, now)
         if r.pose_time <= self.applied_at:

@@ -109,9 +109,9 @@ class DriverNode(Node):
                          "observed.", int_range=(1, 100000))
         sensor_timeout = d(self, "sensor_timeout", 0.5, "Age (wall s) past which a pose or scan is stale: no "
                            "push, no observation until it is fresh.", float_range=(1e-3, 3600.0))
-        command_timeout = d(self, "command_timeout", 1.0, "Wall s without a command after which the robots "
-                            "are stopped and a diagnostic says the graph is silent.",
-                            float_range=(1e-3, 3600.0))
+        command_timeout = d(self, "command_timeout", 1.0, "Wall s waiting for a command after which a "
+                            "diagnostic says the graph is silent (the robots stand still from each "
+                            "observation until its command).", float_range=(1e-3, 3600.0))
         self.pose_source = d(self, "pose_source", "odom", "Where the object's pose comes from: odom "
                              f"({ODOM_TOPIC}, nav_msgs/Odometry) or tf (/tf, /tf_static).")
         self.map_frame = d(self, "map_frame", names.MAP_FRAME, "The fixed frame of the pose.")
