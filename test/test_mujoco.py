@@ -276,6 +276,11 @@ def test_a_corner_pressed_into_a_wall_reads_zero(world, sim):
     sim.reset(Pose2D(3.0 - LENGTH / 2 + 0.01, START[1], 0.0))  # corner 0 a centimetre inside the pillar
     assert (sim.scan(0, default_layouts()[0]) == 0.0).all()
     assert sim.scan(1, default_layouts()[1]).min() > 0
+    near = ScanLayout(-math.pi / 2, math.pi, 271, 0.05, 30.0)  # REP 117: too close to measure is -inf
+    assert np.isneginf(sim.scan(0, near)).all()
+    sim.reset(Pose2D(3.0 - LENGTH / 2 - 0.02, START[1], 0.0))  # 2 cm short of the pillar
+    ranges = sim.scan(0, near)
+    assert np.isneginf(ranges[90]) and np.isfinite(ranges[180])
 
 
 def test_shipped_worlds_build_small(capsys):
@@ -506,12 +511,22 @@ def test_node_ignores_wrenches_in_other_frames(harness):
     ({"height": 3.0, "wall_height": 1.0}, "wall_height"),
     ({"body_frame": "my body"}, "body_frame"),
     ({"timestep": "fast"}, "timestep"),
+    ({"friction": True}, "friction"),
+    ({"real_time_factor": math.nan}, "real_time_factor"),
 ])
 def test_node_refuses_bad_parameters_with_a_reason(ros, world, overrides, word):
     values = {"world": world[0].path, **overrides} if overrides else {}  # {}: no world at all
     with pytest.raises(runtime.ParameterError, match=f"parameter[s]? {word}") as caught:
         MujocoNode(parameter_overrides=[P(k, value=v) for k, v in values.items()])
     assert "refused" in str(caught.value)
+
+
+def test_node_takes_integers_for_numbers(ros, world):
+    """`-p rate:=20` gives an integer: taken as 20.0, as a user means it."""
+    node = MujocoNode(parameter_overrides=[P("world", value=world[0].path), P("rate", value=20),
+                                           P("range_max", value=5)])
+    assert (node.rate, node.range_max) == (20.0, 5.0) and isinstance(node.rate, float)
+    node.destroy_node()
 
 
 def test_node_parameters_are_fixed_at_run_time(harness):

@@ -18,6 +18,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped, WrenchStamped
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -45,6 +46,20 @@ TF_QOS = QoSProfile(depth=100)
 TF_STATIC_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                            reliability=ReliabilityPolicy.RELIABLE)
 QOS = QoSProfile(depth=10)  # reliable: matches reliable and best-effort peers alike
+
+
+def declare_number(node: Node, name: str, default: float, description: str,
+                   float_range: tuple[float, float]) -> float:
+    """A float parameter that takes an integer too (`-p rate:=20`), checked against its range; the
+    value as a float, or a ParameterError naming the parameter."""
+    low, high = float_range
+    descriptor = ParameterDescriptor(description=f"{description} A number in [{low:g}, {high:g}].",
+                                     dynamic_typing=True)
+    value = node.declare_parameter(name, default, descriptor).value
+    if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
+        raise runtime.ParameterError(f"parameter {name} = {value!r} refused: must be a number in "
+                                     f"[{low:g}, {high:g}]")
+    return float(value)
 
 
 def wrench_topic(i: int) -> str:
@@ -91,7 +106,11 @@ class MujocoNode(Node):
 
     # -- parameters ------------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
-        d = runtime.declare
+        def d(node, name, default, description, **ranges):
+            if isinstance(default, float):
+                return declare_number(node, name, default, description, ranges["float_range"])
+            return runtime.declare(node, name, default, description, **ranges)
+
         self.world_name = d(self, "world", "", "Scenario YAML path, or a shipped world name (open, room, "
                             "mouse, pteranodon, rooms). Required.")
         scale = d(self, "scale", 1.0, "Metres per scenario unit (lengths of map and object).",

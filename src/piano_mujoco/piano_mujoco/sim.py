@@ -128,12 +128,13 @@ class MujocoSim:
 
     # -- scans -----------------------------------------------------------------------------------
     def scan(self, corner: int, layout: ScanLayout) -> np.ndarray:
-        """Ranges (float32, metres) of corner's beams against the walls; inf where nothing is hit within
-        range_max. A corner inside a wall (pressed into it) reads 0 on every beam."""
+        """Ranges (float32, metres) of corner's beams against the walls, as REP 117 says: inf where nothing
+        is hit within range_max, -inf where a wall is closer than range_min. A corner inside a wall (pressed
+        into it) reads 0 on every beam (-inf when range_min > 0)."""
         point = self.corner_points()[corner]
         ranges = np.full(layout.count, np.inf, dtype=np.float32)
         if self._inside_wall(point):
-            ranges[:] = 0.0
+            ranges[:] = 0.0 if layout.range_min <= 0 else -np.inf
             return ranges
         angles = self.pose()[2] + layout.angles()
         vec = np.zeros((layout.count, 3))
@@ -145,6 +146,7 @@ class MujocoSim:
                            geomid, dist, None, layout.count, layout.range_max)
         hit = (geomid >= 0) & (dist >= 0) & (dist <= layout.range_max)
         ranges[hit] = dist[hit]
+        ranges[ranges < layout.range_min] = -np.inf
         return ranges
 
     def _inside_wall(self, point: np.ndarray) -> bool:
