@@ -51,13 +51,14 @@ def _busy_loop(duty: float) -> None:
 
 
 def run_once(args: argparse.Namespace, composed: bool, record: bool, out: Path,
-             side_load: float = 0.0, env: dict[str, str] | None = None) -> dict:
-    """One run; `side_load` > 0: a busy loop of that share of a core runs beside it (no recording);
-    `env`: the run's environment (default: this one's)."""
+             side_load: float = 0.0, env: dict[str, str] | None = None, envs: int = 1) -> dict:
+    """One run of `envs` copies of the world; `side_load` > 0: a busy loop of that share of a core runs
+    beside it (no recording); `env`: the run's environment (default: this one's)."""
     shutil.rmtree(out, ignore_errors=True)
     command = [piano(), "run", args.scenario, "--episodes", str(args.episodes), "--eval-episodes", "0",
                "--max-steps", str(args.max_steps), "--seed", str(args.seed), "--no-progress", "--no-pictures",
                "-o", str(out), *(["--composed"] if composed else []),
+               *(["--envs", str(envs)] if envs > 1 else []),
                *(["--record-every", "1"] if record else ["--no-record"])]
     burner = (subprocess.Popen([sys.executable, __file__, "--busy-loop", f"{side_load:.3f}"])
               if side_load > 0 else None)
@@ -103,19 +104,20 @@ def _side_share(result: dict) -> float:
     return min(1.0, side / result["wall"])
 
 
-def measure(args: argparse.Namespace, composed: bool, tmp: Path) -> dict:
+def measure(args: argparse.Namespace, composed: bool, tmp: Path, envs: int = 1) -> dict:
     runs: dict[bool, list[dict]] = {False: [], True: []}
     mode = "composed" if composed else "separate"
+    tmp = tmp / f"n{envs}"
     control: list[dict] = []  # without recording, a busy loop of the recorded run's side CPU beside it
     for rep in range(args.repeats):
         for record in (False, True):
-            result = run_once(args, composed, record, tmp / f"{mode[0]}{rep}{int(record)}")
+            result = run_once(args, composed, record, tmp / f"{mode[0]}{rep}{int(record)}", envs=envs)
             runs[record].append(result)
-            print(f"{mode} {'with' if record else 'without'} recording: {result['steps_per_s']:.1f} steps/s",
-                  file=sys.stderr)
+            print(f"{mode} N={envs} {'with' if record else 'without'} recording: "
+                  f"{result['steps_per_s']:.1f} steps/s", file=sys.stderr)
         if args.control:
             share = _side_share(runs[True][-1])
-            result = run_once(args, composed, False, tmp / f"{mode[0]}{rep}b", side_load=share)
+            result = run_once(args, composed, False, tmp / f"{mode[0]}{rep}b", side_load=share, envs=envs)
             result["side_load"] = share
             control.append(result)
             print(f"{mode} without recording, busy loop of {share:.0%} of a core beside it: "
@@ -127,10 +129,11 @@ def measure(args: argparse.Namespace, composed: bool, tmp: Path) -> dict:
     paired = [1.0 - on["steps_per_s"] / off["steps_per_s"]
               for off, on in zip(runs[False], runs[True], strict=True)]
     recorded = runs[True][-1]
-    return {"mode": mode, "without": without, "with": with_, "paired": paired,
+    return {"mode": mode, "envs": envs, "without": without, "with": with_, "paired": paired,
             "paired_slowdown": statistics.median(paired),
             "slowdown": 1.0 - with_ / without, "runs": runs, "bag_bytes": recorded["bag_bytes"],
-            "bytes_per_step": recorded["bag_bytes"] / max(1, recorded["steps"] + args.episodes),
+            # per step of the batch (an observation of every copy; the bag keeps copy 0's rows)
+            "bytes_per_step": recorded["bag_bytes"] / max(1, recorded["steps"] / envs + args.episodes),
             "cpu_with": recorded["cpu"], "cpu_without": runs[False][-1]["cpu"],
             "cpu_run_with": recorded["cpu_run"], "cpu_run_without": runs[False][-1]["cpu_run"],
             "control": control,
@@ -139,8 +142,11 @@ def measure(args: argparse.Namespace, composed: bool, tmp: Path) -> dict:
 
 def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
     defaults = build_parser().parse_args([])
-    flags = "".join(f" --{k.replace('_', '-')} {getattr(args, k)}"
-                    for k in ("scenario", "episodes", "max_steps", "repeats")
+    def shown(value) -> str:
+        return " ".join(map(str, value)) if isinstance(value, list) else str(value)
+
+    flags = "".join(f" --{k.replace('_', '-')} {shown(getattr(args, k))}"
+                    for k in ("scenario", "episodes", "max_steps", "repeats", "envs")
                     if getattr(args, k) != getattr(defaults, k))
     lines = [
         f"## {SECTION}",
@@ -150,22 +156,25 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
         f"    .venv/bin/python bench/bench_recording.py --write{flags}",
         "",
         f"What is timed: `piano run {args.scenario} --episodes {args.episodes} --eval-episodes 0 --max-steps "
-        f"{args.max_steps}` with `--no-record` and with `--record-every 1` (the recorder and the viz node), "
+        f"{args.max_steps}` (`--envs N` for N copies of the world: env-steps/s, the bag keeps copy 0, "
+        "bytes per step of the batch) with `--no-record` and with `--record-every 1` (the recorder and the "
+        "viz node), "
         f"alternating, {args.repeats} times each, as separate processes and `--composed` (where the "
         "recorder and the viz node still run as their own processes). Steps/s: the run's own, the median "
         "of the repetitions. Slow-down: of the medians; paired: the median of each repetition's recorded "
         "run against its run without, just before it (the machine's drift during the benchmark falls on "
         f"both sides of a pair), which decides. The issue's budget: at most {LIMIT:.0%} slower.",
         "",
-        "| mode | without recording (steps/s) | with recording (steps/s) | slow-down | paired (each) | "
+        "| mode | N | without recording (steps/s) | with recording (steps/s) | slow-down | paired (each) | "
         "within 20% | bag (bytes) | bytes per step |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         def each(record: bool, r: dict = r) -> str:
             return ", ".join(f"{x['steps_per_s']:.0f}" for x in r["runs"][record])
         lines.append(
-            f"| {r['mode']} | **{r['without']:.0f}** ({each(False)}) | **{r['with']:.0f}** ({each(True)}) | "
+            f"| {r['mode']} | {r['envs']} | **{r['without']:.0f}** ({each(False)}) | "
+            f"**{r['with']:.0f}** ({each(True)}) | "
             f"-{r['slowdown']:.0%} | **{-r['paired_slowdown']:+.0%}** "
             f"({', '.join(f'{-x:+.0%}' for x in r['paired'])}) | "
             f"{'yes' if r['paired_slowdown'] <= LIMIT else 'no'} | {r['bag_bytes']:,} | "
@@ -174,22 +183,25 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
         lines += ["", "Control: the same run without recording, with a busy loop beside it that burns the "
                   "share of a core the recorder and the viz node used during the last recorded run's steps "
                   "(it shares nothing with the graph but the machine):", "",
-                  "| mode | busy loop (share of a core) | steps/s | slow-down against without recording |",
-                  "|---|---|---|---|"]
+                  "| mode | N | busy loop (share of a core) | steps/s | "
+                  "slow-down against without recording |",
+                  "|---|---|---|---|---|"]
         for r in results:
             if r["control"]:
                 shares = ", ".join(f"{c['side_load']:.0%}" for c in r["control"])
                 each = ", ".join(f"{c['steps_per_s']:.0f}" for c in r["control"])
-                lines.append(f"| {r['mode']} | {shares} | **{r['control_median']:.0f}** ({each}) | "
+                lines.append(f"| {r['mode']} | {r['envs']} | {shares} | "
+                             f"**{r['control_median']:.0f}** ({each}) | "
                              f"**{r['control_median'] / r['without'] - 1.0:+.0%}** |")
     lines += ["", "CPU seconds of each process in the last recorded run and the last one without: the whole "
               "run, and from the first step on (start-up excluded):", "",
-              "| mode | process | with recording (s) | during the steps | without (s) | during the steps |",
-              "|---|---|---|---|---|---|"]
+              "| mode | N | process | with recording (s) | during the steps | without (s) | "
+              "during the steps |",
+              "|---|---|---|---|---|---|---|"]
     for r in results:
         for name in sorted(r["cpu_with"], key=lambda n: -r["cpu_with"][n]):
             without, during = r["cpu_without"].get(name), r["cpu_run_without"].get(name)
-            lines.append(f"| {r['mode']} | {name} | {r['cpu_with'][name]:.1f} | "
+            lines.append(f"| {r['mode']} | {r['envs']} | {name} | {r['cpu_with'][name]:.1f} | "
                          f"{r['cpu_run_with'][name]:.1f} | "
                          f"{'-' if without is None else f'{without:.1f}'} | "
                          f"{'-' if during is None else f'{during:.1f}'} |")
@@ -210,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_run_arguments(parser, ["separate", "composed"])
     parser.add_argument("--repeats", type=int, default=5, help="runs with and without recording, each")
+    parser.add_argument("--envs", type=int, nargs="+", default=[1, 64],
+                        help="copies of the world (piano run --envs), one measurement each")
     parser.add_argument("--no-control", dest="control", action="store_false",
                         help="skip the control runs (a busy loop beside the graph instead of recording)")
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
@@ -223,7 +237,8 @@ def main(argv: list[str] | None = None) -> int:
         _busy_loop(args.busy_loop)
     where = machine()
     with tempfile.TemporaryDirectory(prefix="bench_recording_") as tmp:
-        results = [measure(args, mode == "composed", Path(tmp)) for mode in args.modes]
+        results = [measure(args, mode == "composed", Path(tmp), envs) for envs in args.envs
+                   for mode in args.modes]
     text = section(results, args, where)
     print(text)
     if args.write:
