@@ -114,7 +114,7 @@ def test_experiment_on_a_two_node_cluster(tmp_path, ray_tmp):
     out = tmp_path / "out"
     script = f"""
 ray start --head --port=6379 --num-cpus=1 --temp-dir="$RAY_TMP" --include-dashboard=false >head.log 2>&1
-ray start --address=127.0.0.1:6379 --num-cpus=1 >worker.log 2>&1
+ray start --address=127.0.0.1:6379 --num-cpus=1 --temp-dir="$RAY_TMP" >worker.log 2>&1
 python -c 'import json, ray
 ray.init(address="127.0.0.1:6379", logging_level="warning")
 print(json.dumps([[n["NodeManagerAddress"], n["Alive"]] for n in ray.nodes()]))' >nodes.json
