@@ -276,3 +276,16 @@ def test_parameters_doc():
                 assert math.isclose(value, default, rel_tol=1e-12), f"{cls.__name__}.{f.name}"
             else:
                 assert type(value) is type(default) and value == default, f"{cls.__name__}.{f.name}"
+
+
+def test_summary_is_written_last_and_whole(tmp_path):
+    """A run folder with a summary.json is complete: experiments resume by it."""
+    from piano_bringup.trainer import RunConfig, train
+    from piano_sim.world import load
+
+    train(load("open"), RunConfig(episodes=1, eval_episodes=1, max_steps=30), tmp_path, progress=False)
+    summary = (tmp_path / "summary.json").stat().st_mtime_ns
+    others = [p for p in tmp_path.iterdir() if p.name != "summary.json"]
+    assert {p.name for p in others} >= {"metrics.csv", "tables.npz", "paths.npz"}
+    assert all(p.stat().st_mtime_ns <= summary for p in others)
+    assert not list(tmp_path.glob("*.partial"))

@@ -255,13 +255,14 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
         "switch_back": bool(shown is not None and evals[0].reached and _switch_back(shown) is not None),
         "greedy": greedy,
     }
-    write_outputs(out, run.scenario, run.config, run.agents.q_tables(), run.agents.training.tables(), results,
-                  summary, None, run.agents.intermediate.tables())
     with open(out / "greedy.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["after_episodes", "reached", "steps", "path_length",
                                                "train_wall_s"])
         writer.writeheader()
         writer.writerows(greedy)
+    # summary.json last of the job's data (write_outputs): a job killed before it is rerun on resume
+    write_outputs(out, run.scenario, run.config, run.agents.q_tables(), run.agents.training.tables(), results,
+                  summary, None, run.agents.intermediate.tables())
     if job.get("pictures", True):
         from .pictures import run_pictures
 

@@ -341,13 +341,13 @@ def write_outputs(out: Path, scenario: Scenario, config: RunConfig, q_tables: li
                   training_tables: dict[str, np.ndarray], results: list[EpisodeResult],
                   summary: dict[str, Any], trace_rows: list[tuple] | None,
                   intermediate_tables: dict[str, np.ndarray] | None = None) -> None:
-    """A run's files: metrics.csv, summary.json, tables.npz, paths.npz (and trace.csv)."""
+    """A run's files: metrics.csv, tables.npz, paths.npz (and trace.csv), then summary.json, last and
+    whole (written aside and renamed): a run folder with a summary is complete (experiments resume by it)."""
     with open(out / "metrics.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
         writer.writeheader()
         for r in results:
             writer.writerow(r.row())
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     save_tables(out / "tables.npz", q_tables, training_tables,
                 {"scenario": scenario.name, "seed": config.seed, "training_agent": config.training_agent,
                  "intermediate_agent": config.intermediate_agent, "config": config.to_dict()},
@@ -360,6 +360,9 @@ def write_outputs(out: Path, scenario: Scenario, config: RunConfig, q_tables: li
             writer = csv.writer(f)
             writer.writerow(["copy", "episode", "step", "x", "y", "theta", "joint_action"])
             writer.writerows(trace_rows)
+    partial = out / "summary.json.partial"
+    partial.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    partial.replace(out / "summary.json")
 
 
 def _json_default(value: Any) -> Any:
