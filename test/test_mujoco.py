@@ -521,6 +521,27 @@ def test_node_refuses_bad_parameters_with_a_reason(ros, world, overrides, word):
     assert "refused" in str(caught.value)
 
 
+def test_node_publish_clock_stamps_with_the_physics_time_at_the_real_time_factor(ros, world):
+    from rosgraph_msgs.msg import Clock
+
+    h = Harness(MujocoNode(parameter_overrides=[P("world", value=world[0].path), P("rate", value=50.0),
+                                                P("publish_clock", value=True),
+                                                P("real_time_factor", value=2.0)]))
+    clocks = []
+    h.node.create_subscription(Clock, "/clock", clocks.append, 10)
+    try:
+        assert h.spin_until(lambda: clocks and h.odom)
+        t0, w0 = h.sut.sim.time, time.monotonic()
+        h.spin_until(lambda: False, timeout=1.0)
+        rate = (h.sut.sim.time - t0) / (time.monotonic() - w0)
+        assert 1.6 < rate < 2.2, rate
+        stamp = h.odom[-1].header.stamp
+        assert any(c.clock == stamp for c in clocks)  # odometry stamped with a /clock time
+        assert stamp.sec + stamp.nanosec * 1e-9 == pytest.approx(h.sut.sim.time, abs=0.2)
+    finally:
+        h.close()
+
+
 def test_node_takes_integers_for_numbers(ros, world):
     """`-p rate:=20` gives an integer: taken as 20.0, as a user means it."""
     node = MujocoNode(parameter_overrides=[P("world", value=world[0].path), P("rate", value=20),
