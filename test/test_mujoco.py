@@ -473,7 +473,7 @@ def test_node_reset_service_and_initialpose(harness):
         h.push([(10.0, 0.0)] * 4)
         h.spin_until(lambda: False, timeout=0.05)
     assert h.pose()[0] > START[0] + 0.05
-    client = h.node.create_client(Trigger, "/piano_mujoco/reset")
+    client = h.node.create_client(Trigger, "/piano/reset")
     assert client.wait_for_service(timeout_sec=5.0)
     future = client.call_async(Trigger.Request())
     assert h.spin_until(future.done) and future.result().success

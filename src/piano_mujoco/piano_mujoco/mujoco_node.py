@@ -3,7 +3,8 @@
 Per corner i it takes the push of that corner's robot (geometry_msgs/WrenchStamped on
 /piano/corner_i/wrench, frame piano_corner_i) and publishes a sensor_msgs/LaserScan from that corner
 (/piano/corner_i/scan); for the body it publishes nav_msgs/Odometry (/piano/odom) and TF (map ->
-piano, and the static piano -> piano_corner_i). Physics follows wall time (times real_time_factor): a
+piano, and the static piano -> piano_corner_i). /piano/reset (std_srvs/Trigger) and /initialpose put the
+body back at the start or elsewhere, at rest. Physics follows wall time (times real_time_factor): a
 steady timer at `rate` steps the world by the time that has passed, then publishes. Nothing here knows
 the piano contract; a Gazebo world or the real robots would take its place.
 """
@@ -40,6 +41,7 @@ except ImportError:  # pragma: no cover - depends on the installation
 NODE_NAME = "piano_mujoco"
 ODOM_TOPIC = "/piano/odom"
 INITIALPOSE_TOPIC = "/initialpose"
+RESET_SERVICE = "/piano/reset"  # the object back at the start (the driver's auto_reset calls it)
 BIG = 2**31 - 1
 MAX_CATCH_UP = 0.25  # s of sim time stepped at most per tick: beyond, the world falls behind wall time
 TF_QOS = QoSProfile(depth=100)
@@ -183,7 +185,7 @@ class MujocoNode(Node):
             self.create_subscription(WrenchStamped, wrench_topic(i),
                                      lambda msg, i=i: self._on_wrench(i, msg), QOS)
         self.create_subscription(PoseWithCovarianceStamped, INITIALPOSE_TOPIC, self._on_initialpose, QOS)
-        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(Trigger, RESET_SERVICE, self._on_reset)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", QOS) if self.publish_clock else None
         self.tf_pub = self.create_publisher(TFMessage, "/tf", TF_QOS) if TFMessage else None
         if TFMessage is not None:
