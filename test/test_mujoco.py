@@ -460,6 +460,45 @@ def test_node_static_and_dynamic_tf(harness):
     assert (t.header.frame_id, t.child_frame_id) == ("map", "piano")
 
 
+def test_node_tf_messages_with_a_stand_in_type(ros, world, monkeypatch):
+    """The TF branch, run here without tf2_msgs: a stand-in TFMessage and recording publishers."""
+    from types import SimpleNamespace
+
+    class FakeTF(SimpleNamespace):
+        pass
+
+    published: dict[str, list] = {"/tf": [], "/tf_static": []}
+    real = MujocoNode.create_publisher
+
+    def create_publisher(self, msg_type, topic, qos):
+        if msg_type is FakeTF:
+            assert qos.durability == (mujoco_node.TF_STATIC_QOS if topic == "/tf_static" else
+                                      mujoco_node.TF_QOS).durability
+            return SimpleNamespace(publish=published[topic].append)
+        return real(self, msg_type, topic, qos)
+
+    monkeypatch.setattr(mujoco_node, "TFMessage", FakeTF)
+    monkeypatch.setattr(MujocoNode, "create_publisher", create_publisher)
+    node = MujocoNode(parameter_overrides=[P("world", value=world[0].path), P("body_frame", value="box")])
+    try:
+        (static,) = published["/tf_static"]
+        a, b = LENGTH / 2, WIDTH / 2
+        got = {t.child_frame_id: (t.header.frame_id, t.transform.translation.x, t.transform.translation.y,
+                                  t.transform.rotation.w) for t in static.transforms}
+        assert got == {f"box_corner_{i}": ("box", sx * a, sy * b, 1.0)
+                       for i, (sx, sy) in enumerate([(1, 1), (-1, 1), (-1, -1), (1, -1)])}
+        node.sim.reset(Pose2D(1.0, 2.0, 0.5))
+        node._publish()
+        (t,) = published["/tf"][-1].transforms
+        assert (t.header.frame_id, t.child_frame_id) == ("map", "box")
+        r = t.transform.rotation
+        assert (t.transform.translation.x, t.transform.translation.y) == pytest.approx((1.0, 2.0))
+        assert (r.z, r.w) == pytest.approx((math.sin(0.25), math.cos(0.25)))
+        assert [s.header.frame_id for s in node._scans] == [f"box_corner_{i}" for i in range(4)]
+    finally:
+        node.destroy_node()
+
+
 def test_node_tf_missing_is_said(harness):
     if mujoco_node.TFMessage is not None:
         pytest.skip("tf2_msgs is installed: TF is published")
