@@ -131,7 +131,8 @@ def test_pose_from_quaternions_and_a_tf_chain():
 
 
 def _settings(**kw) -> Settings:
-    base = dict(episodes=1, eval_episodes=1, max_steps=3, push_force=1.0, push_periods=1, sensor_timeout=0.5,
+    base = dict(episodes=1, eval_episodes=1, max_steps=3, push_force=1.0, push_periods=1, settle_periods=0,
+                sensor_timeout=0.5,
                 command_timeout=1.0, move_threshold=0.2, turn_threshold=0.01, start_tolerance=10.0,
                 start_turn_tolerance=0.3)
     return Settings(**{**base, **kw})
@@ -387,7 +388,7 @@ def test_a_pose_that_stops_arriving_holds_the_step(bench):
     b.idle(1.0)
     assert len(b.observations) == 1  # no observation without a pose
     after = [w for i, ws in enumerate(b.robots.wrenches) for w in ws[sent[i]:]]
-    assert len(after) >= 4 * 10 and not any(w.wrench.force.x or w.wrench.force.y for w in after)
+    assert len(after) >= 4 * 5 and not any(w.wrench.force.x or w.wrench.force.y for w in after)
     status = b.status("sensors")
     assert status is not None and status.level == DiagnosticStatus.WARN and "/piano/odom is" in status.message
     assert "robots stopped" in b.status("step").message

@@ -7,8 +7,11 @@ observation. One step of the contract, after observation k:
 1. the command answering k arrives (`on_command`); at the next tick with fresh sensors the pushes are
    applied and the pose then is remembered (`before`);
 2. they act for `push_periods` control periods with fresh sensors (zero while the sensors are stale);
-3. then the forces are zero, and at the first tick with fresh sensors and a pose received since the
-   pushes began, observation k + 1 is due: its outcome from `before` and that pose (outcome.decide).
+3. then the forces are zero for `settle_periods` periods: the robots' latency, and the object coming to
+   rest (the paper's steps are quasi-static);
+4. at the next tick with fresh sensors and a pose received since the pushes ended (since they were
+   applied, without settle periods), observation k + 1 is due: its outcome from `before` and that pose
+   (outcome.decide).
 
 Between a step's observation and its command the forces are zero: a graph that goes silent leaves the
 robots stopped, and `silent_for` says for how long (the node reports it past `command_timeout`).
@@ -51,6 +54,7 @@ class Settings:
     max_steps: int
     push_force: float
     push_periods: int
+    settle_periods: int  # periods of zero force after the pushes, before the observation
     sensor_timeout: float  # s
     command_timeout: float  # s: silence past it is reported
     move_threshold: float  # world units
@@ -117,7 +121,7 @@ class DriverCore:
         self.forces = ZERO
         self.expects_motion = False
         self.before: Pose | None = None
-        self.applied_at = -math.inf
+        self.ended_at = -math.inf  # when the pushes ended (applied, without settle periods)
         self.push_ticks = 0
         self.since = 0.0  # when the current phase began (silence, reset waits)
         self.reset_at = -math.inf
@@ -179,15 +183,19 @@ class DriverCore:
         if phase is Phase.BEGIN:
             return Tick(ZERO, observation=self._begin(now, r))
         if phase is Phase.APPLY:
-            self.before, self.applied_at, self.push_ticks = r.pose, now, 0
+            self.before, self.ended_at, self.push_ticks = r.pose, now, 0
             self._enter(Phase.PUSHING, now)
         if self.phase is Phase.PUSHING:
-            if self.push_ticks < self.s.push_periods:
+            pushing, settling = self.s.push_periods, self.s.push_periods + self.s.settle_periods
+            if self.push_ticks < settling:
+                if self.push_ticks == pushing:
+                    self.ended_at = now  # the first period without the pushes
                 self.push_ticks += 1
-                return Tick(self.forces)
+                return Tick(self.forces if self.push_ticks <= pushing else ZERO)
             self._enter(Phase.OBSERVE, now)
-        if r.pose_time <= self.applied_at:
-            return Tick(ZERO, held=f"no {self.s.pose_label} since the pushes were applied")
+        if r.pose_time <= self.ended_at:
+            since = "ended" if self.s.settle_periods else "were applied"
+            return Tick(ZERO, held=f"no {self.s.pose_label} since the pushes {since}")
         return Tick(ZERO, observation=self._observe(now, r))
 
     def silent_for(self, now: float) -> float:

@@ -107,6 +107,9 @@ class DriverNode(Node):
                        float_range=(1e-9, 1e6))
         push_periods = d(self, "push_periods", 1, "Control periods a step's pushes act before the step is "
                          "observed.", int_range=(1, 100000))
+        settle_periods = d(self, "settle_periods", 1, "Control periods of zero force after the pushes before "
+                           "the step is observed: the robots' latency, the object coming to rest.",
+                           int_range=(0, 100000))
         sensor_timeout = d(self, "sensor_timeout", 0.5, "Age (wall s) past which a pose or scan is stale: no "
                            "push, no observation until it is fresh.", float_range=(1e-3, 3600.0))
         command_timeout = d(self, "command_timeout", 1.0, "Wall s waiting for a command after which a "
@@ -146,13 +149,15 @@ class DriverNode(Node):
         start_turn = d(self, "start_turn_tolerance", 0.3, "Heading error within which a reset object is "
                        "accepted, rad.", float_range=(0.0, 10.0))
         owned = ["scenario", "episodes", "eval_episodes", "max_steps", "seed", "envs", "step_period",
-                 "step_length", "clock_period", "rate", "push_force", "push_periods", "sensor_timeout",
+                 "step_length", "clock_period", "rate", "push_force", "push_periods", "settle_periods",
+                 "sensor_timeout",
                  "command_timeout", "pose_source", "map_frame", "object_frame", "range_max", "auto_reset",
                  "move_threshold", "turn_threshold", "start_tolerance", "start_turn_tolerance"]
         runtime.refuse_changes(self, owned)
         pose_label = ODOM_TOPIC if self.pose_source == "odom" else \
             f"TF {self.map_frame} -> {self.object_frame}"
-        settings = Settings(episodes, eval_episodes, max_steps, push_force, push_periods, sensor_timeout,
+        settings = Settings(episodes, eval_episodes, max_steps, push_force, push_periods, settle_periods,
+                            sensor_timeout,
                             command_timeout, move, turn, start_tol, start_turn, pose_label,
                             tuple(self.resolve_topic_name(scan_topic(i)) for i in range(4)))
         self.core = DriverCore(settings, self.scenario.goal, self.scenario.start,
