@@ -20,10 +20,17 @@ _piano_setup() (
     "$VENV/bin/python" scripts/fix_wheel_cmake.py "$VENV"
     echo "$req_hash" > "$VENV/.requirements.sha256"
   fi
-  src_hash=$(find src bringup -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' \
+  # Stand-ins (shims/) for ROS packages the wheels lack, built only where none is installed: a real
+  # ROS install's own tf2_msgs is never shadowed. Looked for without this workspace's install/.
+  local paths="src bringup"
+  if ! PYTHONPATH="$(printf '%s' "${PYTHONPATH:-}" | tr ':' '\n' | grep -v "^$PIANO_ROOT/install" | paste -sd:)" \
+      "$VENV/bin/python" -c "import tf2_msgs.msg" 2>/dev/null; then
+    paths="$paths shims"
+  fi
+  src_hash=$( (echo "$paths"; find $paths -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' \
              -o -name '*.pgm' -o -name '*.png' -o -name '*.json' -o -name '*.msg' -o -name 'CMakeLists.txt' \
              -o -name 'piano*' -o -path '*/resource/*' \) \
-             -not -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)
+             -not -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum) | sha256sum | cut -d' ' -f1)
   if [ ! -f install/setup.bash ] || [ "$(cat install/.source.sha256 2>/dev/null)" != "$src_hash" ]; then
     echo "setup: colcon build" >&2
     # Built in place (no rm -rf): commands running from install/ meanwhile keep working.
@@ -31,7 +38,7 @@ _piano_setup() (
       || { echo "setup: the message package needs cmake and a C compiler (apt-get install cmake g++)" >&2; exit 1; }
     # ament_cmake and the rosidl generators are wheels in the venv: CMake finds them there.
     PATH="$VENV/bin:$PATH" CMAKE_PREFIX_PATH="$VENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}" \
-      AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}" "$VENV/bin/colcon" --log-base log build --base-paths src bringup \
+      AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}" "$VENV/bin/colcon" --log-base log build --base-paths $paths \
       --build-base build --install-base install >log/colcon-build.txt 2>&1 \
       || { echo "setup: colcon build failed, see log/colcon-build.txt" >&2; tail -20 log/colcon-build.txt >&2; exit 1; }
     echo "$src_hash" > install/.source.sha256

@@ -445,7 +445,8 @@ def test_node_scans_have_the_parameters_layout(ros, world):
 
 
 def test_node_static_and_dynamic_tf(harness):
-    tf2_msgs = pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is not installed here (not a wheel)")
+    import tf2_msgs.msg as tf2_msgs  # the set-up builds shims/tf2_msgs where no ROS install has one
+
     h = harness
     static, dynamic = [], []
     h.node.create_subscription(tf2_msgs.TFMessage, "/tf_static", static.append, mujoco_node.TF_STATIC_QOS)
@@ -499,10 +500,14 @@ def test_node_tf_messages_with_a_stand_in_type(ros, world, monkeypatch):
         node.destroy_node()
 
 
-def test_node_tf_missing_is_said(harness):
-    if mujoco_node.TFMessage is not None:
-        pytest.skip("tf2_msgs is installed: TF is published")
-    assert harness.sut.tf_pub is None  # odometry is the pose; docs/mujoco.md says so
+def test_node_tf_missing_is_said(ros, world, monkeypatch):
+    """Without tf2_msgs the node publishes odometry only (docs/mujoco.md) and says so."""
+    monkeypatch.setattr(mujoco_node, "TFMessage", None)
+    node = MujocoNode(parameter_overrides=[P("world", value=world[0].path)])
+    try:
+        assert node.tf_pub is None
+    finally:
+        node.destroy_node()
 
 
 def test_node_reset_service_and_initialpose(harness):
