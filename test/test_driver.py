@@ -5,6 +5,7 @@ that does not move when pushed, silence, SIGINT, bad parameters."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import random
@@ -508,3 +509,103 @@ def test_bad_parameters_are_refused_with_a_reason(args, words):
     lines = [line for line in (done.stdout + done.stderr).splitlines() if line.strip()]
     assert done.returncode == 2 and len(lines) == 1, lines
     assert words in lines[0]
+
+
+ROBOTS_SCRIPT = '''
+import math, numpy as np, rclpy
+from rclpy.node import Node
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import LaserScan
+from std_srvs.srv import Trigger
+START = (50.0, 40.0, 0.0)
+C = np.array([[20, 10], [-20, 10], [-20, -10], [20, -10]], float)
+class Robots(Node):  # a stand-in that can teleport: it offers /piano/reset
+    def __init__(self):
+        super().__init__("robots")
+        self.pose, self.f, self.resets = list(START), np.zeros((4, 2)), 0
+        for i in range(4):
+            topic = f"/piano/corner_{i}/wrench"
+            self.create_subscription(WrenchStamped, topic, lambda m, i=i: self.w(i, m), 10)
+        self.odom = self.create_publisher(Odometry, "/piano/odom", 10)
+        self.scans = [self.create_publisher(LaserScan, f"/piano/corner_{i}/scan", 10) for i in range(4)]
+        self.create_service(Trigger, "/piano/reset", self.reset)
+        self.create_timer(0.01, self.tick)
+    def w(self, i, m):
+        self.f[i] = m.wrench.force.x, m.wrench.force.y
+    def reset(self, request, response):
+        self.pose, self.resets = list(START), self.resets + 1
+        self.f[:] = 0
+        print(f"reset {self.resets}", flush=True)
+        response.success, response.message = True, "at the start"
+        return response
+    def tick(self):
+        x, y, t = self.pose
+        c, s = math.cos(t), math.sin(t)
+        fx, fy = self.f.sum(0)
+        moment = float((C[:, 0] * self.f[:, 1] - C[:, 1] * self.f[:, 0]).sum())
+        self.pose = [x + 0.3 * (c * fx - s * fy), y + 0.3 * (s * fx + c * fy), t + 0.001 * moment]
+        o = Odometry()
+        o.header.frame_id, o.child_frame_id = "map", "piano"
+        o.header.stamp = self.get_clock().now().to_msg()
+        o.pose.pose.position.x, o.pose.pose.position.y = self.pose[:2]
+        q = o.pose.pose.orientation
+        q.z, q.w = math.sin(self.pose[2] / 2), math.cos(self.pose[2] / 2)
+        self.odom.publish(o)
+        for i, p in enumerate(self.scans):
+            m = LaserScan()
+            m.header.frame_id = f"piano_corner_{i}"
+            m.angle_min, m.angle_increment = -math.pi, 2 * math.pi / 360
+            m.angle_max, m.range_max, m.ranges = math.pi - m.angle_increment, 100.0, [math.inf] * 360
+            p.publish(m)
+rclpy.init()
+try:
+    rclpy.spin(Robots())
+except BaseException:
+    pass
+'''
+
+
+def test_the_driver_joins_piano_run_external_sim(tmp_path):
+    """piano run --external sim, the driver started as docs/interfaces.md says (params.yaml, node name
+    piano_sim), robots that teleport on /piano/reset (auto_reset): the run completes, one reset per
+    episode boundary."""
+    from test_bringup import _graph_env, _installed, _piano, _wait_for
+
+    from piano_bringup import launcher
+
+    if not _installed():
+        pytest.skip("node executables not installed: . scripts/setup.sh")
+    env = _graph_env()
+    out, err = tmp_path / "run", tmp_path / "stderr.txt"
+    (tmp_path / "robots.py").write_text(ROBOTS_SCRIPT)
+    command = _piano("run", "open", "--episodes", "2", "--eval-episodes", "1", "--max-steps", "10",
+                     "--external", "sim", "--no-progress", "--no-pictures", "--no-record", "-o", str(out),
+                     "--startup-timeout", "60")
+    procs = []
+    with open(err, "w") as err_file, open(tmp_path / "robots.log", "w") as robots_log, \
+            open(tmp_path / "driver.log", "w") as driver_log:
+        run = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=err_file, text=True)
+        try:
+            procs.append(subprocess.Popen([sys.executable, str(tmp_path / "robots.py")], env=env,
+                                          stdout=robots_log, stderr=subprocess.STDOUT))
+            _wait_for(lambda: "join with" in err.read_text() or run.poll() is not None, 30, "the join line")
+            driver = [str(launcher.executable_path("piano_driver", "driver_node")), "--ros-args",
+                      "--params-file", str(out / "params.yaml"), "-r", "__node:=piano_sim",
+                      "-p", "rate:=50.0", "-p", "auto_reset:=true"]
+            procs.append(subprocess.Popen(driver, env=env, stdout=driver_log, stderr=subprocess.STDOUT))
+            run.communicate(timeout=150)
+        finally:
+            for p in [run, *procs]:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+                    try:
+                        p.wait(timeout=5)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+    logs = err.read_text()[-3000:] + (tmp_path / "driver.log").read_text()[-2000:]
+    assert run.returncode == 0, logs
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 2 and summary["eval_episodes"] == 1 and summary["external"] == "piano_sim"
+    assert "run done:" in (tmp_path / "driver.log").read_text(), logs
+    assert "reset 2" in (tmp_path / "robots.log").read_text()  # between the three episodes
