@@ -214,6 +214,7 @@ except middleware.ProfileError:
     pass
 
 START = (50.0, 40.0, 0.0)  # the open world's start
+ODOM_IN_MAP = (10.0, -5.0, 0.3)  # the test robots' odom frame in the map (TF route)
 CORNERS = np.array([[20, 10], [-20, 10], [-20, -10], [20, -10]], dtype=float)
 
 
@@ -232,7 +233,7 @@ class Robots(Node):
     def __init__(self, layouts=LAYOUTS):
         super().__init__(f"robots_{random.randint(0, 10**9)}")
         self.pose = list(START)
-        self.mobile, self.odom_on = True, True
+        self.mobile, self.odom_on, self.tf_on = True, True, False
         self.forces = np.zeros((4, 2))
         self.wrenches: list[list[WrenchStamped]] = [[] for _ in range(4)]
         for i in range(4):
@@ -269,9 +270,37 @@ class Robots(Node):
             o.pose.pose.orientation.z, o.pose.pose.orientation.w = math.sin(self.pose[2] / 2), \
                 math.cos(self.pose[2] / 2)
             self.odom.publish(o)
+        if self.tf_on:
+            self._publish_tf(stamp)
         for pub, m in zip(self.scans, self.messages, strict=True):
             m.header.stamp = stamp
             pub.publish(m)
+
+    def _publish_tf(self, stamp):
+        """The pose as TF: map -> odom (static, turned and shifted) -> piano (dynamic), as a robot's
+        localisation and odometry would give it."""
+        from geometry_msgs.msg import TransformStamped
+        from rclpy.qos import DurabilityPolicy, QoSProfile
+        from tf2_msgs.msg import TFMessage
+
+        def transform(parent, child, x, y, yaw):
+            t = TransformStamped()
+            t.header.frame_id, t.child_frame_id, t.header.stamp = parent, child, stamp
+            t.transform.translation.x, t.transform.translation.y = x, y
+            t.transform.rotation.z, t.transform.rotation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+            return t
+
+        if not hasattr(self, "tf"):
+            self.tf = self.create_publisher(TFMessage, "/tf", 10)
+            static = self.create_publisher(TFMessage, "/tf_static",
+                                           QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            static.publish(TFMessage(transforms=[transform("map", "odom", *ODOM_IN_MAP)]))
+        ox, oy, oa = ODOM_IN_MAP
+        x, y, theta = self.pose
+        c, s = math.cos(-oa), math.sin(-oa)
+        dx, dy = x - ox, y - oy
+        self.tf.publish(TFMessage(transforms=[transform("odom", "piano", c * dx - s * dy, s * dx + c * dy,
+                                                        theta - oa)]))
 
 
 class Bench:
@@ -377,6 +406,19 @@ def test_moved_then_collided_when_the_robot_is_held_and_the_wrenches(bench):
     # the graph goes silent: no command for the last observation; the robots stay stopped, a diagnostic
     assert b.spin_until(lambda: (s := b.status("graph")) is not None and "no command" in s.message, 3.0)
     assert all(not w[-1].wrench.force.x and not w[-1].wrench.force.y for w in b.robots.wrenches)
+
+
+def test_the_pose_from_tf_through_a_frame_chain(bench):
+    """pose_source:=tf: map -> odom -> piano from /tf_static and /tf (tf2_msgs: a ROS install's, or the
+    set-up's stand-in), composed in the plane; no odometry at all."""
+    b = bench(pose_source="tf")
+    b.robots.odom_on, b.robots.tf_on = False, True
+    b.start()
+    first = b.observations[0]
+    assert (first.x[0], first.y[0], first.theta[0]) == pytest.approx(START, abs=1e-9)
+    moved = b.step([0, 0, 0, 0])
+    assert moved.moved[0] and moved.x[0] > START[0] and moved.y[0] > START[1]
+    assert (moved.x[0], moved.y[0], moved.theta[0]) == pytest.approx(b.robots.pose, abs=0.5)
 
 
 def test_a_pose_that_stops_arriving_holds_the_step(bench):
