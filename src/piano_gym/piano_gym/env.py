@@ -59,13 +59,16 @@ def make_config(scenario: str | Path | Scenario, action_mode: str, reward: str, 
         raise ValueError(f"render_size must be a positive integer, got {render_size!r}")
     if not isinstance(scenario, Scenario):
         if not isinstance(scenario, str | Path):
-            raise ValueError(f"scenario must be a shipped world's name, a path or a Scenario, got {scenario!r}")
+            raise ValueError(f"scenario must be a shipped world's name, a path or a Scenario, "
+                             f"got {scenario!r}")
         scenario = load(scenario)
     return Config(scenario, action_mode, reward, int(steps), render_mode, int(render_size))
 
 
 def action_space(mode: str) -> spaces.Space:
-    return spaces.Discrete(N_JOINT_ACTIONS) if mode == "joint" else spaces.MultiDiscrete([N_CORNER_ACTIONS] * 4)
+    if mode == "joint":
+        return spaces.Discrete(N_JOINT_ACTIONS)
+    return spaces.MultiDiscrete([N_CORNER_ACTIONS] * N_CORNERS)
 
 
 def to_joint(mode: str, action: Any) -> np.ndarray:

@@ -38,8 +38,9 @@ class PianoMoverParallelEnv(ParallelEnv):
     def __init__(self, scenario: str | Path | Scenario = "open", *, reward: str = "sparse",
                  max_episode_steps: int | None = None, render_mode: str | None = None,
                  render_size: int = DEFAULT_SIZE):
-        self.env = PianoMoverEnv(scenario, action_mode="joint", reward=reward, max_episode_steps=max_episode_steps,
-                                 render_mode=render_mode, render_size=render_size)
+        self.env = PianoMoverEnv(scenario, action_mode="joint", reward=reward,
+                                 max_episode_steps=max_episode_steps, render_mode=render_mode,
+                                 render_size=render_size)
         self.render_mode = render_mode
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
@@ -50,11 +51,11 @@ class PianoMoverParallelEnv(ParallelEnv):
         self.state_space = observation_space()
         self._state: np.ndarray | None = None
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - PettingZoo wants the same object per agent
+    @functools.cache  # noqa: B019 - PettingZoo wants the same object per agent
     def observation_space(self, agent: str) -> spaces.MultiDiscrete:
         return self._observation_space
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Discrete:
         return self._action_space
 

@@ -34,10 +34,12 @@ class PianoMoverVectorEnv(VectorEnv):
     Infos are Gymnasium's vector form: info[key] an array over copies and info["_" + key] its mask
     (always all True: every copy reports every key at every step)."""
 
-    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 30, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 30,
+                "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, scenario: str | Path | Scenario = "open", num_envs: int = 1, *, action_mode: str = "joint",
-                 reward: str = "sparse", max_episode_steps: int | None = None, render_mode: str | None = None,
+    def __init__(self, scenario: str | Path | Scenario = "open", num_envs: int = 1, *,
+                 action_mode: str = "joint", reward: str = "sparse", max_episode_steps: int | None = None,
+                 render_mode: str | None = None,
                  render_size: int = DEFAULT_SIZE):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -86,8 +88,8 @@ class PianoMoverVectorEnv(VectorEnv):
         flags = np.zeros((len(going), 5), dtype=np.bool_)
         ranges = np.empty((len(going), 4, 5))
         if len(going):
-            step_copies(*self._world, *self._motion, going.astype(np.int64), np.ascontiguousarray(joints[going]),
-                        self.state, self.stats, flags, ranges)
+            step_copies(*self._world, *self._motion, going.astype(np.int64),
+                        np.ascontiguousarray(joints[going]), self.state, self.stats, flags, ranges)
         self._flags[going] = flags
         self.ranges[going] = ranges.astype(np.float32)  # as PianoEnv.observe casts its float64 ranges
         self._reset(resetting)
