@@ -38,14 +38,14 @@ policy is not: with learning off, a move never made costs eval_unknown_cost time
 evaluation keeps to moves that have worked.
 
 Speed: the rules run as compiled kernels on plain arrays (training_agent.shortest: a binary-heap
-Dijkstra on the cell grid, the indicated move, the update), with exactly the results of the reference
-kept here (numpy edge costs, scipy's dijkstra: `reference_distance`); the seeded tie-break stays in
-Python, drawing from the same generator the same way.
+Dijkstra on the cell grid, the indicated move with its seeded tie-break and angle, the update), with
+exactly the results of the reference kept here (numpy edge costs, scipy's dijkstra:
+`reference_distance`) and of the Python rules before them (the tie drawn from the same generator the
+same way); a compiled step loop calls the same kernels (piano_bringup.fused_planner).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -220,13 +220,8 @@ class PlannerTrainingAgent:
         self._state[sp.STALE] = 1
 
     def direction(self, x: float, y: float) -> float:
-        row, col, k, ties = sp.direction(x, y, self.learning, self.visited, self.block_visited, self.goal,
-                                         self._failures, self._work, self._state, self._params)
-        if ties & (ties - 1):  # more than one: the seeded draw among them, in increasing k
-            moves = [j for j in range(8) if ties >> j & 1]
-            k = moves[int(self.rng.integers(len(moves)))]
-        tx, ty = sp.aim(self._state, self._params, row, col, k, x, y)
-        return math.atan2(ty - y, tx - x)
+        return sp.indicate(x, y, self.learning, self.visited, self.block_visited, self.goal, self._failures,
+                           self._work, self._state, self._params, self.rng)
 
     def update(self, x: float, y: float, next_x: float, next_y: float, *,
                reached: bool, collided: bool, moved: bool) -> None:

@@ -12,8 +12,9 @@ Python rules), bit for bit:
     move into a settled cell is relaxed once with the same rounded sum, and the minimum of the same
     rounded sums does not depend on the order they were formed in. So the heap's order (its ties)
     cannot change a distance, and scipy's field is reproduced exactly (test_planner_speed checks it);
-  - the indicated move reads that field with the same tolerances and ties (returned as a bit mask, the
-    seeded draw among them stays with the caller's generator).
+  - the indicated move reads that field with the same tolerances and ties (a bit mask; `indicate` draws
+    among them from the agent's numpy Generator, which numba draws from as numpy does, and takes the
+    C atan2 Python's math.atan2 calls).
 
 The agent's state lives in arrays: the tables (visited, block_visited, goal, failures, known: possibly
 shared with other copies of the world, so nothing derived from them is cached across calls), a private
@@ -22,6 +23,8 @@ private int64 buffer (the scalars of the rules, then the heap), laid out as belo
 """
 
 from __future__ import annotations
+
+import math
 
 import numba
 import numpy as np
@@ -616,3 +619,23 @@ def update(x, y, next_x, next_y, reached, collided, moved, learning, visited, bl
             block_visited[r2 // b, c2 // b] = True
         return
     _count_failure(goal, working, state, r, c, collided, moved)
+
+
+@numba.njit(cache=True, nogil=True)
+def indicate(x, y, learning, visited, block_visited, goal, failures, work, state, params, rng):
+    """PlannerTrainingAgent.direction: the direction (rad) to the centre of the next cell of a shortest
+    path; ties among the best moves drawn from rng, in increasing k, as numpy draws them."""
+    row, col, k, ties = direction(x, y, learning, visited, block_visited, goal, failures, work, state, params)
+    if ties & (ties - 1):  # more than one
+        count = 0
+        for j in range(8):
+            count += (ties >> j) & 1
+        pick = rng.integers(0, count)
+        for j in range(8):
+            if (ties >> j) & 1:
+                if pick == 0:
+                    k = j
+                    break
+                pick -= 1
+    tx, ty = aim(state, params, row, col, k, x, y)
+    return math.atan2(ty - y, tx - x)
