@@ -28,6 +28,7 @@ from piano_sim.world import Scenario
 from training_agent.batch import TrainingBatch
 from training_agent.td import Grid
 
+from . import fused_planner
 from .follower import RunFollower
 from .fused import FusedLoop, can_fuse
 from .tables import load_into
@@ -61,14 +62,18 @@ class BatchRun:
         """Every step of the run: each observation and command given to the follower, or, for the agents
         the fused loop runs (piano_bringup.fused), each episode."""
         if self.compiled and can_fuse(self.learners, self.training.agent, self.intermediate.agent):
-            self._run_fused(follower)
+            self._run_fused(follower, FusedLoop)
+        elif self.compiled and fused_planner.can_fuse(self.learners, self.training.agent,
+                                                      self.intermediate.agent):
+            self._run_fused(follower, fused_planner.FusedPlannerLoop)
         else:
             self._run_steps(follower)
 
-    def _run_fused(self, follower: RunFollower) -> None:
-        """The run's schedule (VecPianoEnv's) over the fused loop, which returns when episodes end."""
+    def _run_fused(self, follower: RunFollower, loop_class: type) -> None:
+        """The run's schedule (VecPianoEnv's) over a fused loop (FusedLoop, FusedPlannerLoop), which
+        returns when episodes end."""
         vec, config = self.vec, self.config
-        loop = FusedLoop(vec._world, vec._motion, self.learners, self.training.agents,  # noqa: SLF001
+        loop = loop_class(vec._world, vec._motion, self.learners, self.training.agents,  # noqa: SLF001
                          self.intermediate.agents, config.envs, config.max_steps)
         first, _ = vec.env.reset(seed=vec.episode_seed(0, 0))  # every episode starts from the same pose
         start, ranges = (first.x, first.y, first.theta), first.ranges

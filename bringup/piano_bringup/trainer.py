@@ -37,6 +37,7 @@ from training_agent.params import TrainingParams
 from training_agent.registry import make_training_agent
 from training_agent.td import Grid
 
+from . import fused_planner
 from .fused import FusedLoop, can_fuse
 from .tables import load_into, save_tables
 
@@ -168,6 +169,8 @@ class InProcessRun:
         learners, training, intermediate = agents.learners, agents.training, agents.intermediate
         if self.compiled and can_fuse(learners, training, intermediate):
             return self._fused_episode(episode, learning, keep_path, on_step)
+        if self.compiled and fused_planner.can_fuse(learners, training, intermediate):
+            return fused_planner.run_episode(self, episode, learning, keep_path, on_step)
         corner_actions = env.table.corner_actions
         agents.set_learning(learning)
         started = time.perf_counter()

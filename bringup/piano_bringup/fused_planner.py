@@ -1,0 +1,330 @@
+"""The planner training agent and the heading intermediate agent in the fused compiled loop: `piano train
+--training-agent planner --intermediate-agent heading` without Python per step.
+
+The same loop as piano_bringup.fused (read its docstring: the corners and the simulator are its code),
+with the planner (training_agent.shortest: update, then the indicated direction with its seeded
+tie-break) and the heading agent (intermediate_agent.heading_kernels: observe, set_pose, choose) in the
+places of the paper's training and intermediate agents. A step of every copy in `active`, in BatchRun's
+order:
+  1. per copy, in parallel: the corners' states and proposals;
+  2. per copy, in copy order (they learn into shared tables): the planner learns from the step that led
+     here (unless frozen without working memory), replans when another copy found the goal
+     (TrainingBatch._notice_goal, with N copies) and indicates; the heading agent observes the outcome
+     of its last joint action and takes the pose (its crossings are float sums: copy order);
+  3. per copy, in parallel: the heading agent's choice (a frozen copy reads the crossing headings from
+     HeadingTables.targets, computed when its episode starts: the crossings do not change while frozen,
+     and BatchRun evaluates when every copy has trained);
+  4. the corners' updates, copy by copy; the simulator's step, in parallel.
+The kernels work on the agents' own arrays (the planner's work and state buffers and working failures,
+the heading agent's state vectors, tried mask and tabu memory) and draw from their own generators, so
+the agents are left as the step-by-step loops leave them, and the results are the same
+(test_fused_planner.py). An episode's start (the agents' begin_episode) runs in Python.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numba
+import numpy as np
+from numba.typed import List
+
+from intermediate_agent import heading_kernels as hk
+from intermediate_agent.heading import HeadingIntermediateAgent
+from intermediate_agent.selector import _ROWS
+from learning_agents.qlearning import _update
+from piano_sim.vec_env import kernel_args, step_copy
+from training_agent import shortest as sp
+from training_agent.planner import PlannerTrainingAgent
+
+from . import fused
+from .fused import _propose
+
+
+def _fused_steps(world, motion, corners, planner, heading, active, state, stats, flags, ranges, learning,
+                 prev_state, prev_action, armed, prev_x, prev_y, last_joint, poses, actions, ended, limit):
+    """Steps of every copy in `active` (sorted) until an episode ends (ended[c] set) or `limit` steps;
+    returns the steps made. corners, planner, heading: FusedPlannerLoop's tuples (see there)."""
+    tables, corner_actions, levels_count, scale, bit_digit, alpha, gamma, penalty = corners
+    m = active.shape[0]
+    n_corners = len(tables)
+    n_actions = corner_actions.shape[0]
+    states = np.empty((m, n_corners), dtype=np.int64)
+    pending = np.empty((m, n_corners), dtype=np.bool_)
+    rows = np.empty((m, n_corners, 4))
+    directions = np.empty(m)
+    joints = np.zeros(m, dtype=np.int64)
+    best = np.empty((m, n_actions), dtype=np.int64)
+    scratch = np.empty((m, n_actions), dtype=np.bool_)
+    masks = np.empty((m, n_actions), dtype=np.bool_)
+    sort_keys = np.empty((m, n_actions, 3))
+    for made in range(limit):
+        for n in numba.prange(m):  # the corners' proposals
+            _propose(tables, levels_count, scale, bit_digit, alpha, gamma, penalty, active[n], stats, flags,
+                     ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
+        for n in range(m):  # the agents that learn into shared tables, copy by copy
+            c = active[n]
+            directions[n] = _indicate(planner, c, state, stats, flags, learning, prev_x, prev_y)
+            _observe(heading, c, state, stats, flags, learning, last_joint)
+        for n in numba.prange(m):  # the heading agent's choice
+            joints[n] = _choose(heading, active[n], state, flags, learning, directions[n], rows[n],
+                                last_joint, scratch[n], masks[n], best[n], sort_keys[n])
+        for i in range(n_corners):  # the corners learn, corner by corner in copy order
+            for n in range(m):
+                c = active[n]
+                if pending[n, i]:
+                    _update(tables[i], prev_state[i][c], prev_action[i][c], states[n, i], flags[c, 0],
+                            flags[c, 1], alpha, gamma, penalty)
+                prev_state[i][c] = states[n, i]
+                prev_action[i][c] = corner_actions[joints[n], i]
+                armed[i][c] = learning[c] and not (flags[c, 3] or flags[c, 4])
+        over = False
+        for n in range(m):
+            c = active[n]
+            if flags[c, 3] or flags[c, 4]:
+                ended[c] = True
+                over = True
+        for n in numba.prange(m):  # the simulator steps the copies whose episode goes on
+            c = active[n]
+            if not ended[c]:
+                step_copy(*world, *motion, c, joints[n], state, stats, flags[c], ranges[c])
+                k = np.int64(stats[c, 0])
+                poses[c, k, 0], poses[c, k, 1], poses[c, k, 2] = state[c, 0], state[c, 1], state[c, 2]
+                actions[c, k] = joints[n]
+        if over:
+            return made + 1
+    return limit
+
+
+@numba.njit(cache=True, nogil=True)
+def _indicate(planner, c, state, stats, flags, learning, prev_x, prev_y):
+    """Copy c's planner (TrainingBatch.step): learn from the last step, then the direction; NaN when the
+    episode has ended."""
+    visited, block_visited, goal, failures, known, params, eval_memory, notice, goal_known, work, pstate, \
+        working, rngs = planner
+    x, y = state[c, 0], state[c, 1]
+    if stats[c, 0] > 0 and (learning[c] or eval_memory):
+        sp.update(prev_x[c], prev_y[c], x, y, flags[c, 2], flags[c, 0], flags[c, 1], learning[c], visited,
+                  block_visited, goal, failures, working[c], known, pstate[c], params)
+    prev_x[c], prev_y[c] = x, y
+    if flags[c, 3] or flags[c, 4]:
+        return math.nan
+    if notice and not goal_known[c] and sp.any_true(goal):  # another copy found the goal: replan
+        goal_known[c] = True
+        pstate[c][sp.STALE] = 1
+    return sp.indicate(x, y, learning[c], visited, block_visited, goal, working[c], work[c], pstate[c],
+                       params, rngs[c])
+
+
+@numba.njit(cache=True, nogil=True)
+def _observe(heading, c, state, stats, flags, learning, last_joint):
+    """Copy c's heading agent (IntermediateBatch.observe): the outcome of its last joint action, the pose."""
+    geometry, rule, tabu, store, hs, hf, tried, keys, masks, slots, rngs = heading
+    pose_bin, heading_bin, size, while_learning, _ = tabu
+    origin, stats_table, crossed, hard, tried_hard, _ = store
+    if stats[c, 0] > 0:
+        if hk.observe(last_joint[c], flags[c, 1], learning[c], while_learning, rule[4], hs[c], tried[c],
+                      origin, hard, tried_hard, keys[c], masks[c], slots[c]) != hk.OK:
+            raise RuntimeError("heading intermediate agent: the tabu memory is full")
+    if not (flags[c, 3] or flags[c, 4]):
+        if hk.set_pose(state[c, 0], state[c, 1], state[c, 2], learning[c], hs[c], hf[c], pose_bin,
+                       heading_bin, size, origin, stats_table, crossed) != hk.OK:
+            raise RuntimeError("heading intermediate agent: a pose outside the world's cells")
+
+
+@numba.njit(cache=True, nogil=True)
+def _choose(heading, c, state, flags, learning, direction, rows, last_joint, scratch, mask, best, sort_keys):
+    """Copy c's heading agent's joint action; 0 when the episode has ended."""
+    if flags[c, 3] or flags[c, 4]:
+        return 0
+    geometry, rule, tabu, store, hs, hf, tried, keys, masks, slots, rngs = heading
+    while_learning = tabu[3]
+    origin, targets = store[0], store[5]
+    h = hs[c]
+    target = math.nan
+    if not learning[c]:
+        target = targets[h[hk.COL] - origin[0], h[hk.ROW] - origin[1], hk.move_of(direction)]
+    joint = hk.choose((rows, rows, rows, rows), _ROWS, direction, state[c, 2], target, learning[c],
+                      while_learning, h, tried[c], scratch, mask, keys[c], masks[c], slots[c], geometry, rule,
+                      best, sort_keys, rngs[c])
+    last_joint[c] = joint
+    return joint
+
+
+fused_steps = numba.njit(cache=True, nogil=True)(_fused_steps)
+fused_steps_parallel = numba.njit(cache=True, nogil=True, parallel=True)(_fused_steps)
+
+
+def can_fuse(learners, training, intermediate) -> bool:
+    """The agents this loop runs: the planner with the heading agent, and four corners of equal parameters
+    with float64 tables."""
+    first = learners[0].params
+    return (type(training) is PlannerTrainingAgent and type(intermediate) is HeadingIntermediateAgent
+            and len(learners) == 4 and all(learner.params == first for learner in learners)
+            and all(learner.q.dtype == np.float64 and learner.q.flags.c_contiguous for learner in learners))
+
+
+def _typed(items) -> List:
+    out = List()
+    for item in items:
+        out.append(item)
+    return out
+
+
+class FusedPlannerLoop:
+    """piano_bringup.fused.FusedLoop for the planner and the heading agent: the copies' state in arrays,
+    the agents' own (shared tables, per-copy buffers, generators) in typed lists.
+
+    trainings: one PlannerTrainingAgent per copy sharing its tables (TrainingBatch.agents); intermediates:
+    one HeadingIntermediateAgent per copy sharing its HeadingTables; notice: TrainingBatch's rule that a
+    copy replans once another copy found the goal (N copies; InProcessRun's one agent has no such rule)."""
+
+    def __init__(self, vec_world: tuple, vec_motion: tuple, learners, trainings, intermediates, copies: int,
+                 max_steps: int, *, notice: bool = True,
+                 extent: tuple[float, float, float, float] | None = None):
+        p = learners[0].params
+        self.trainings, self.intermediates = list(trainings), list(intermediates)
+        first, agent = self.trainings[0], self.intermediates[0]
+        self.copies = n = copies
+        self._world, self._motion = vec_world, vec_motion
+        self._corners = (tuple(learner.q for learner in learners),
+                         np.ascontiguousarray(agent.corner_actions, dtype=np.int64), int(p.sensor_levels),
+                         (p.sensor_levels - 1) / p.sensor_range, int(p.sensor_levels ** p.rays), p.alpha,
+                         p.gamma, p.penalty)
+        self.goal_known = np.zeros(n, dtype=np.bool_)
+        self._p_work = _typed(t._work for t in self.trainings)  # noqa: SLF001
+        self._p_state = _typed(t._state for t in self.trainings)  # noqa: SLF001
+        self._p_working = _typed(t._failures for t in self.trainings)  # noqa: SLF001
+        self._p_rngs = _typed(t.rng for t in self.trainings)
+        self._notice = notice
+        # The world's cells for the heading agent's tables (its poses stay inside the map).
+        ox, oy, width, height = extent if extent is not None else _map_extent(first)
+        size = agent.params.heading_cell
+        agent.store.cover(math.floor(ox / size) - 1, math.floor(oy / size) - 1,
+                          math.floor((ox + width) / size) + 1, math.floor((oy + height) / size) + 1)
+        for a in self.intermediates:
+            if len(a._keys) < max_steps + 1:  # noqa: SLF001 - at most one new binned pose a step
+                a._reserve(max_steps + 1)  # noqa: SLF001
+        self._i_hs = _typed(a._hs for a in self.intermediates)  # noqa: SLF001
+        self._i_hf = _typed(a._hf for a in self.intermediates)  # noqa: SLF001
+        self._i_tried = _typed(a.tried for a in self.intermediates)
+        self._i_keys = _typed(a._keys for a in self.intermediates)  # noqa: SLF001
+        self._i_masks = _typed(a._masks for a in self.intermediates)  # noqa: SLF001
+        self._i_slots = _typed(a._slots for a in self.intermediates)  # noqa: SLF001
+        self._i_rngs = _typed(a.rng for a in self.intermediates)
+        self.state = np.zeros((n, 3))
+        self.stats = np.zeros((n, 3))
+        self.flags = np.zeros((n, 5), dtype=np.bool_)
+        self.ranges = np.zeros((n, 4, vec_world[9].shape[1]))
+        self.learning = np.zeros(n, dtype=np.bool_)
+        self.prev_state = tuple(np.zeros(n, dtype=np.int64) for _ in learners)
+        self.prev_action = tuple(np.zeros(n, dtype=np.int64) for _ in learners)
+        self.armed = tuple(np.zeros(n, dtype=np.bool_) for _ in learners)
+        self.prev_x, self.prev_y = np.zeros(n), np.zeros(n)
+        self.last_joint = np.zeros(n, dtype=np.int64)
+        self.poses = np.zeros((n, max_steps + 1, 3))
+        self.actions = np.zeros((n, max_steps + 1), dtype=np.int64)
+        self.ended = np.zeros(n, dtype=np.bool_)
+
+    def reset(self, c: int, start: tuple[float, float, float], ranges: np.ndarray, learning: bool) -> None:
+        """Copy c at step 0 of an episode: the start pose and its ranges; its agents begin the episode."""
+        self.state[c] = start
+        self.stats[c] = 0.0
+        self.flags[c] = False
+        self.ranges[c] = ranges
+        self.learning[c] = learning
+        self.poses[c, 0] = start
+        self.ended[c] = False
+        training, intermediate = self.trainings[c], self.intermediates[c]
+        training.learning = intermediate.learning = learning
+        training.begin_episode()
+        intermediate.begin_episode()
+        self._p_working[c] = training._failures  # noqa: SLF001 - this episode's (a copy when frozen)
+        if not learning:
+            intermediate.store.refresh_targets(intermediate.params.min_concentration)
+
+    def _planner(self) -> tuple:
+        t = self.trainings[0]
+        return (t.visited, t.block_visited, t.goal, t.failures, t.known, t._params,  # noqa: SLF001
+                bool(t.planner.eval_memory), self._notice, self.goal_known, self._p_work, self._p_state,
+                self._p_working, self._p_rngs)
+
+    def _heading(self) -> tuple:
+        a = self.intermediates[0]
+        s = a.store
+        return (a._geometry, a._rule, (float(a.pose_bin), float(a.heading_bin), float(a.params.heading_cell),  # noqa: SLF001
+                                       bool(a.while_learning), float(a.params.min_concentration)),
+                (s.origin, s.stats, s.crossed, s.hard, s.tried_hard, s.targets), self._i_hs, self._i_hf,
+                self._i_tried, self._i_keys, self._i_masks, self._i_slots, self._i_rngs)
+
+    def advance(self, active: np.ndarray, limit: int = 1 << 62) -> np.ndarray:
+        """Steps of the copies in `active` (sorted) until some episode ends; the copies whose episode
+        ended."""
+        active = np.ascontiguousarray(active, dtype=np.int64)
+        frozen = ~self.learning[active]
+        if frozen.any() and not frozen.all():  # a frozen copy reads crossings that learning copies change
+            raise NotImplementedError("the fused loop runs frozen copies only when no copy learns")
+        kernel = fused_steps_parallel if len(active) >= fused.PARALLEL_FROM \
+            and numba.config.NUMBA_NUM_THREADS > 1 else fused_steps
+        kernel(self._world, self._motion, self._corners, self._planner(), self._heading(), active, self.state,
+               self.stats, self.flags, self.ranges, self.learning, self.prev_state, self.prev_action,
+               self.armed, self.prev_x, self.prev_y, self.last_joint, self.poses, self.actions, self.ended,
+               limit)
+        return active[self.ended[active]]
+
+
+def _map_extent(training: PlannerTrainingAgent) -> tuple[float, float, float, float]:
+    """The world's extent as the planner's grid covers it (origin x, y, width, height)."""
+    g = training.grid
+    return g.origin_x, g.origin_y, g.cols * g.cell_size, g.rows * g.cell_size
+
+
+def run_episode(run, episode: int, learning: bool, keep_path: bool,
+                on_step: Callable[[int, int, tuple[float, float, float], int], None] | None):
+    """InProcessRun.run_episode in the fused loop: one copy, the agents' own tables and generators."""
+    from .trainer import EpisodeResult
+
+    env, training = run.env, run.agents.training
+    started = time.perf_counter()
+    obs, _ = env.reset(seed=run.config.seed + episode)
+    loop = _loop_of(run)
+    loop.reset(0, (obs.x, obs.y, obs.theta), obs.ranges, learning)
+    loop.advance(np.zeros(1, dtype=np.int64))
+    steps, collisions, path_length = int(loop.stats[0, 0]), int(loop.stats[0, 1]), float(loop.stats[0, 2])
+    poses, actions = loop.poses[0, :steps + 1], loop.actions[0, 1:steps + 1]
+    # The objects are left as the step-by-step loop leaves them.
+    env.x, env.y, env.theta = (float(v) for v in loop.state[0])
+    reached = bool(loop.flags[0, 2])
+    env.stats.steps, env.stats.collisions, env.stats.path_length = steps, collisions, path_length
+    env.stats.reached = reached
+    training.end_episode(reached)
+    if on_step is not None:
+        for k, (pose, joint) in enumerate(zip(poses[1:].tolist(), actions.tolist(), strict=True), start=1):
+            on_step(episode, k, tuple(pose), joint)
+    run.total_steps += steps
+    return EpisodeResult("train" if learning else "eval", episode, steps, collisions, reached, path_length,
+                         time.perf_counter() - started, poses.copy() if keep_path else None,
+                         actions.copy() if keep_path else None)
+
+
+def _loop_of(run) -> FusedPlannerLoop:
+    """The run's one-copy loop over its agents as they are now (rebuilt when one was replaced), kept where
+    InProcessRun keeps its fused loop (left out of its copies and pickles)."""
+    agents = run.agents
+    training, intermediate = agents.training, agents.intermediate
+
+    def key() -> tuple:
+        return ("planner", *(id(learner.q) for learner in agents.learners), id(training), id(intermediate),
+                id(training.rng), id(intermediate.rng),
+                *(id(getattr(training, name)) for name in ("visited", "block_visited", "goal", "failures",
+                                                           "known", "_work", "_state")),
+                *(id(getattr(intermediate, name)) for name in ("store", "_hs", "_hf", "tried", "_keys",
+                                                               "_masks", "_slots")))
+
+    if run._fused is None or run._fused[0] != key():  # noqa: SLF001
+        loop = FusedPlannerLoop(*kernel_args(run.env), agents.learners, [training], [intermediate], 1,
+                                run.config.max_steps, notice=False)
+        run._fused = (key(), loop)  # noqa: SLF001 - after the loop made room in the agent's memory
+    return run._fused[1]  # noqa: SLF001
