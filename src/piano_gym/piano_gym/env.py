@@ -128,20 +128,28 @@ class PianoMoverEnv(gym.Env[np.ndarray, Any]):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._started:
             raise RuntimeError("step() before reset()")
-        if not self.action_space.contains(np.asarray(action, dtype=np.int64) if self.action_mode == "corners"
-                                          else action):
-            raise ValueError(f"action {action!r} is not in {self.action_space}")
+        joint = self._joint(action)
         core = self.core
-        before = self.encoder.distance(np.array([core.x]), np.array([core.y]))
-        sim_obs, _, terminated, truncated, step = core.step(int(to_joint(self.action_mode, action)[0]))
-        after = self.encoder.distance(np.array([core.x]), np.array([core.y]))
-        reward = self.encoder.reward(np.array([step.reached]), np.array([step.collided]), before, after)
+        pose = np.array([[core.x, core.y], [0.0, 0.0]])  # before and after, for the dense reward
+        sim_obs, _, terminated, truncated, step = core.step(joint)
+        pose[1] = core.x, core.y
+        distance = self.encoder.distance(pose[:, 0], pose[:, 1])
+        reward = self.encoder.reward(np.array([step.reached]), np.array([step.collided]), distance[:1],
+                                     distance[1:])
         stats = core.stats
         info = info_of(step.collided, step.moved, step.reached, stats.steps, stats.collisions,
                        stats.path_length)
         if terminated or truncated:
             self._started = False  # Gymnasium: reset before stepping again
         return self._observe(sim_obs.ranges), float(reward[0]), bool(terminated), bool(truncated), info
+
+    def _joint(self, action: Any) -> int:
+        joint = self.action_mode == "joint"
+        if joint and isinstance(action, int | np.integer) and 0 <= action < N_JOINT_ACTIONS:
+            return int(action)  # the common case, without the space's checks
+        if not self.action_space.contains(action if joint else np.asarray(action, dtype=np.int64)):
+            raise ValueError(f"action {action!r} is not in {self.action_space}")
+        return int(to_joint(self.action_mode, action)[0])
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -169,5 +177,5 @@ class PianoMoverEnv(gym.Env[np.ndarray, Any]):
     def _observe(self, ranges32: np.ndarray) -> np.ndarray:
         self._ranges = np.asarray(ranges32, dtype=np.float32)
         core = self.core
-        return self.encoder.observe(np.array([core.x]), np.array([core.y]), np.array([core.theta]),
-                                    self._ranges[None])[0]
+        pose = np.array([[core.x], [core.y], [core.theta]])
+        return self.encoder.observe(pose[0], pose[1], pose[2], self._ranges[None])[0]

@@ -9,14 +9,16 @@ Observation (float32, 26 values, every one in [-1, 1]; `LAYOUT` names the slices
 - goal [24:26]: the goal centre relative to the object's centre in its body frame (x along the long side),
   divided by the map's diagonal.
 
-Everything is computed from the simulator's float32 ranges and float64 pose by the same array code for one
-copy or a batch, so a vector env's rows equal separate envs' observations bit for bit.
+Everything is computed from the simulator's float32 ranges and float64 pose by one compiled loop for one
+copy or a batch, so a vector env's rows equal separate envs' observations bit for bit (and a single env's
+step costs little beyond PianoEnv's).
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from gymnasium import spaces
 
@@ -52,17 +54,9 @@ class Encoder:
 
     def observe(self, x: np.ndarray, y: np.ndarray, theta: np.ndarray, ranges32: np.ndarray) -> np.ndarray:
         """(n, 26) float32 from the poses (n,) and the simulator's float32 ranges (n, 4, 5)."""
-        n = len(x)
-        out = np.empty((n, OBS_SIZE), dtype=np.float32)
-        capped = np.minimum(ranges32.reshape(n, N_RANGES), self.sensor_range)  # inf -> the sensor range
-        out[:, LAYOUT["ranges"]] = capped / self.sensor_range
-        c, s = np.cos(theta), np.sin(theta)
-        out[:, 20] = (x - self.origin[0]) / self.extent[0]
-        out[:, 21] = (y - self.origin[1]) / self.extent[1]
-        out[:, 22], out[:, 23] = c, s
-        dx, dy = self.goal[0] - x, self.goal[1] - y
-        out[:, 24] = (c * dx + s * dy) / self.diagonal  # world -> body frame: rotate by -theta
-        out[:, 25] = (c * dy - s * dx) / self.diagonal
+        out = np.empty((len(x), OBS_SIZE), dtype=np.float32)
+        _observe_rows(x, y, theta, ranges32.reshape(len(x), N_RANGES), self.sensor_range, *self.origin,
+                      *self.extent, *self.goal, self.diagonal, out)
         return out
 
     def distance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -77,3 +71,18 @@ class Encoder:
         if self.dense:
             reward = reward + (before - after) / self.start_distance
         return reward
+
+
+@numba.njit(cache=True, nogil=True)
+def _observe_rows(x, y, theta, ranges, sensor_range, origin_x, origin_y, width, height, goal_x, goal_y,
+                  diagonal, out):
+    for n in range(x.shape[0]):
+        for k in range(ranges.shape[1]):
+            out[n, k] = min(ranges[n, k], sensor_range) / sensor_range  # inf -> 1
+        c, s = math.cos(theta[n]), math.sin(theta[n])
+        out[n, 20] = (x[n] - origin_x) / width
+        out[n, 21] = (y[n] - origin_y) / height
+        out[n, 22], out[n, 23] = c, s
+        dx, dy = goal_x - x[n], goal_y - y[n]
+        out[n, 24] = (c * dx + s * dy) / diagonal  # world -> body frame: rotate by -theta
+        out[n, 25] = (c * dy - s * dx) / diagonal
