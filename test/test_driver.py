@@ -20,12 +20,11 @@ import pytest
 os.environ["ROS_DOMAIN_ID"] = str(random.randint(100, 200))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
+from piano_driver import scan  # noqa: E402
 from piano_driver.core import DriverCore, Phase, Readings, Settings  # noqa: E402
 from piano_driver.outcome import MotionModel, Pose, decide, default_thresholds  # noqa: E402
 from piano_driver.pose import FrameTree, planar, yaw_of  # noqa: E402
 from piano_driver.pushes import corner_forces  # noqa: E402
-
-from piano_driver import scan  # noqa: E402
 from piano_sim.physics import N_JOINT_ACTIONS, decode_joint_action, joint_action_table  # noqa: E402
 from piano_sim.world import Goal, ObjectSpec, Pose2D, load  # noqa: E402
 
@@ -198,7 +197,6 @@ rclpy = pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from piano_driver.driver_node import DriverNode, scan_topic, wrench_topic  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -206,6 +204,7 @@ from sensor_msgs.msg import LaserScan  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from piano_contract import codec, middleware, names  # noqa: E402
+from piano_driver.driver_node import DriverNode, scan_topic, wrench_topic  # noqa: E402
 from piano_interfaces.msg import Command, Observation  # noqa: E402
 
 try:  # the graph's Fast DDS profile, as piano run gives every node

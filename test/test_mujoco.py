@@ -31,7 +31,6 @@ from piano_mujoco.world import (  # noqa: E402
     outward_angles,
     wall_boxes,
 )
-
 from piano_sim.collision import ray_distance  # noqa: E402
 from piano_sim.world import Pose2D, load  # noqa: E402
 
@@ -310,7 +309,6 @@ def test_shipped_worlds_build_small(capsys):
 rclpy = pytest.importorskip("rclpy")
 from geometry_msgs.msg import PoseWithCovarianceStamped, WrenchStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from piano_mujoco.mujoco_node import MujocoNode  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -319,6 +317,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 
 from piano_contract import middleware, runtime  # noqa: E402
 from piano_mujoco import mujoco_node  # noqa: E402
+from piano_mujoco.mujoco_node import MujocoNode  # noqa: E402
 
 try:
     os.environ.update(middleware.with_profile(os.environ))
