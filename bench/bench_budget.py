@@ -93,8 +93,7 @@ def main(argv: list[str] | None = None) -> int:
                 steps = args.steps if compiled else args.reference_steps
                 best, rates = measure(scenario, agents, copies, steps, args.max_steps, compiled, args.repeats)
                 target = TARGETS.get((agents, copies if copies == 1 else 64))
-                fused = compiled and agents == "paper"
-                loop = "fused" if fused else ("step by step (the default)" if compiled else "step by step")
+                loop = "fused" if compiled else "step by step"
                 rows.append((agents, copies, loop, best, target if compiled else None))
                 print(f"{agents:18s} {copies:3d} copies  {loop:26s} {best:12,.0f} env-steps/s  "
                       f"(runs {', '.join(f'{r:,.0f}' for r in rates)})" + (f"  target {target:,}" if target
@@ -115,10 +114,11 @@ def main(argv: list[str] | None = None) -> int:
 
 Training from fresh tables on `{scenario.name}` (learning on, max {args.max_steps:,} steps per episode),
 `piano train`'s code: InProcessRun for one copy, BatchRun for {args.copies} copies (`--envs {args.copies}`).
-"fused" is piano_bringup.fused (the whole step of every copy in one numba kernel, returning to Python
-when an episode ends); "step by step" the loops it replaces (compiled=False), which give the same
-traces. Best of {args.repeats} runs of at least {args.steps:,} env steps ({args.reference_steps:,} for
-the step-by-step loops) after a warm-up. numba {numba.__version__}, {numba.config.NUMBA_NUM_THREADS}
+"fused" is piano_bringup.fused (paper agents) and piano_bringup.fused_planner (planner + heading): the
+whole step of every copy in one numba kernel, returning to Python when an episode ends; "step by
+step" the loops they replace (compiled=False), which give the same traces. Best of {args.repeats}
+runs of at least {args.steps:,} env steps ({args.reference_steps:,} for the step-by-step loops) after
+a warm-up. numba {numba.__version__}, {numba.config.NUMBA_NUM_THREADS}
 threads.
 
 | agents | copies | cores | loop | env-steps/s | target |
