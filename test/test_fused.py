@@ -169,3 +169,12 @@ def test_a_frozen_copy_of_the_run_leaves_it_as_it_was():
             run.run_episode(e, on_step=record)
         traces[compiled] = rows
     assert traces[True] == traces[False]
+
+
+def test_the_serial_and_parallel_kernels_have_cache_files_of_their_own():
+    """numba's cache names a kernel's file by its qualified name: with one name for both variants, the
+    one compiled first was loaded for both (the parallel kernel ran serially)."""
+    serial, parallel = fused.fused_steps, fused.fused_steps_parallel
+    assert not serial.targetoptions.get("parallel") and parallel.targetoptions.get("parallel")
+    names = {k._cache._cache_file._index_name for k in (serial, parallel)}  # noqa: SLF001
+    assert len(names) == 2, names

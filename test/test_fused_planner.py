@@ -108,11 +108,9 @@ def batch(world: str, config: RunConfig, compiled: bool):
     return run, follower
 
 
-@pytest.mark.parametrize("world, envs, parallel_from", [("room", 3, 8), ("mouse", 12, 8), ("rooms", 12, 100)])
-def test_copies_equal_the_step_by_step_batch(world, envs, parallel_from, monkeypatch):
-    """Shared planner and heading tables, a copy replanning when another found the goal; serial and
-    parallel (numba threads over the copies) alike."""
-    monkeypatch.setattr(fused, "PARALLEL_FROM", parallel_from)
+@pytest.mark.parametrize("world, envs", [("room", 3), ("mouse", 12), ("rooms", 12)])
+def test_copies_equal_the_step_by_step_batch(world, envs):
+    """Shared planner and heading tables, a copy replanning when another found the goal."""
     config = replace(CONFIG, episodes=2, eval_episodes=2, max_steps=400, seed=3, envs=envs)
     reference, ref_follower = batch(world, config, compiled=False)
     run, follower = batch(world, config, compiled=True)

@@ -21,6 +21,7 @@ corners of equal parameters. Anything else takes the step-by-step loops.
 from __future__ import annotations
 
 import math
+import types
 
 import numba
 import numpy as np
@@ -187,8 +188,18 @@ def _choose(geometry, rule, c, state, flags, direction, rows, still, tried, last
     return joint
 
 
-fused_steps = numba.njit(cache=True, nogil=True)(_fused_steps)
-fused_steps_parallel = numba.njit(cache=True, nogil=True, parallel=True)(_fused_steps)
+def compiled_twice(py_func, name: str):
+    """(serial, parallel) numba functions of py_func. numba's cache names a function's file by its
+    qualified name, so the parallel one gets a name of its own: with one name, whichever variant was
+    compiled first would be loaded from the cache for both."""
+    twin = types.FunctionType(py_func.__code__, py_func.__globals__, f"{name}_parallel", py_func.__defaults__,
+                              py_func.__closure__)
+    twin.__qualname__ = f"{name}_parallel"
+    serial = numba.njit(cache=True, nogil=True)(py_func)
+    return serial, numba.njit(cache=True, nogil=True, parallel=True)(twin)
+
+
+fused_steps, fused_steps_parallel = compiled_twice(_fused_steps, "_fused_steps")
 
 
 def can_fuse(learners, training, intermediate) -> bool:

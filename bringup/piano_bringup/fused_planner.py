@@ -39,7 +39,6 @@ from piano_sim.vec_env import kernel_args, step_copy
 from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
 
-from . import fused
 from .fused import _propose
 
 
@@ -153,8 +152,10 @@ def _choose(heading, c, state, flags, learning, direction, rows, last_joint, scr
     return joint
 
 
+# Serial only: a parallel variant does not compile (numba's parallel loops cannot take the heading
+# agent's tuples of arrays), and the planner's and heading agent's work, most of a step, runs copy by
+# copy anyway (the copies share their tables).
 fused_steps = numba.njit(cache=True, nogil=True)(_fused_steps)
-fused_steps_parallel = numba.njit(cache=True, nogil=True, parallel=True)(_fused_steps)
 
 
 def can_fuse(learners, training, intermediate) -> bool:
@@ -254,8 +255,13 @@ class FusedPlannerLoop:
     def _heading(self) -> tuple:
         a = self.intermediates[0]
         s = a.store
-        return (a._geometry, a._rule, (float(a.pose_bin), float(a.heading_bin), float(a.params.heading_cell),  # noqa: SLF001
-                                       bool(a.while_learning), float(a.params.min_concentration)),
+        if getattr(self, "_geometry", None) is None:
+            # numba's parallel loops take no read-only arrays inside tuples: writable copies
+            self._geometry = tuple(np.array(x) if isinstance(x, np.ndarray) else x
+                                   for x in a._geometry)  # noqa: SLF001
+        bins = (float(a.pose_bin), float(a.heading_bin), float(a.params.heading_cell), bool(a.while_learning),
+                float(a.params.min_concentration))
+        return (self._geometry, a._rule, bins,  # noqa: SLF001
                 (s.origin, s.stats, s.crossed, s.hard, s.tried_hard, s.targets), self._i_hs, self._i_hf,
                 self._i_tried, self._i_keys, self._i_masks, self._i_slots, self._i_rngs)
 
@@ -266,12 +272,10 @@ class FusedPlannerLoop:
         frozen = ~self.learning[active]
         if frozen.any() and not frozen.all():  # a frozen copy reads crossings that learning copies change
             raise NotImplementedError("the fused loop runs frozen copies only when no copy learns")
-        kernel = fused_steps_parallel if len(active) >= fused.PARALLEL_FROM \
-            and numba.config.NUMBA_NUM_THREADS > 1 else fused_steps
-        kernel(self._world, self._motion, self._corners, self._planner(), self._heading(), active, self.state,
-               self.stats, self.flags, self.ranges, self.learning, self.prev_state, self.prev_action,
-               self.armed, self.prev_x, self.prev_y, self.last_joint, self.poses, self.actions, self.ended,
-               limit)
+        fused_steps(self._world, self._motion, self._corners, self._planner(), self._heading(), active,
+                    self.state, self.stats, self.flags, self.ranges, self.learning, self.prev_state,
+                    self.prev_action, self.armed, self.prev_x, self.prev_y, self.last_joint, self.poses,
+                    self.actions, self.ended, limit)
         return active[self.ended[active]]
 
 
