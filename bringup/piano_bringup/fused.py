@@ -70,21 +70,9 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, bit
         for n in numba.prange(m):  # the intermediate agent's choice
             joints[n] = _choose(geometry, rule, active[n], state, flags, directions[n], rows[n], still,
                                 tried, last_joint, i_levels, i_rngs, best[n])
-        for i in range(corners):  # the corners learn, corner by corner in copy order
-            for n in range(m):
-                c = active[n]
-                if pending[n, i]:
-                    _update(tables[i], prev_state[i][c], prev_action[i][c], states[n, i], flags[c, 0],
-                            flags[c, 1], alpha, gamma, penalty)
-                prev_state[i][c] = states[n, i]
-                prev_action[i][c] = corner_actions[joints[n], i]
-                armed[i][c] = learning[c] and not (flags[c, 3] or flags[c, 4])
-        over = False
-        for n in range(m):
-            c = active[n]
-            if flags[c, 3] or flags[c, 4]:
-                ended[c] = True
-                over = True
+        _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, flags,
+               learning, prev_state, prev_action, armed)
+        over = _mark_ended(active, flags, ended)
         for n in numba.prange(m):  # the simulator steps the copies whose episode goes on
             c = active[n]
             if not ended[c]:
@@ -95,6 +83,33 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, bit
         if over:
             return made + 1
     return limit
+
+
+@numba.njit(cache=True, nogil=True)
+def _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, flags, learning,
+           prev_state, prev_action, armed):
+    """The corners learn, corner by corner in copy order (commit_updates), and remember this step."""
+    for i in range(len(tables)):
+        for n in range(active.shape[0]):
+            c = active[n]
+            if pending[n, i]:
+                _update(tables[i], prev_state[i][c], prev_action[i][c], states[n, i], flags[c, 0],
+                        flags[c, 1], alpha, gamma, penalty)
+            prev_state[i][c] = states[n, i]
+            prev_action[i][c] = corner_actions[joints[n], i]
+            armed[i][c] = learning[c] and not (flags[c, 3] or flags[c, 4])
+
+
+@numba.njit(cache=True, nogil=True)
+def _mark_ended(active, flags, ended):
+    """ended[c] for the copies whose episode ended at this observation; True if any did."""
+    over = False
+    for n in range(active.shape[0]):
+        c = active[n]
+        if flags[c, 3] or flags[c, 4]:
+            ended[c] = True
+            over = True
+    return over
 
 
 @numba.njit(cache=True, nogil=True)

@@ -34,12 +34,11 @@ from numba.typed import List
 from intermediate_agent import heading_kernels as hk
 from intermediate_agent.heading import HeadingIntermediateAgent
 from intermediate_agent.selector import _ROWS
-from learning_agents.qlearning import _update
 from piano_sim.vec_env import kernel_args, step_copy
 from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
 
-from .fused import _propose
+from .fused import _learn, _mark_ended, _propose
 
 
 def _fused_steps(world, motion, corners, planner, heading, active, state, stats, flags, ranges, learning,
@@ -70,21 +69,9 @@ def _fused_steps(world, motion, corners, planner, heading, active, state, stats,
         for n in numba.prange(m):  # the heading agent's choice
             joints[n] = _choose(heading, active[n], state, flags, learning, directions[n], rows[n],
                                 last_joint, scratch[n], masks[n], best[n], sort_keys[n])
-        for i in range(n_corners):  # the corners learn, corner by corner in copy order
-            for n in range(m):
-                c = active[n]
-                if pending[n, i]:
-                    _update(tables[i], prev_state[i][c], prev_action[i][c], states[n, i], flags[c, 0],
-                            flags[c, 1], alpha, gamma, penalty)
-                prev_state[i][c] = states[n, i]
-                prev_action[i][c] = corner_actions[joints[n], i]
-                armed[i][c] = learning[c] and not (flags[c, 3] or flags[c, 4])
-        over = False
-        for n in range(m):
-            c = active[n]
-            if flags[c, 3] or flags[c, 4]:
-                ended[c] = True
-                over = True
+        _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, flags,
+               learning, prev_state, prev_action, armed)
+        over = _mark_ended(active, flags, ended)
         for n in numba.prange(m):  # the simulator steps the copies whose episode goes on
             c = active[n]
             if not ended[c]:
