@@ -38,49 +38,53 @@ def _choose_kernel(tables, rows, actions, ux, uy, translates, moves, tried, cos_
     """candidates + summed Q + argmax: the best joint actions into best; returns (count, level).
 
     Q_i(a_i) = tables[i][rows[i], a_i], summed over the corners from corner 0 on. tried is
-    cleared here when every moving action has failed, as `candidates` does.
+    cleared here when every moving action has failed, as `candidates` does. One pass over the joint
+    actions per level: the largest sum so far and the actions that share it, in increasing order
+    (what flatnonzero(values == values.max()) gives). No candidate at all (deadlock rule off): every
+    joint action ties at -inf, as the masked argmax gives.
     """
     n = actions.shape[0]
     level = start_level
     while True:
-        found = False
-        for j in range(n):
-            if level == 2:
-                m = moves[j]
-            else:
-                cos_offset = ux[j] * cos_rel + uy[j] * sin_rel
-                m = translates[j] and cos_offset >= (cos_narrow if level == 0 else cos_wide)
-            if deadlock and tried[j]:
-                m = False
-            best[j] = 1 if m else 0  # the mask, for now
-            found = found or m
-        if found or not deadlock:
+        count = _best_of_level(tables, rows, actions, ux, uy, translates, moves, tried, cos_rel, sin_rel,
+                               cos_narrow if level == 0 else cos_wide, level, deadlock, best)
+        if count > 0 or not deadlock:
             break
         if level == 2:
             tried[:] = False
-            for j in range(n):
-                best[j] = 1 if moves[j] else 0
+            count = _best_of_level(tables, rows, actions, ux, uy, translates, moves, tried, cos_rel, sin_rel,
+                                   cos_wide, 2, deadlock, best)
             break
         level += 1
-    # values = where(mask, summed Q, -inf); best = flatnonzero(values == values.max())
+    if count == 0:
+        for j in range(n):
+            best[j] = j
+        count = n
+    return count, level
+
+
+@numba.njit(cache=True, nogil=True)
+def _best_of_level(tables, rows, actions, ux, uy, translates, moves, tried, cos_rel, sin_rel, cos_limit,
+                   level, deadlock, best):
+    """The candidates of one level with the largest summed Q into best; their count (0: none)."""
     top = -np.inf
-    for j in range(n):
-        if best[j] == 1:
-            value = (tables[0][rows[0], actions[j, 0]] + tables[1][rows[1], actions[j, 1]]
-                     + tables[2][rows[2], actions[j, 2]] + tables[3][rows[3], actions[j, 3]])
-            if value > top:
-                top = value
     count = 0
-    for j in range(n):
-        if best[j] == 1:
-            value = (tables[0][rows[0], actions[j, 0]] + tables[1][rows[1], actions[j, 1]]
-                     + tables[2][rows[2], actions[j, 2]] + tables[3][rows[3], actions[j, 3]])
+    for j in range(actions.shape[0]):
+        if level == 2:
+            m = moves[j]
         else:
-            value = -np.inf
+            m = translates[j] and ux[j] * cos_rel + uy[j] * sin_rel >= cos_limit
+        if not m or (deadlock and tried[j]):
+            continue
+        value = (tables[0][rows[0], actions[j, 0]] + tables[1][rows[1], actions[j, 1]]
+                 + tables[2][rows[2], actions[j, 2]] + tables[3][rows[3], actions[j, 3]])
+        if value > top:
+            top = value
+            count = 0
         if value == top:
             best[count] = j
             count += 1
-    return count, level
+    return count
 
 
 _ROWS = np.arange(N_CORNERS, dtype=np.int64)
