@@ -29,7 +29,7 @@ from numba.typed import List
 
 from intermediate_agent.selector import _ROWS, IntermediateAgent, _choose_kernel
 from learning_agents.batch import _tentative
-from learning_agents.qlearning import _update
+from learning_agents.qlearning import _update, corner_states
 from piano_sim.vec_env import step_copy
 from training_agent.td import _ANGLES, _STEPS, TDTrainingAgent, _best_neighbours, _td_update
 
@@ -39,7 +39,7 @@ STEP_COLS = np.array([dc for _, dc in _STEPS], dtype=np.int64)
 PARALLEL_FROM = 8  # copies from which the simulator's step runs on numba's threads
 
 
-def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, bit_digit, alpha, gamma, penalty,
+def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alpha, gamma, penalty,
                  td, angles, step_rows, step_cols, geometry, rule, active, state, stats, flags, ranges,
                  learning, prev_state, prev_action, armed, prev_x, prev_y, t_learning, has_target, target,
                  t_rngs, still, tried, last_joint, i_levels, i_rngs, poses, actions, ended, limit):
@@ -60,7 +60,7 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, bit
     best = np.empty((m, corner_actions.shape[0]), dtype=np.int64)
     for made in range(limit):
         for n in numba.prange(m):  # the corners' proposals and the intermediate agent's observation
-            _propose(tables, levels_count, scale, bit_digit, alpha, gamma, penalty, active[n], stats, flags,
+            _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
                      ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
             _observe(active[n], stats, flags, still, tried, last_joint, rule[4])
         for n in range(m):  # the training agent, copy by copy: each learns into V before the next reads it
@@ -113,33 +113,14 @@ def _mark_ended(active, flags, ended):
 
 
 @numba.njit(cache=True, nogil=True)
-def _propose(tables, levels_count, scale, bit_digit, alpha, gamma, penalty, c, stats, flags, ranges,
+def _propose(tables, levels_count, scale, alpha, gamma, penalty, c, stats, flags, ranges,
              prev_state, prev_action, armed, states, pending, rows):
-    """Copy c's corners: levels (of the float32 ranges the observation carries), bits, the state by the
-    OR of the peers' bits, and the proposal in it with the copy's pending update applied (CornerBatch)."""
-    top = levels_count - 1
-    corners = len(tables)
-    raised = 0
-    for i in range(corners):
-        index = 0
-        place = 1
-        lowest = top
-        for k in range(ranges.shape[2]):
-            level = np.floor(np.float64(np.float32(ranges[c, i, k])) * scale)
-            value = top if level > top else np.int64(level)  # floor(inf) = inf -> top level
-            lowest = min(lowest, value)
-            index += value * place
-            place *= levels_count
-        states[i] = index
-        if lowest < top:
-            raised |= 1 << i
-    for i in range(corners):
-        heard = 0
-        for other in range(corners):
-            if other != i and (raised >> other) & 1:
-                heard = 1
-        s = states[i] + heard * bit_digit
-        states[i] = s
+    """Copy c's corners: their states (levels of the float32 ranges the observation carries, and the OR
+    of the peers' bits: qlearning.corner_states), and each one's proposal in its state with the copy's
+    pending update applied (CornerBatch)."""
+    corner_states(ranges[c], scale, levels_count, states)
+    for i in range(len(tables)):
+        s = states[i]
         q = tables[i]
         pending[i] = armed[i][c] and stats[c, 0] > 0
         for o in range(q.shape[1]):
@@ -243,7 +224,7 @@ class FusedLoop:
         self.copies = copies
         self._static = (vec_world, vec_motion, tuple(learner.q for learner in learners),
                         np.ascontiguousarray(agent.corner_actions, dtype=np.int64), int(p.sensor_levels),
-                        (p.sensor_levels - 1) / p.sensor_range, int(p.sensor_levels ** p.rays), p.alpha,
+                        (p.sensor_levels - 1) / p.sensor_range, p.alpha,
                         p.gamma, p.penalty,
                         (first._padded, first.v, first._dr, first._dc, *first._frame, tp.alpha, tp.gamma,  # noqa: SLF001
                          tp.goal_reward, tp.blocked_penalty, tp.blocked_target_update,

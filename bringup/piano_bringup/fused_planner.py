@@ -45,7 +45,7 @@ def _fused_steps(world, motion, corners, planner, heading, active, state, stats,
                  prev_state, prev_action, armed, prev_x, prev_y, last_joint, poses, actions, ended, limit):
     """Steps of every copy in `active` (sorted) until an episode ends (ended[c] set) or `limit` steps;
     returns the steps made. corners, planner, heading: FusedPlannerLoop's tuples (see there)."""
-    tables, corner_actions, levels_count, scale, bit_digit, alpha, gamma, penalty = corners
+    tables, corner_actions, levels_count, scale, alpha, gamma, penalty = corners
     m = active.shape[0]
     n_corners = len(tables)
     n_actions = corner_actions.shape[0]
@@ -60,7 +60,7 @@ def _fused_steps(world, motion, corners, planner, heading, active, state, stats,
     sort_keys = np.empty((m, n_actions, 3))
     for made in range(limit):
         for n in numba.prange(m):  # the corners' proposals
-            _propose(tables, levels_count, scale, bit_digit, alpha, gamma, penalty, active[n], stats, flags,
+            _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
                      ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
         for n in range(m):  # the agents that learn into shared tables, copy by copy
             c = active[n]
@@ -179,7 +179,7 @@ class FusedPlannerLoop:
         self._world, self._motion = vec_world, vec_motion
         self._corners = (tuple(learner.q for learner in learners),
                          np.ascontiguousarray(agent.corner_actions, dtype=np.int64), int(p.sensor_levels),
-                         (p.sensor_levels - 1) / p.sensor_range, int(p.sensor_levels ** p.rays), p.alpha,
+                         (p.sensor_levels - 1) / p.sensor_range, p.alpha,
                          p.gamma, p.penalty)
         self.goal_known = np.zeros(n, dtype=np.bool_)
         self._p_work = _typed(t._work for t in self.trainings)  # noqa: SLF001

@@ -37,7 +37,8 @@ def state_index(levels: np.ndarray, peer_bit, levels_count: int) -> np.ndarray:
 def corner_states(ranges32, scale, levels_count, out):
     """quantise + obstacle_bits + peer_bits + state_index of every corner, into out (corners,).
 
-    ranges32 (corners, rays) float32; scale = (levels_count - 1) / max_range, as quantise computes it.
+    ranges32 (corners, rays): float32, or float64 taken at float32 precision (what an observation
+    carries); scale = (levels_count - 1) / max_range, as quantise computes it.
     """
     top = levels_count - 1
     corners, rays = ranges32.shape
@@ -51,7 +52,7 @@ def corner_states(ranges32, scale, levels_count, out):
         place = 1
         lowest = top
         for k in range(rays):
-            level = np.floor(np.float64(ranges32[i, k]) * scale)
+            level = np.floor(np.float64(np.float32(ranges32[i, k])) * scale)
             value = top if level > top else np.int64(level)  # floor(inf) = inf -> top level
             lowest = min(lowest, value)
             index += value * place
