@@ -25,10 +25,10 @@ for _pkg in [ROOT / "bringup", *sorted((ROOT / "src").iterdir())]:
 
 import numba  # noqa: E402
 
-from piano_bringup.batch_run import BatchRun  # noqa: E402
-from piano_bringup.follower import RunFollower  # noqa: E402
-from piano_bringup.trainer import InProcessRun, RunConfig  # noqa: E402
 from piano_sim.world import load  # noqa: E402
+from piano_training.batch_run import BatchRun  # noqa: E402
+from piano_training.follower import RunFollower  # noqa: E402
+from piano_training.trainer import InProcessRun, RunConfig  # noqa: E402
 
 SECTION = "Training speed: fused loop"
 AGENTS = {"paper": ("paper", "paper"), "planner + heading": ("planner", "heading")}
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
 
 Training from fresh tables on `{scenario.name}` (learning on, max {args.max_steps:,} steps per episode),
 `piano train`'s code: InProcessRun for one copy, BatchRun for {args.copies} copies (`--envs {args.copies}`).
-"fused" is piano_bringup.fused (paper agents) and piano_bringup.fused_planner (planner + heading): the
+"fused" is piano_training.fused (paper agents) and piano_training.fused_planner (planner + heading): the
 whole step of every copy in one numba kernel, returning to Python when an episode ends; "step by
 step" the loops they replace (compiled=False), which give the same traces. Best of {args.repeats}
 runs of at least {args.steps:,} env steps ({args.reference_steps:,} for the step-by-step loops) after

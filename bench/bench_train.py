@@ -32,8 +32,8 @@ for _pkg in [ROOT / "bringup", *sorted((ROOT / "src").iterdir())]:
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
-from piano_bringup.trainer import InProcessRun, RunConfig  # noqa: E402
 from piano_sim.world import load  # noqa: E402
+from piano_training.trainer import InProcessRun, RunConfig  # noqa: E402
 
 TARGET = 10_000
 SECTION = "Training in one process"
@@ -101,7 +101,7 @@ def profile(scenario, cfg: RunConfig
 BASELINE_SCRIPT = """
 import sys, time
 sys.path[:0] = sys.argv[1].split("|")
-from piano_bringup.trainer import InProcessRun, RunConfig
+from piano_training.trainer import InProcessRun, RunConfig
 from piano_sim.world import load
 scenario = load(sys.argv[2])
 def go(episodes, max_steps):
@@ -227,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     {command}
 
 What is timed: `InProcessRun.run_episode` with learning on, as `piano train` runs it (since the fused
-loop, piano_bringup.fused, one compiled call per episode; bench/bench_budget.py compares it with the
+loop, piano_training.fused, one compiled call per episode; bench/bench_budget.py compares it with the
 step-by-step loop side by side): simulator step and 20 rays, the corners' states, proposals and Q
 updates, the training agent's direction and TD update, the intermediate agent's choice among 256
 joint actions; {args.episodes} training episodes of at most {args.max_steps:,} steps on

@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/reference_trace.py [--save FILE] [--check bench/reference_trace.json]
 
-Runs `piano_bringup.trainer.train` with trace=True on `open` (20 episodes, max_steps 2000, seeds 0
+Runs `piano_training.trainer.train` with trace=True on `open` (20 episodes, max_steps 2000, seeds 0
 and 1, training agents "paper" and "planner") and on `mouse` (3 episodes, max_steps 5000, paper),
 and prints the sha256 of each run's trace.csv (every step's pose and joint action) and of every
 array in its tables.npz. --save writes the hashes as JSON; --check compares with a saved file and
@@ -25,8 +25,8 @@ for _pkg in [ROOT / "bringup", *sorted((ROOT / "src").iterdir())]:
 
 import numpy as np  # noqa: E402
 
-from piano_bringup.trainer import RunConfig, train  # noqa: E402
 from piano_sim.world import load  # noqa: E402
+from piano_training.trainer import RunConfig, train  # noqa: E402
 
 CASES = [("open", 20, 2000, seed, agent) for agent in ("paper", "planner") for seed in (0, 1)] + [
     ("mouse", 3, 5000, 0, "paper")]

@@ -3,7 +3,7 @@
 <package format="3">
   <name>piano_bringup</name>
   <version>0.1.0</version>
-  <description>Bringup, in-process trainer and the piano command line of the piano mover.</description>
+  <description>Bringup of the piano mover: the piano command line, the node graph runner and launcher, fault handling and recording.</description>
   <maintainer email="piano-mover@example.com">Piano mover developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -16,16 +16,14 @@
   <exec_depend>training_agent</exec_depend>
   <exec_depend>intermediate_agent</exec_depend>
   <exec_depend>piano_recorder</exec_depend>
+  <exec_depend>piano_training</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-numba</exec_depend>
-  <exec_depend>python3-ompl</exec_depend>
   <exec_depend>python3-mcap-ros2-support</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-ray</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='Piano mover developers',
     maintainer_email='piano-mover@example.com',
-    description='Bringup, in-process trainer and the piano command line of the piano mover.',
+    description='Bringup of the piano mover: the piano command line, the node graph runner and launcher, '
+                'fault handling and recording.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("ompl")
 
 from piano_bringup import cli  # noqa: E402
-from piano_bringup.baseline import SAMPLE_SPACING, BaselineError, plan  # noqa: E402
 from piano_sim.collision import pose_is_free  # noqa: E402
 from piano_sim.world import load  # noqa: E402
+from piano_training.baseline import SAMPLE_SPACING, BaselineError, plan  # noqa: E402
 
 # Existence budgets for RRTConnect on the large worlds (seconds of wall time on 2 shared cores).
 SOLVABILITY_BUDGET = {"mouse": 20.0, "pteranodon": 20.0, "rooms": 40.0}

@@ -188,8 +188,8 @@ def _obs(copies, episodes, steps, xs, *, learning=True, terminated=(), truncated
 
 
 def test_follower_builds_results_and_trace_in_any_order():
-    from piano_bringup.follower import RunFollower
-    from piano_bringup.trainer import RunConfig
+    from piano_training.follower import RunFollower
+    from piano_training.trainer import RunConfig
 
     follower = RunFollower(RunConfig(episodes=1, eval_episodes=1, max_steps=2, path_every=1), trace=True)
     follower.on_observation(_obs([0], [0], [0], [1.0]), 0)
@@ -215,8 +215,8 @@ def test_follower_builds_results_and_trace_in_any_order():
 
 
 def test_follower_follows_each_copy_of_a_batch():
-    from piano_bringup.follower import RunFollower
-    from piano_bringup.trainer import RunConfig
+    from piano_training.follower import RunFollower
+    from piano_training.trainer import RunConfig
 
     follower = RunFollower(RunConfig(episodes=1, eval_episodes=1, max_steps=3), 2, trace=True)
     follower.on_observation(_obs([0, 1], [0, 0], [0, 0], [1.0, 7.0]), 0)
@@ -237,8 +237,8 @@ def test_follower_follows_each_copy_of_a_batch():
 
 
 def test_follower_names_lost_observations():
-    from piano_bringup.follower import FollowError, RunFollower
-    from piano_bringup.trainer import RunConfig
+    from piano_training.follower import FollowError, RunFollower
+    from piano_training.trainer import RunConfig
 
     follower = RunFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=5))
     follower.on_observation(_obs([0], [0], [0], [1.0]), 0)
@@ -302,8 +302,8 @@ SAME_RESULT_ARGS = ["open", "--episodes", "2", "--max-steps", "3000", "--eval-ep
 @pytest.fixture(scope="module")
 def train_trace(tmp_path_factory):
     from piano_bringup.cli import build_parser, run_config
-    from piano_bringup.trainer import train
     from piano_sim.world import load
+    from piano_training.trainer import train
 
     out = tmp_path_factory.mktemp("train")
     config = run_config(build_parser().parse_args(["train", *SAME_RESULT_ARGS]))
@@ -377,7 +377,7 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
     assert metrics[0].split(",") == ["phase", "copy", "episode", "steps", "collisions", "reached",
                                      "path_length", "wall_time_s", "steps_per_s"]
     assert len(metrics) == 1 + 3
-    from piano_bringup.tables import load_tables
+    from piano_training.tables import load_tables
 
     q_tables, training, meta = load_tables(out / "tables.npz")
     assert len(q_tables) == 4 and "v" in training and meta["scenario"] == "open"
@@ -399,9 +399,9 @@ BATCH_ARGS = ["room", "--envs", "4", "--episodes", "2", "--max-steps", "250", "-
     ("composed", "paper", "tabu")])
 def test_batched_graph_equals_piano_train(tmp_path, mode, training, intermediate):
     """Four copies of the world through the graph give piano train --envs 4's steps and tables."""
-    from piano_bringup.batch_run import train_batch
     from piano_bringup.cli import build_parser, run_config
     from piano_sim.world import load
+    from piano_training.batch_run import train_batch
 
     agents = ["--training-agent", training, "--intermediate-agent", intermediate]
     config = run_config(build_parser().parse_args(["train", *BATCH_ARGS, *agents]))
@@ -433,9 +433,9 @@ def test_the_graph_saves_and_starts_from_the_heading_agents_tables(tmp_path):
     """What the heading intermediate agent learned reaches tables.npz from the node graph as from
     piano train, and a run started from it (--init) evaluates as piano train started from it."""
     from piano_bringup.cli import build_parser, run_config
-    from piano_bringup.tables import load_intermediate_tables
-    from piano_bringup.trainer import train
     from piano_sim.world import load
+    from piano_training.tables import load_intermediate_tables
+    from piano_training.trainer import train
 
     args = ["open", "--episodes", "3", "--max-steps", "400", "--eval-episodes", "1", "--seed", "0",
             "--training-agent", "planner", "--intermediate-agent", "heading"]

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from piano_bringup.experiment import TABLE_COLUMNS, load_config, plan_world, run_experiment, run_job
+from piano_training.experiment import TABLE_COLUMNS, load_config, plan_world, run_experiment, run_job
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "bringup" / "experiments"
@@ -88,7 +88,7 @@ def test_tabu_intermediate_agent_reaches_goal_on_open(tmp_path):
 
 
 def test_bad_configs_are_one_line_errors(tmp_path):
-    from piano_bringup.experiment import ExperimentError
+    from piano_training.experiment import ExperimentError
 
     bad = tmp_path / "bad.yaml"
     for text in ["runs: []\n", "runs:\n  - {name: a}\n", "runs:\n  - {name: a, world: open, colour: red}\n",

@@ -225,7 +225,7 @@ def test_external_corner_scripted_pusher(tmp_path):
                                  ["open", "--episodes", "3", "--eval-episodes", "1", "--max-steps", "150"])
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] == 3 and summary["external"] == "corner1"
-    from piano_bringup.tables import load_tables
+    from piano_training.tables import load_tables
 
     q_tables, _, _ = load_tables(out / "tables.npz")
     assert (q_tables[1] == 2.0).all()  # the external corner's table: its initial values

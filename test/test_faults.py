@@ -135,7 +135,7 @@ def test_killed_corner_run_completes(tmp_path, respawn):
         assert without and max(proposed) > max(_stamp(m) for m in without)
     statuses = _proposal_statuses(messages)
     assert any(level == 2 and "corner2" in message for level, message in statuses), statuses
-    from piano_bringup.tables import load_tables
+    from piano_training.tables import load_tables
 
     q_tables, _, _ = load_tables(out / "tables.npz")
     if respawn:
@@ -221,7 +221,7 @@ def test_killed_simulator_stops_cleanly_and_resumes(tmp_path):
     assert f"after {record['episodes_done']} episodes: 5 training episodes to go" in done.stderr
     summary = json.loads((resumed / "summary.json").read_text())
     assert summary["episodes"] == 5
-    from piano_bringup.tables import load_tables
+    from piano_training.tables import load_tables
 
     start, _, meta = load_tables(resumed / "resume_tables.npz")
     np.testing.assert_array_equal(start[1], saved)
@@ -274,8 +274,8 @@ def test_interrupted_batched_run_resumes_the_episodes_every_copy_did(tmp_path):
     from dataclasses import replace
 
     from piano_bringup.faults import INTERRUPTED, resume_tables, write_interrupted
-    from piano_bringup.tables import load_tables
-    from piano_bringup.trainer import RunConfig
+    from piano_training.tables import load_tables
+    from piano_training.trainer import RunConfig
 
     config = replace(RunConfig(), episodes=20, envs=3)
     results = [SimpleNamespace(phase="train", copy=c, episode=e)

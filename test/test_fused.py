@@ -1,4 +1,4 @@
-"""The fused compiled loop (piano_bringup.fused) against the step-by-step loops it replaces: the same
+"""The fused compiled loop (piano_training.fused) against the step-by-step loops it replaces: the same
 trace, results, tables and generator states, with one copy (InProcessRun) and with many (BatchRun,
 serial and parallel), learning on and off, the paper's rules as written and refined; and the agents it
 does not run take the step-by-step loops."""
@@ -10,11 +10,11 @@ import pytest
 
 from intermediate_agent.params import IntermediateParams
 from learning_agents.params import LearnerParams
-from piano_bringup import fused
-from piano_bringup.batch_run import BatchRun
-from piano_bringup.follower import RunFollower
-from piano_bringup.trainer import InProcessRun, RunConfig
 from piano_sim.world import load
+from piano_training import fused
+from piano_training.batch_run import BatchRun
+from piano_training.follower import RunFollower
+from piano_training.trainer import InProcessRun, RunConfig
 from training_agent.params import TrainingParams
 
 

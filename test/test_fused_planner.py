@@ -1,4 +1,4 @@
-"""The fused compiled loop of the planner and the heading agent (piano_bringup.fused_planner) against the
+"""The fused compiled loop of the planner and the heading agent (piano_training.fused_planner) against the
 step-by-step loops it replaces: the same trace, results, tables, agents' state and generator states, with
 one copy (InProcessRun) and with many (BatchRun, serial and parallel), learning on and off (frozen, with
 and without the planner's working memory), on every shipped world."""
@@ -8,11 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from piano_bringup import fused, fused_planner
-from piano_bringup.batch_run import BatchRun
-from piano_bringup.follower import RunFollower
-from piano_bringup.trainer import InProcessRun, RunConfig
 from piano_sim.world import load
+from piano_training import fused, fused_planner
+from piano_training.batch_run import BatchRun
+from piano_training.follower import RunFollower
+from piano_training.trainer import InProcessRun, RunConfig
 
 CONFIG = RunConfig(training_agent="planner", intermediate_agent="heading")
 

@@ -9,11 +9,11 @@ import pytest
 
 from intermediate_agent.heading import HeadingIntermediateAgent, heading_offset, move_of
 from intermediate_agent.params import IntermediateParams
-from piano_bringup.tables import TablesError, load_intermediate_tables, load_tables, save_tables
-from piano_bringup.trainer import Agents, RunConfig
 from piano_sim.env import PianoEnv
 from piano_sim.physics import joint_action_table
 from piano_sim.world import ObjectSpec, load
+from piano_training.tables import TablesError, load_intermediate_tables, load_tables, save_tables
+from piano_training.trainer import Agents, RunConfig
 
 TABLE = joint_action_table(ObjectSpec(), 4.0)
 FLAT = np.zeros((4, 4))  # all corners' Q-values equal: only the heading and the alignment decide

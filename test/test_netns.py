@@ -53,8 +53,8 @@ def _ip(*args: str) -> None:
 def test_simulator_and_agents_in_two_namespaces(tmp_path):
     from piano_bringup import launcher
     from piano_bringup.cli import build_parser, run_config
-    from piano_bringup.trainer import train
     from piano_sim.world import load
+    from piano_training.trainer import train
 
     train_out = tmp_path / "train"
     train(load("open"), run_config(build_parser().parse_args(["train", *ARGS])), train_out, progress=False,

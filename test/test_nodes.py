@@ -1,6 +1,6 @@
 """The nodes of docs/interfaces.md, each alone with a test node playing the rest of the graph, and all
 of them composed on one executor: against `piano train`'s InProcessRun (envs = 1: same poses, same
-actions, same tables) and against piano_bringup.batch_run.BatchRun (envs = 4, `piano train --envs 4`)."""
+actions, same tables) and against piano_training.batch_run.BatchRun (envs = 4, `piano train --envs 4`)."""
 
 import math
 import os
@@ -594,9 +594,9 @@ def run_graph(scenario, episodes, eval_episodes, max_steps, seed, training_mode=
     RunFollower as the bringup does -> (results, trace rows, Q tables, other tables, wall seconds)."""
     from intermediate_agent.intermediate_node import IntermediateNode
     from learning_agents.corner_node import CornerNode
-    from piano_bringup.follower import RunFollower
-    from piano_bringup.trainer import RunConfig
     from piano_sim.sim_node import SimNode
+    from piano_training.follower import RunFollower
+    from piano_training.trainer import RunConfig
     from training_agent.training_node import TrainingNode
 
     run = [P("seed", value=seed), P("max_steps", value=max_steps), P("envs", value=envs)]
@@ -643,7 +643,7 @@ def run_graph(scenario, episodes, eval_episodes, max_steps, seed, training_mode=
 
 def _config(episodes, evals, max_steps, seed, training_mode, intermediate_mode, envs=1):
     from learning_agents.params import LearnerParams
-    from piano_bringup.trainer import RunConfig
+    from piano_training.trainer import RunConfig
     from training_agent.params import TrainingParams
 
     penalty = -1.0 / max_steps
@@ -674,9 +674,9 @@ def _same_tables(q, v, q_theirs, v_theirs):
 @pytest.mark.parametrize("training_mode, intermediate_mode",
                          [("paper", "paper"), ("planner", "tabu"), ("planner", "heading")])
 def test_composed_graph_equals_piano_train(training_mode, intermediate_mode):
-    from piano_bringup.trainer import InProcessRun
     from piano_sim.physics import decode_joint_action
     from piano_sim.world import load
+    from piano_training.trainer import InProcessRun
 
     episodes, evals, max_steps, seed = 3, 1, 80, 1
     results, rows, q, v, wall = run_graph("open", episodes, evals, max_steps, seed, training_mode,
@@ -698,10 +698,10 @@ def test_composed_graph_equals_piano_train(training_mode, intermediate_mode):
 
 @pytest.mark.parametrize("training_mode, intermediate_mode", [("paper", "paper"), ("planner", "heading")])
 def test_composed_graph_of_4_copies_equals_piano_train_envs_4(training_mode, intermediate_mode):
-    """envs = 4: the graph's batches equal piano_bringup.batch_run.BatchRun's (`piano train --envs 4`)."""
-    from piano_bringup.batch_run import BatchRun
-    from piano_bringup.follower import RunFollower
+    """envs = 4: the graph's batches equal piano_training.batch_run.BatchRun's (`piano train --envs 4`)."""
     from piano_sim.world import load
+    from piano_training.batch_run import BatchRun
+    from piano_training.follower import RunFollower
 
     episodes, evals, max_steps, seed, envs = 2, 1, 60, 3, 4
     results, rows, q, v, wall = run_graph("room", episodes, evals, max_steps, seed, training_mode,

@@ -12,8 +12,8 @@ import pytest
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from piano_bringup.trainer import InProcessRun, RunConfig
 from piano_sim.world import load
+from piano_training.trainer import InProcessRun, RunConfig
 from training_agent import shortest as sp
 from training_agent.planner import STEP_LENGTHS, PlannerParams, PlannerTrainingAgent
 from training_agent.td import NEIGHBOURS, Grid

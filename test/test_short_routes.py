@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from learning_agents.params import LearnerParams
-from piano_bringup.trainer import RunConfig, train
 from piano_sim.world import load
+from piano_training.trainer import RunConfig, train
 from training_agent.params import TrainingParams
 
 OMPL_LENGTH = {"open": 205.3, "room": 358.4}  # docs/baseline.md, RRT* 20 s

@@ -19,10 +19,10 @@ from intermediate_agent.params import IntermediateParams
 from intermediate_agent.selector import IntermediateAgent
 from learning_agents.params import LearnerParams
 from learning_agents.qlearning import CornerLearner, corner_states, state_index, update_corners
-from piano_bringup.trainer import InProcessRun, RunConfig
 from piano_contract.encoding import obstacle_bits, peer_bits, quantise
 from piano_sim.physics import joint_action_table
 from piano_sim.world import ObjectSpec
+from piano_training.trainer import InProcessRun, RunConfig
 from training_agent.params import TrainingParams
 from training_agent.td import NEIGHBOUR_ANGLES, NEIGHBOURS, Grid, TDTrainingAgent, cell_of
 

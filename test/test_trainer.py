@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from piano_bringup.tables import FORMAT, VERSION, TablesError, load_tables, save_tables
-from piano_bringup.trainer import METRIC_FIELDS, InProcessRun, RunConfig, train
 from piano_sim.world import load
+from piano_training.tables import FORMAT, VERSION, TablesError, load_tables, save_tables
+from piano_training.trainer import METRIC_FIELDS, InProcessRun, RunConfig, train
 
 TIME_COLUMNS = {"wall_time_s", "steps_per_s"}
 # Seed 0 on `open` reaches the goal in training episode 1 (948 steps) with this budget, in seconds.
@@ -280,8 +280,8 @@ def test_parameters_doc():
 
 def test_summary_is_written_last_and_whole(tmp_path):
     """A run folder with a summary.json is complete: experiments resume by it."""
-    from piano_bringup.trainer import RunConfig, train
     from piano_sim.world import load
+    from piano_training.trainer import RunConfig, train
 
     train(load("open"), RunConfig(episodes=1, eval_episodes=1, max_steps=30), tmp_path, progress=False)
     summary = (tmp_path / "summary.json").stat().st_mtime_ns

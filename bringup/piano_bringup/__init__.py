@@ -1,1 +1,2 @@
-"""Bringup, in-process trainer and the piano command line of the piano mover."""
+"""Bringup of the piano mover: the piano command line, the node graph runner and launcher, faults and
+recording (the training library is piano_training)."""

@@ -88,8 +88,7 @@ def path_copies(paths: dict[str, np.ndarray]) -> list[int]:
 def plot_bag(folder: Path, scenario_name: str | None = None, copy: int | None = None) -> Path:
     """BAG_DIR/trajectory.png: the recorded paths of one copy (default: the smallest recorded)."""
     from piano_sim.world import WorldError, load
-
-    from .pictures import trajectory_figure
+    from piano_training.pictures import trajectory_figure
 
     name = scenario_name or bag_scenario_name(folder)
     if not name:

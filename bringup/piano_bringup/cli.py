@@ -105,7 +105,7 @@ def run_config(args: argparse.Namespace):
 
     from intermediate_agent.params import IntermediateParams
     from learning_agents.params import LearnerParams
-    from piano_bringup.trainer import RunConfig
+    from piano_training.trainer import RunConfig
     from training_agent.params import TrainingParams
     from training_agent.registry import TRAINING_AGENTS
 
@@ -130,8 +130,8 @@ def run_config(args: argparse.Namespace):
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from piano_bringup.tables import TablesError
-    from piano_bringup.trainer import train
+    from piano_training.tables import TablesError
+    from piano_training.trainer import train
 
     scenario = _load_scenario(args.scenario)
     config = run_config(args)
@@ -143,7 +143,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     print(_summary_line(summary, output))
     if not args.no_pictures:
-        from piano_bringup.pictures import run_pictures
+        from piano_training.pictures import run_pictures
 
         run_pictures(output, scenario)
     return 0

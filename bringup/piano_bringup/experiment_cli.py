@@ -37,7 +37,7 @@ def resolve_config(name: str) -> Path:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from .experiment import ExperimentError, load_config, run_experiment
+    from piano_training.experiment import ExperimentError, load_config, run_experiment
 
     path = resolve_config(args.config)
     try:

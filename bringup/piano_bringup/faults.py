@@ -138,7 +138,7 @@ def resume_tables(run_dir: str | Path, into: Path, scenario_name: str) -> tuple[
     A corner without a saved table resumes from its checkpoint, else from initial values; without the
     training agent's tables only the corners are resumed.
     """
-    from .tables import save_tables
+    from piano_training.tables import save_tables
 
     run = Path(run_dir)
     nodes = run / "nodes"

@@ -26,10 +26,12 @@ import numpy as np
 
 from piano_contract import names
 from piano_contract.middleware import PROFILE_ENV, ProfileError
+from piano_training.follower import FollowError, RunFollower
+from piano_training.tables import TablesError, load_intermediate_tables, load_tables
+from piano_training.trainer import EpisodeResult, RunConfig, summarise, write_outputs
 
 from . import affinity, faults
 from .composed import compose, make_executor
-from .follower import FollowError, RunFollower
 from .launcher import (
     Launcher,
     LaunchError,
@@ -39,8 +41,6 @@ from .launcher import (
     write_params_file,
 )
 from .recording import Recording
-from .tables import TablesError, load_intermediate_tables, load_tables
-from .trainer import EpisodeResult, RunConfig, summarise, write_outputs
 
 BRINGUP_NODE = "piano_bringup"
 DEFAULT_STEP_PERIOD = 0.01  # seconds of sim time per observation

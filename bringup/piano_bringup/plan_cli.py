@@ -29,7 +29,7 @@ def _seconds(text: str) -> float:
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    from piano_bringup.baseline import PLANNERS
+    from piano_training.baseline import PLANNERS
 
     parser = sub.add_parser("plan", help="plan an SE(2) path with OMPL (the classical baseline)")
     parser.add_argument("scenario", help="scenario YAML, or a shipped world name")
@@ -44,7 +44,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    from piano_bringup.baseline import plan
+    from piano_training.baseline import plan
 
     scenario = _load_scenario(args.scenario)
     if args.output is not None and args.output.exists() and not args.output.is_dir():
@@ -84,7 +84,7 @@ def draw(scenario, result, path: Path) -> None:
     import numpy as np
     from matplotlib.patches import Polygon, Rectangle
 
-    from piano_bringup.baseline import interpolate
+    from piano_training.baseline import interpolate
 
     world = scenario.map
     spec = scenario.object

@@ -9,7 +9,7 @@ from .cli import UserError
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from .pictures import run_pictures
+    from piano_training.pictures import run_pictures
 
     run_dir: Path = args.run
     from .bag_cli import is_bag, plot_bag

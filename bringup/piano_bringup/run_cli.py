@@ -162,7 +162,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     print(_summary_line(summary, output).replace(" steps/s;", f" steps/s ({summary['mode']});"))
     if not args.no_pictures:
-        from .pictures import run_pictures
+        from piano_training.pictures import run_pictures
 
         run_pictures(output, scenario)
     return 0

@@ -26,7 +26,7 @@ Measured (docs/RESULTS.md "Short routes"): on `room`, frozen evaluations after 1
 from 438-8,525 (tabu) to 384-409 (OMPL 358), most of the difference in front of the door.
 
 Speed: the rules run as compiled kernels on arrays (intermediate_agent.heading_kernels), the same a
-compiled step loop runs (piano_bringup.fused_planner): what it learns is dense, per cell of an extent
+compiled step loop runs (piano_training.fused_planner): what it learns is dense, per cell of an extent
 that grows to take every cell it is shown (HeadingTables; a loop over a known world covers the world's
 cells at once), the tabu memory a hash table; the seeded tie-break is drawn in the kernels from the
 agent's own generator. Same results as the dictionaries and numpy rules they replace.

@@ -1,5 +1,5 @@
 """Compiled kernels of the heading intermediate agent (intermediate_agent.heading), on plain arrays, so
-that the agent's methods and a compiled step loop (piano_bringup.fused_planner) run the same code.
+that the agent's methods and a compiled step loop (piano_training.fused_planner) run the same code.
 
 Same results as the Python rules they replace, bit for bit: the same float operations in the same order
 (the crossings' sums of cos 2h and sin 2h, the summed Q from corner 0 on, numpy's round as

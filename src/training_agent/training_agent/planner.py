@@ -41,7 +41,7 @@ Speed: the rules run as compiled kernels on plain arrays (training_agent.shortes
 Dijkstra on the cell grid, the indicated move with its seeded tie-break and angle, the update), with
 exactly the results of the reference kept here (numpy edge costs, scipy's dijkstra:
 `reference_distance`) and of the Python rules before them (the tie drawn from the same generator the
-same way); a compiled step loop calls the same kernels (piano_bringup.fused_planner).
+same way); a compiled step loop calls the same kernels (piano_training.fused_planner).
 """
 
 from __future__ import annotations
