@@ -101,6 +101,18 @@ class PianoMoverVectorEnv(VectorEnv):
         self._done = terminated | truncated
         return self._observe(), rewards, terminated, truncated, self._infos()
 
+    def reset_copies(self, mask: np.ndarray) -> np.ndarray:
+        """Reset the masked copies to the start now (not at their next step) and return every copy's
+        observation (n, 26): the immediate autoreset of SB3's VecEnv (piano_gym.sb3_vec). The other
+        copies are untouched; a reset copy's next step is an ordinary step from the start."""
+        mask = np.asarray(mask, dtype=np.bool_)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"mask must have shape ({self.num_envs},), got {mask.shape}")
+        if not self._started:
+            raise RuntimeError("reset_copies() before reset()")
+        self._reset(mask)
+        return self._observe()
+
     def render(self) -> tuple[np.ndarray, ...] | None:
         """One frame per copy, as SyncVectorEnv's render of rgb_array envs."""
         if self.render_mode is None:

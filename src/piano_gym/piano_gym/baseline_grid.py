@@ -1,0 +1,161 @@
+"""The deep-RL baselines' grid (issue 18 part 4): every (world, algo, seed) run of baseline_rl, one at a
+time, then one results table and one combined learning-curve figure.
+
+  python -m piano_gym.baseline_grid [--worlds open room mouse] [--algos ppo dqn] [--seeds 0 1 2]
+                                    [--steps N] [--reward dense] [--root runs/baseline_rl] [--table-only]
+
+Each run is `python -m piano_gym.baseline_rl WORLD --algo A --seed S --steps N --reward R -o
+ROOT/<world>-<algo>-s<seed>` in a child process (the same command a reader reruns one with). A run
+whose summary.json already holds the same budget and reward is kept, so the grid resumes. Writes
+ROOT/results.md (the table) and ROOT/curves.png (every run's moving averages).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+from .baseline_rl import ALGOS, REWARDS, _Parser, _whole, moving_average
+
+COLUMNS = ("world", "algo", "reward", "seeds", "steps per seed", "training success rate", "first success",
+           "eval reached", "eval path / OMPL", "best distance left", "eval distance left", "wall s",
+           "steps/s")
+
+
+def run_folder(root: Path, world: str, algo: str, seed: int) -> Path:
+    return root / f"{world}-{algo}-s{seed}"
+
+
+def done(folder: Path, steps: int, reward: str) -> bool:
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return summary.get("steps_budget") == steps and summary.get("reward") == reward
+
+
+def run_grid(args: argparse.Namespace) -> int:
+    failed = []
+    for seed in args.seeds:  # seed outermost: a grid cut short still has every (world, algo)
+        for world in args.worlds:
+            for algo in args.algos:
+                folder = run_folder(args.root, world, algo, seed)
+                if done(folder, args.steps, args.reward):
+                    print(f"{folder.name}: kept", flush=True)
+                    continue
+                command = [sys.executable, "-m", "piano_gym.baseline_rl", world, "--algo", algo, "--seed",
+                           str(seed), "--steps", str(args.steps), "--reward", args.reward, "-o", str(folder)]
+                result = subprocess.run(command, check=False)
+                if result.returncode != 0:
+                    failed.append(folder.name)
+                    print(f"{folder.name}: failed (exit {result.returncode})", file=sys.stderr, flush=True)
+    if failed:
+        print(f"baseline grid: {len(failed)} runs failed: {' '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def summaries(root: Path, worlds: list[str], algos: list[str], seeds: list[int]) -> dict[tuple, list[dict]]:
+    found: dict[tuple, list[dict]] = {}
+    for world in worlds:
+        for algo in algos:
+            for seed in seeds:
+                path = run_folder(root, world, algo, seed) / "summary.json"
+                if path.exists():
+                    found.setdefault((world, algo), []).append(json.loads(path.read_text()))
+    return found
+
+
+def _median(values: list[float]) -> float | None:
+    return statistics.median(values) if values else None
+
+
+def table(found: dict[tuple, list[dict]]) -> str:
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for (world, algo), runs in found.items():
+        episodes = sum(r["train_episodes"] for r in runs)
+        successes = sum(r["train_successes"] for r in runs)
+        firsts = [r["first_success_episode"] for r in runs if r["first_success_episode"] is not None]
+        first = "never" if not firsts else (
+            f"{_median(firsts):g} ({min(firsts)}-{max(firsts)}"
+            + (f", {len(runs) - len(firsts)} never)" if len(firsts) < len(runs) else ")"))
+        reached = [r for r in runs if r["evaluation"]["reached"]]
+        ratios = [r["evaluation"]["path_over_ompl"] for r in reached if r["evaluation"]["path_over_ompl"]]
+        ratio = f"{_median(ratios):.2f}" if ratios else "-"
+        best = _median([r["best_final_distance"] / r["start_distance"] for r in runs
+                        if r["best_final_distance"] is not None])
+        left = _median([r["evaluation"]["final_distance"] / r["start_distance"] for r in runs])
+        budgets = sorted({r["env_steps"] for r in runs})
+        row = [world, algo, runs[0]["reward"], str(len(runs)), "/".join(f"{b:,}" for b in budgets),
+               f"{successes}/{episodes}" + (f" ({successes / episodes:.0%})" if episodes else ""), first,
+               f"{len(reached)}/{len(runs)}", ratio, "-" if best is None else f"{best:.2f}",
+               f"{left:.2f}", f"{_median([r['wall_time_s'] for r in runs]):.0f}",
+               f"{_median([r['steps_per_s'] for r in runs]):.0f}"]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(root: Path, found: dict[tuple, list[dict]], path: Path) -> None:
+    """One panel per world: every run's moving average of the distance left at episode ends (lines) and
+    its successes (markers at the top), against env steps."""
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    worlds = list(dict.fromkeys(world for world, _ in found))
+    fig, axes = plt.subplots(len(worlds), 1, figsize=(7, 2.3 * len(worlds)), dpi=80, squeeze=False)
+    colours = {"ppo": "tab:blue", "dqn": "tab:red"}
+    for ax, world in zip(axes[:, 0], worlds, strict=True):
+        for (w, algo), runs in found.items():
+            if w != world:
+                continue
+            for k, summary in enumerate(runs):
+                folder = run_folder(root, world, algo, summary["seed"])
+                with (folder / "metrics.csv").open() as handle:
+                    rows = [r for r in csv.DictReader(handle) if r["phase"] == "train"]
+                x = [float(r["env_steps"]) for r in rows]
+                left = [float(r["final_distance"]) / summary["start_distance"] for r in rows]
+                ax.plot(x, moving_average(left, 5), color=colours.get(algo, "k"), lw=1, alpha=0.8,
+                        label=algo.upper() if k == 0 else None)
+                hits = [xi for xi, r in zip(x, rows, strict=True) if r["reached"] == "1"]
+                ax.plot(hits, [1.02] * len(hits), "v", color=colours.get(algo, "k"), ms=4)
+        ax.set_title(f"{world}: distance left at episode end / start (moving average of 5), "
+                     f"v = reached", fontsize=8)
+        ax.set_ylim(0, 1.08)
+        ax.legend(loc="lower left", fontsize=7)
+    axes[-1, 0].set_xlabel("env steps")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _Parser(prog="python -m piano_gym.baseline_grid", description=__doc__.splitlines()[0])
+    parser.add_argument("--worlds", nargs="+", default=["open", "room", "mouse"])
+    parser.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
+    parser.add_argument("--seeds", nargs="+", type=_whole(0), default=[0, 1, 2])
+    parser.add_argument("--steps", type=_whole(1), default=163_840)
+    parser.add_argument("--reward", choices=REWARDS, default="dense")
+    parser.add_argument("--root", type=Path, default=Path("runs/baseline_rl"))
+    parser.add_argument("--table-only", action="store_true", help="no training: table and figure only")
+    args = parser.parse_args(argv)
+    status = 0 if args.table_only else run_grid(args)
+    found = summaries(args.root, args.worlds, args.algos, args.seeds)
+    if found:
+        text = table(found)
+        (args.root / "results.md").write_text(text)
+        figure(args.root, found, args.root / "curves.png")
+        print(text, end="")
+        print(f"wrote {args.root}/results.md and {args.root}/curves.png")
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
