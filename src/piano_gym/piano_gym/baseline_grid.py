@@ -136,6 +136,59 @@ def figure(root: Path, found: dict[tuple, list[dict]], path: Path) -> None:
     plt.close(fig)
 
 
+COMPARE_COLUMNS = ("agents", "world", "seeds", "episodes in budget", "training success rate",
+                   "first success", "env steps to first success", "eval reached", "eval path / OMPL")
+AGENTS = {"paper": "paper's agents", "planner": "planner + heading"}
+
+
+def equal_budget(experiment: Path, worlds: list[str], steps: int, ompl: dict[str, float]) -> str:
+    """The project's agents cut at the same env-step budget, from a `piano experiment short_routes`
+    folder: the training episodes (copy 0) that ended within `steps` env steps, and the last frozen
+    greedy evaluation (greedy.csv) made within them. Training is online, so the first `steps` steps
+    of a longer run are what a run of that budget would have done."""
+    import csv
+
+    lines = ["| " + " | ".join(COMPARE_COLUMNS) + " |", "|" + "---|" * len(COMPARE_COLUMNS)]
+    for world in worlds:
+        for run, name in AGENTS.items():
+            seeds = sorted(experiment.glob(f"{world}-{run}/seed*"))
+            if not seeds:
+                continue
+            counts, successes, firsts, first_steps, reached, ratios = [], 0, [], [], 0, []
+            for folder in seeds:
+                with (folder / "metrics.csv").open() as handle:
+                    rows = [r for r in csv.DictReader(handle) if r["phase"] == "train" and r["copy"] == "0"]
+                total, episodes, first = 0, 0, None
+                for r in rows:
+                    total += int(r["steps"])
+                    if total > steps:
+                        break
+                    episodes += 1
+                    if r["reached"] == "1":
+                        successes += 1
+                        if first is None:
+                            first = int(r["episode"])
+                            firsts.append(first)
+                            first_steps.append(total)
+                counts.append(episodes)
+                with (folder / "greedy.csv").open() as handle:
+                    evals = [g for g in csv.DictReader(handle) if int(g["after_episodes"]) <= episodes]
+                if evals and evals[-1]["reached"] == "1":
+                    reached += 1
+                    if world in ompl:
+                        ratios.append(float(evals[-1]["path_length"]) / ompl[world])
+            total_episodes = sum(counts)
+            first = "never" if not firsts else (
+                f"{_median(firsts):g} ({min(firsts)}-{max(firsts)}"
+                + (f", {len(seeds) - len(firsts)} never)" if len(firsts) < len(seeds) else ")"))
+            lines.append("| " + " | ".join([
+                name, world, str(len(seeds)), f"{_median(counts):g}",
+                f"{successes}/{total_episodes} ({successes / total_episodes:.0%})", first,
+                f"{_median(first_steps):,.0f}" if first_steps else "-", f"{reached}/{len(seeds)}",
+                f"{_median(ratios):.2f}" if ratios else "-"]) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _Parser(prog="python -m piano_gym.baseline_grid", description=__doc__.splitlines()[0])
     parser.add_argument("--worlds", nargs="+", default=["open", "room", "mouse"])
@@ -145,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reward", choices=REWARDS, default="dense")
     parser.add_argument("--root", type=Path, default=Path("runs/baseline_rl"))
     parser.add_argument("--table-only", action="store_true", help="no training: table and figure only")
+    parser.add_argument("--compare", type=Path, default=None,
+                        help="a `piano experiment short_routes` folder: also tabulate its agents cut at "
+                             "the same env-step budget (ROOT/equal_budget.md)")
     args = parser.parse_args(argv)
     status = 0 if args.table_only else run_grid(args)
     found = summaries(args.root, args.worlds, args.algos, args.seeds)
@@ -154,6 +210,13 @@ def main(argv: list[str] | None = None) -> int:
         figure(args.root, found, args.root / "curves.png")
         print(text, end="")
         print(f"wrote {args.root}/results.md and {args.root}/curves.png")
+    if args.compare is not None:
+        from .baseline_rl import OMPL_LENGTHS
+
+        text = equal_budget(args.compare, args.worlds, args.steps, OMPL_LENGTHS)
+        args.root.mkdir(parents=True, exist_ok=True)
+        (args.root / "equal_budget.md").write_text(text)
+        print(text, end="")
     return status
 
 

@@ -344,7 +344,7 @@ def draw_curve(path: Path, episodes: list[dict[str, Any]], summary: dict[str, An
     top.plot(x, moving_average(reached, window), color="tab:blue", label=f"moving average ({window})")
     top.set_ylim(-0.05, 1.05)
     top.set_ylabel("success")
-    top.legend(loc="upper left", fontsize=7)
+    top.legend(loc="center right", fontsize=7, framealpha=0.6)
     fraction = np.array([e["final_distance"] for e in episodes]) / summary["start_distance"]
     bottom.plot(x, fraction, ".", ms=3, color="tab:orange", alpha=0.6)
     bottom.plot(x, moving_average(fraction, window), color="tab:orange")
