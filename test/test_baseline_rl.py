@@ -168,4 +168,6 @@ def test_tiny_run_trains_and_writes_its_outputs(algo, envs, tmp_path, capsys):
     assert "progress" in summary["reward_meaning"]
     assert set(summary["versions"]) >= {"stable_baselines3", "torch", "gymnasium"}
     assert summary["hyperparameters"]["policy"] == "MlpPolicy"
+    assert set(summary["evaluation_sampled"]) == set(summary["evaluation"])
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "model.zip").stat().st_size > 0

@@ -14,7 +14,9 @@ The copies (--envs) are one PianoMoverVectorEnv in this process, behind an SB3 V
   "eval"): EPISODE_FIELDS (length, collisions, reached, the centre's path length, the final distance
   to the goal, the return, the env steps when it ended, the wall time);
 - summary.json: success rate in training, first success, the evaluation (reached, path, path / OMPL),
-  wall time, steps/s, the reward, the hyperparameters and the library versions;
+  the same for one episode of the frozen policy sampling its actions, wall time, steps/s, the reward,
+  the hyperparameters and the library versions;
+- model.zip: the trained model (SB3's save; `PPO.load` / `DQN.load`);
 - learning_curve.png: success per episode with its moving average, and the distance left to the goal.
 
 The arguments are parsed and checked (world loaded) before stable_baselines3 or torch is imported: a
@@ -180,7 +182,8 @@ def cmd_baseline_rl(args: argparse.Namespace) -> int:
           f"{summary['train_successes']}/{summary['train_episodes']} training episodes reached the goal "
           f"(first {'never' if first is None else first}); frozen evaluation "
           f"{'reached the goal' if ev['reached'] else 'did not reach the goal'} in {ev['steps']} steps, "
-          f"path {ev['path_length']:.1f}{ratio}")
+          f"path {ev['path_length']:.1f}{ratio}; sampling its actions "
+          f"{'reached' if summary['evaluation_sampled']['reached'] else 'did not reach'} it")
     print(f"wrote {settings.output}/metrics.csv, summary.json, learning_curve.png")
     return 0
 
@@ -235,6 +238,8 @@ def train(settings: Settings) -> dict[str, Any]:
 
     env = PianoMoverEnv(settings.world, **options)
     evaluation = evaluate(model, env, settings.seed, settings.ompl_length)
+    sampled = evaluate(model, env, settings.seed, settings.ompl_length, deterministic=False)
+    model.save(settings.output / "model.zip")
     episodes = vec.episodes
     write_metrics(settings.output / "metrics.csv", episodes, {**evaluation["row"], "env_steps": env_steps})
     successes = [e["episode"] for e in episodes if e["reached"]]
@@ -253,6 +258,9 @@ def train(settings: Settings) -> dict[str, Any]:
         "best_final_distance": min((e["final_distance"] for e in episodes), default=None),
         "start_distance": float(vec.venv.encoder.start_distance),
         "evaluation": {k: v for k, v in evaluation.items() if k != "row"},
+        # the same frozen policy acting as it trained: PPO samples its distribution, DQN is epsilon-greedy
+        # at its final epsilon (SB3's predict(deterministic=False)); one episode, not in metrics.csv
+        "evaluation_sampled": {k: v for k, v in sampled.items() if k != "row"},
         "ompl_length": settings.ompl_length,
         "ompl_source": None if settings.ompl_length is None else
         OMPL_SOURCE if settings.ompl_length == OMPL_LENGTHS.get(scenario_name) else "--ompl-length",
@@ -276,8 +284,10 @@ REWARD_MEANING = {
 }
 
 
-def evaluate(model: Any, env: Any, seed: int, ompl_length: float | None) -> dict[str, Any]:
-    """One frozen episode from the start, the deterministic (greedy) action every step."""
+def evaluate(model: Any, env: Any, seed: int, ompl_length: float | None, deterministic: bool = True
+             ) -> dict[str, Any]:
+    """One frozen episode from the start: the deterministic (greedy) action every step, or with
+    deterministic=False the action SB3's predict samples (PPO's distribution, DQN's epsilon-greedy)."""
     import torch
 
     start = time.perf_counter()
@@ -286,9 +296,12 @@ def evaluate(model: Any, env: Any, seed: int, ompl_length: float | None) -> dict
     policy = model.policy
     policy.set_training_mode(False)
     while not done:
-        # model.predict(obs, deterministic=True) without its per-call checks and copies (same action)
-        with torch.no_grad():
-            action = int(policy._predict(torch.as_tensor(obs[None]), deterministic=True)[0])
+        if deterministic:
+            # model.predict(obs, deterministic=True) without its per-call checks and copies (same action)
+            with torch.no_grad():
+                action = int(policy._predict(torch.as_tensor(obs[None]), deterministic=True)[0])
+        else:
+            action = int(model.predict(obs, deterministic=False)[0])
         obs, reward, terminated, truncated, info = env.step(action)
         total += reward
         done = terminated or truncated
