@@ -81,9 +81,10 @@ class IntermediateNode(Node):
         qos = codec.STEP_QOS
         self.command_pub = self.create_publisher(Command, names.COMMAND_TOPIC, qos)
         for i in range(4):
-            self.create_subscription(Proposal, names.proposal_topic(i), self._proposal_callback(i), qos)
-        self.create_subscription(Direction, names.DIRECTION_TOPIC, self._on_direction, qos)
-        self.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_observation, qos)
+            self.create_subscription(Proposal, names.proposal_topic(i), self._proposal_callback(i), qos,
+                                     raw=True)
+        self.create_subscription(Direction, names.DIRECTION_TOPIC, self._on_direction, qos, raw=True)
+        self.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_observation, qos, raw=True)
         self._command = codec.CommandWriter(self.force)
         self.proposals: dict[int, list] = {}  # stamp -> [ProposalBatch or None] * 4
         self.heard: dict[int, int] = {}  # stamp -> bit mask of corners heard
@@ -102,7 +103,7 @@ class IntermediateNode(Node):
         topic = names.proposal_topic(corner)
         bit = 1 << corner
 
-        def callback(msg: Proposal) -> None:
+        def callback(msg: bytes) -> None:
             try:
                 proposal = codec.decode_proposal(msg)
             except codec.CodecError as exc:
@@ -122,7 +123,7 @@ class IntermediateNode(Node):
 
         return callback
 
-    def _on_direction(self, msg: Direction) -> None:
+    def _on_direction(self, msg: bytes) -> None:
         try:
             direction = codec.decode_direction(msg)
         except codec.CodecError as exc:
@@ -134,7 +135,7 @@ class IntermediateNode(Node):
         self.directions[direction.stamp] = direction
         self._advance()
 
-    def _on_observation(self, msg: Observation) -> None:
+    def _on_observation(self, msg: bytes) -> None:
         topic = names.OBSERVATION_TOPIC
         try:
             obs = codec.decode_observation(msg)
@@ -192,7 +193,7 @@ class IntermediateNode(Node):
         joints = self.batch.choose(o.copy, rows, direction.direction, o.theta, final)
         pushes = self.batch.pushes(joints)
         pushes[final] = 0
-        self.command_pub.publish(self._command.fill(o.stamp, o.copy, pushes, near))
+        self.command_pub.publish(self._command.encode(o.stamp, o.copy, pushes, near))
         if o.done:
             self.save()
 

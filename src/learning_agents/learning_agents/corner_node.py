@@ -57,8 +57,8 @@ class CornerNode(Node):
 
         qos = codec.STEP_QOS
         self.proposal_pub = self.create_publisher(Proposal, names.proposal_topic(self.corner), qos)
-        self.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_observation, qos)
-        self.create_subscription(Command, names.COMMAND_TOPIC, self._on_command, qos)
+        self.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_observation, qos, raw=True)
+        self.create_subscription(Command, names.COMMAND_TOPIC, self._on_command, qos, raw=True)
         self._proposal = codec.ProposalWriter(self.corner)
 
         self.queue: list[codec.ObservationBatch] = []  # observations not yet proposed on, in stamp order
@@ -71,7 +71,7 @@ class CornerNode(Node):
         self.create_timer(0.05, self._check_timeout, clock=self.steady)
 
     # -- inputs ----------------------------------------------------------------------------------
-    def _on_observation(self, msg: Observation) -> None:
+    def _on_observation(self, msg: bytes) -> None:
         topic = names.OBSERVATION_TOPIC
         try:
             obs = codec.decode_observation(msg)
@@ -88,7 +88,7 @@ class CornerNode(Node):
         self.queue.append(obs)
         self._advance()
 
-    def _on_command(self, msg: Command) -> None:
+    def _on_command(self, msg: bytes) -> None:
         try:
             command = codec.decode_command(msg)
         except codec.CodecError as exc:
@@ -136,7 +136,7 @@ class CornerNode(Node):
         index, bits = corner_inputs(obs.ranges, p.sensor_range, p.sensor_levels)
         i = self.corner
         clear, near = self.batch.observe(obs.copy, index[:, i], obs.step, obs.collided, obs.moved)
-        self.proposal_pub.publish(self._proposal.fill(obs.stamp, obs.copy, bits[:, i], clear, near))
+        self.proposal_pub.publish(self._proposal.encode(obs.stamp, obs.copy, bits[:, i], clear, near))
         self.proposed, self.last_stamp = obs, obs.stamp
         self.waiting_since = self.steady.now().nanoseconds
 

@@ -3,8 +3,11 @@
 The step messages are piano_interfaces' typed messages, each holding a batch of copies of the
 world. Here they become numpy arrays one row per copy (`ObservationBatch`, `ProposalBatch`, ...);
 writers keep one message object and refill it (array fields are set from bytes, without rclpy's
-per-element conversion). Decoders check what comes in and raise CodecError with a one-line reason;
-a node drops such a message, counts it (Rejects) and warns, throttled.
+per-element conversion), or `encode` the batch straight to the message's serialized bytes (cdr.py),
+which a node publishes as they are. Decoders take either a message object or its serialized bytes
+(from a `raw=True` subscription: the nodes' hot path, no Python message object at all); they check
+what comes in and raise CodecError with a one-line reason; a node drops such a message, counts it
+(Rejects) and warns, throttled.
 Also here: the QoS profiles, stamps <-> integer nanoseconds, yaw <-> quaternion, the map.
 """
 
@@ -22,7 +25,7 @@ from rosgraph_msgs.msg import Clock
 
 from piano_interfaces.msg import Command, Direction, EpisodeStats, Observation, Proposal
 
-from . import names
+from . import cdr, names
 from .encoding import RAYS_PER_CORNER, SENSOR_RANGE
 
 # -- QoS ---------------------------------------------------------------------------------------
@@ -121,8 +124,9 @@ def _put(values: np.ndarray, dtype, typecode: str) -> array.array:
 
 
 def _get(field, dtype, length: int, what: str) -> np.ndarray:
-    """A message's array field as a new numpy array, checked for its length. A copy, not a view of the
-    message's buffer: the compiled kernels downstream are compiled for writable arrays."""
+    """A message's array field (an array.array of a message object, or a numpy view of serialized bytes)
+    as a new numpy array, checked for its length. A copy, not a view of the message's buffer: the
+    compiled kernels downstream are compiled for writable arrays."""
     if len(field) != length:
         raise CodecError(f"{what} has {len(field)} values, expected {length}")
     if isinstance(field, array.array) and length:
@@ -131,11 +135,38 @@ def _get(field, dtype, length: int, what: str) -> np.ndarray:
 
 
 def _flags(field, length: int, what: str) -> np.ndarray:
-    """0/1 values -> bool (a view when the field is a uint8 array.array)."""
+    """0/1 values -> bool."""
     values = _get(field, np.uint8, length, what)  # the length first: max() of an empty field fails
-    if length and max(field) > 1:  # Python's max on a short array.array beats a numpy reduction
-        raise CodecError(f"{what} must hold 0 or 1, got {max(field)}")
+    if length:  # Python's max on a short array.array beats a numpy reduction
+        top = max(field) if isinstance(field, array.array) else int(values.max())
+        if top > 1:
+            raise CodecError(f"{what} must hold 0 or 1, got {top}")
     return values.view(np.bool_)
+
+
+_LAYOUTS: dict[type, tuple[cdr.Slot, ...]] = {}
+
+
+def _layout(msg_class) -> tuple[cdr.Slot, ...]:
+    slots = _LAYOUTS.get(msg_class)
+    if slots is None:
+        slots = _LAYOUTS[msg_class] = cdr.layout(msg_class)
+    return slots
+
+
+def _fields(msg, msg_class):
+    """What a decoder reads: the message object itself, or the fields of its serialized bytes."""
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        try:
+            return cdr.read(msg, _layout(msg_class))
+        except cdr.CdrError as exc:
+            raise CodecError(f"not a {msg_class.__name__}: {exc}") from None
+    return msg
+
+
+def _header(ns: int, frame_id: str) -> dict:
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": frame_id}
 
 
 def _finite(values: np.ndarray, what: str) -> np.ndarray:
@@ -211,8 +242,19 @@ class ObservationWriter:
         m.ranges = _put(batch.ranges, np.float32, "f")
         return m
 
+    def encode(self, batch: ObservationBatch) -> bytes:
+        """The Observation `fill` makes, serialized (to publish as it is)."""
+        b = batch
+        return cdr.write({"header": _header(b.stamp, names.MAP_FRAME), "done": bool(b.done), "copy": b.copy,
+                          "episode": b.episode, "step": b.step, "x": b.x, "y": b.y, "theta": b.theta,
+                          "collided": b.collided, "moved": b.moved, "reached": b.reached,
+                          "terminated": b.terminated, "truncated": b.truncated, "learning": b.learning,
+                          "path_length": b.path_length, "collisions": b.collisions,
+                          "range_max": self.msg.range_max, "ranges": b.ranges}, _layout(Observation))
 
-def decode_observation(msg: Observation) -> ObservationBatch:
+
+def decode_observation(msg: Observation | bytes) -> ObservationBatch:
+    msg = _fields(msg, Observation)
     copy = _copies(msg.copy)
     n = len(copy)
     x, y, theta = (_finite(_get(getattr(msg, f), np.float64, n, f), f) for f in ("x", "y", "theta"))
@@ -266,8 +308,16 @@ class ProposalWriter:
         m.q_near = _put(q_near, np.float64, "d")
         return m
 
+    def encode(self, ns: int, copy: np.ndarray, obstacle_near: np.ndarray, q_clear: np.ndarray,
+               q_near: np.ndarray) -> bytes:
+        """The Proposal `fill` makes, serialized."""
+        return cdr.write({"header": _header(ns, self.msg.header.frame_id), "corner": self.msg.corner,
+                          "copy": copy, "obstacle_near": obstacle_near, "q_clear": q_clear, "q_near": q_near},
+                         _layout(Proposal))
 
-def decode_proposal(msg: Proposal) -> ProposalBatch:
+
+def decode_proposal(msg: Proposal | bytes) -> ProposalBatch:
+    msg = _fields(msg, Proposal)
     corner = int(msg.corner)
     if not 0 <= corner < N_CORNERS:
         raise CodecError(f"corner must be 0, 1, 2 or 3, got {corner}")
@@ -298,8 +348,14 @@ class DirectionWriter:
         self.msg.direction = _put(direction, np.float64, "d")
         return self.msg
 
+    def encode(self, ns: int, copy: np.ndarray, direction: np.ndarray) -> bytes:
+        """The Direction `fill` makes, serialized."""
+        return cdr.write({"header": _header(ns, names.MAP_FRAME), "copy": copy, "direction": direction},
+                         _layout(Direction))
 
-def decode_direction(msg: Direction) -> DirectionBatch:
+
+def decode_direction(msg: Direction | bytes) -> DirectionBatch:
+    msg = _fields(msg, Direction)
     copy = _copies(msg.copy)
     direction = _get(msg.direction, np.float64, len(copy), "direction")
     if np.isinf(direction).any():
@@ -335,8 +391,14 @@ class CommandWriter:
         self.msg.obstacle_near = _put(obstacle_near, np.uint8, "B")
         return self.msg
 
+    def encode(self, ns: int, copy: np.ndarray, push: np.ndarray, obstacle_near: np.ndarray) -> bytes:
+        """The Command `fill` makes, serialized."""
+        return cdr.write({"header": _header(ns, names.MAP_FRAME), "copy": copy, "push": push,
+                          "obstacle_near": obstacle_near, "force": self.msg.force}, _layout(Command))
 
-def decode_command(msg: Command) -> CommandBatch:
+
+def decode_command(msg: Command | bytes) -> CommandBatch:
+    msg = _fields(msg, Command)
     copy = _copies(msg.copy)
     n = len(copy)
     push = _get(msg.push, np.uint8, n * N_CORNERS, "push").astype(np.int64).reshape(n, N_CORNERS)

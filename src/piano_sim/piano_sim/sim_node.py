@@ -73,7 +73,7 @@ class SimNode(Node):
         self.map_pub = self.create_publisher(OccupancyGrid, names.MAP_TOPIC, codec.MAP_QOS)
         self.clock_pub = self.create_publisher(Clock, names.CLOCK_TOPIC, qos)
         self.observation_pub = self.create_publisher(Observation, names.OBSERVATION_TOPIC, qos)
-        self.create_subscription(Command, names.COMMAND_TOPIC, self._on_command, qos)
+        self.create_subscription(Command, names.COMMAND_TOPIC, self._on_command, qos, raw=True)
         self.create_service(Trigger, names.START_SERVICE, self._on_start)
 
         self._clock_msg = Clock()  # not `_clock`: rclpy's Node keeps its clock there
@@ -107,7 +107,7 @@ class SimNode(Node):
         response.success, response.message = True, f"started {self.scenario.name}"
         return response
 
-    def _on_command(self, msg: Command) -> None:
+    def _on_command(self, msg: bytes) -> None:
         try:
             command = codec.decode_command(msg)
         except codec.CodecError as exc:
@@ -137,7 +137,7 @@ class SimNode(Node):
             self.last_clock = ns
             codec.set_stamp(self._clock_msg.clock, ns)
             self.clock_pub.publish(self._clock_msg)
-        self.observation_pub.publish(self._observation.fill(codec.ObservationBatch(
+        self.observation_pub.publish(self._observation.encode(codec.ObservationBatch(
             ns, batch.done, batch.copy, batch.episode, batch.step, batch.x, batch.y, batch.theta,
             batch.collided, batch.moved, batch.reached, batch.terminated, batch.truncated, batch.learning,
             batch.path_length, batch.collisions, batch.ranges)))

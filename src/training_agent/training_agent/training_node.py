@@ -63,7 +63,7 @@ class TrainingNode(Node):
         self.direction_pub = self.create_publisher(Direction, names.DIRECTION_TOPIC, qos)
         self.value_pub = self.create_publisher(OccupancyGrid, names.VALUE_TOPIC, codec.MAP_QOS)
         self.create_subscription(OccupancyGrid, names.MAP_TOPIC, self._on_map, codec.MAP_QOS)
-        self.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_observation, qos)
+        self.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_observation, qos, raw=True)
         self._direction = codec.DirectionWriter()
         self.pending: list[codec.ObservationBatch] = []  # observations that came before the map
         self.last_stamp = -1
@@ -93,7 +93,7 @@ class TrainingNode(Node):
             self._handle(obs)
         self.pending.clear()
 
-    def _on_observation(self, msg: Observation) -> None:
+    def _on_observation(self, msg: bytes) -> None:
         topic = names.OBSERVATION_TOPIC
         try:
             obs = codec.decode_observation(msg)
@@ -115,7 +115,7 @@ class TrainingNode(Node):
         final = o.final
         directions = self.batch.step(o.copy, o.step, o.x, o.y, o.reached, o.collided, o.moved, final,
                                      o.learning)
-        self.direction_pub.publish(self._direction.fill(o.stamp, o.copy, directions))
+        self.direction_pub.publish(self._direction.encode(o.stamp, o.copy, directions))
         if final.any():
             self.publish_value(o.stamp)
         if o.done:

@@ -1,0 +1,152 @@
+"""piano_contract.cdr and the codec's raw path: the nodes read serialized messages straight into numpy
+and publish bytes they wrote themselves; both must be what rclpy's own (de)serialization gives."""
+
+import struct
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+
+from piano_contract import cdr, codec
+from piano_interfaces.msg import Command, Direction, EpisodeStats, Observation, Proposal
+
+PER_COPY = {"ranges": 20, "push": 4, "q_clear": 4, "q_near": 4}
+SEQUENCE_DTYPES = {"uint8": "u1", "uint16": "u2", "uint32": "u4", "double": "f8", "float": "f4",
+                   "boolean": "u1"}
+
+
+def random_message(cls, n: int, rng: np.random.Generator):
+    """A message of cls with n copies and random values in every field (float32 values exact)."""
+    msg = cls()
+    msg.header.frame_id = "f" * int(rng.integers(0, 9))
+    msg.header.stamp.sec = int(rng.integers(0, 2**31))
+    msg.header.stamp.nanosec = int(rng.integers(0, 10**9))
+    for name, spelled in cls.get_fields_and_field_types().items():
+        if spelled.startswith("sequence<"):
+            element = spelled[len("sequence<"):-1]
+            per = 4 if cls is Command and name == "obstacle_near" else PER_COPY.get(name, 1)
+            dtype = SEQUENCE_DTYPES[element]
+            if dtype[0] == "f":
+                values = (rng.random(n * per) * 100).astype(dtype)
+            else:
+                values = rng.integers(0, 2 if dtype == "u1" else 1000, n * per).astype(dtype)
+            setattr(msg, name, values.tolist())
+        elif spelled == "boolean":
+            setattr(msg, name, bool(rng.integers(0, 2)))
+        elif spelled in ("double", "float"):
+            setattr(msg, name, float(np.float32(rng.random())))
+        elif spelled.startswith("uint"):
+            setattr(msg, name, int(rng.integers(0, 4)))
+    return msg
+
+
+@pytest.mark.parametrize("cls", [Observation, Proposal, Direction, Command, EpisodeStats])
+@pytest.mark.parametrize("n", [0, 1, 3, 64])
+def test_write_and_read_agree_with_rclpy(cls, n):
+    rng = np.random.default_rng(n)
+    slots = cdr.layout(cls)
+    for _ in range(3):
+        msg = random_message(cls, n, rng)
+        written = cdr.write(msg, slots)
+        assert len(written) % 4 == 0 and written[:2] == b"\x00\x01"
+        assert deserialize_message(written, cls) == msg
+        fields = cdr.read(serialize_message(msg), slots)
+        for name in cls.get_fields_and_field_types():
+            got, want = getattr(fields, name), getattr(msg, name)
+            if name == "header":
+                assert (got.stamp.sec, got.stamp.nanosec, got.frame_id) == \
+                    (want.stamp.sec, want.stamp.nanosec, want.frame_id)
+            else:
+                assert np.array_equal(np.asarray(got), np.asarray(want)), name
+
+
+def test_reads_big_endian():
+    """A big-endian Direction (as a big-endian host's middleware writes it), built by hand."""
+    body = struct.pack(">iI", 7, 9) + struct.pack(">I", 4) + b"map\x00"  # header: 16 bytes
+    body += struct.pack(">I", 2) + struct.pack(">HH", 3, 5)  # copy: 8 bytes, at 16
+    body += bytes(-len(body) % 8) + struct.pack(">I", 2)  # direction's count at 24 ...
+    body += bytes(-len(body) % 8) + struct.pack(">dd", 0.5, -1.25)  # ... its values aligned to 8
+    fields = cdr.read(b"\x00\x00\x00\x00" + body, cdr.layout(Direction))
+    assert (fields.header.stamp.sec, fields.header.stamp.nanosec, fields.header.frame_id) == (7, 9, "map")
+    assert fields.copy.tolist() == [3, 5] and fields.direction.tolist() == [0.5, -1.25]
+    batch = codec.decode_direction(b"\x00\x00\x00\x00" + body)
+    assert batch.copy.tolist() == [3, 5] and batch.direction.tolist() == [0.5, -1.25]
+
+
+@pytest.mark.parametrize("data, reason", [
+    (b"\x00\x01", "too short"),
+    (b"\x07\x01\x00\x00" + bytes(40), "not classic CDR"),
+    (None, "run past"),  # a Command cut inside its push values
+])
+def test_malformed_bytes_are_codec_errors(data, reason):
+    if data is None:
+        full = serialize_message(random_message(Command, 8, np.random.default_rng(0)))
+        data = full[:40]
+    with pytest.raises(codec.CodecError, match=reason):
+        codec.decode_command(data)
+
+
+def _batch(n: int, rng: np.random.Generator) -> codec.ObservationBatch:
+    flags = [rng.integers(0, 2, n).astype(bool) for _ in range(6)]
+    return codec.ObservationBatch(
+        int(rng.integers(0, 10**12)), bool(rng.integers(0, 2)), np.arange(n), rng.integers(0, 9, n),
+        rng.integers(0, 99, n), rng.random(n), rng.random(n), rng.random(n) - 0.5, *flags,
+        path_length=rng.random(n), collisions=rng.integers(0, 9, n),
+        ranges=(rng.random((n, 4, 5)) * 60).astype(np.float32), range_max=55.0)
+
+
+@pytest.mark.parametrize("n", [1, 4, 64])
+def test_encode_is_the_filled_message(n):
+    rng = np.random.default_rng(n)
+    batch = _batch(n, rng)
+    writer = codec.ObservationWriter(range_max=55.0)
+    assert deserialize_message(writer.encode(batch), Observation) == writer.fill(batch)
+    copy, bits = np.arange(n), rng.integers(0, 2, n)
+    q = rng.random((2, n, 4))
+    proposal = codec.ProposalWriter(2)
+    assert deserialize_message(proposal.encode(5, copy, bits, q[0], q[1]), Proposal) == \
+        proposal.fill(5, copy, bits, q[0], q[1])
+    direction = codec.DirectionWriter()
+    angles = rng.random(n)
+    assert deserialize_message(direction.encode(6, copy, angles), Direction) == direction.fill(6, copy, angles)
+    command = codec.CommandWriter(force=2.5)
+    push, near = rng.integers(0, 4, (n, 4)), rng.integers(0, 2, (n, 4))
+    assert deserialize_message(command.encode(7, copy, push, near), Command) == \
+        command.fill(7, copy, push, near)
+
+
+@pytest.mark.parametrize("n", [1, 64])
+def test_decoders_read_bytes_as_they_read_messages(n):
+    rng = np.random.default_rng(10 + n)
+    writer = codec.ObservationWriter(range_max=55.0)
+    batch = _batch(n, rng)
+    msg = writer.fill(batch)
+    from_bytes, from_msg = codec.decode_observation(writer.encode(batch)), codec.decode_observation(msg)
+    for name in codec.ObservationBatch.__slots__:
+        a, b = getattr(from_bytes, name), getattr(from_msg, name)
+        assert np.array_equal(a, b) and np.asarray(a).dtype == np.asarray(b).dtype, name
+    assert from_bytes.ranges.flags.writeable  # the compiled kernels take writable arrays
+    command = codec.CommandWriter().fill(3, np.arange(n), rng.integers(0, 4, (n, 4)), rng.integers(0, 2, (n, 4)))
+    a, b = codec.decode_command(serialize_message(command)), codec.decode_command(command)
+    assert np.array_equal(a.push, b.push) and np.array_equal(a.obstacle_near, b.obstacle_near)
+
+
+def test_bad_values_in_bytes_are_refused_as_in_messages():
+    rng = np.random.default_rng(3)
+    writer = codec.ObservationWriter()
+    batch = _batch(4, rng)
+    batch.ranges[1, 2, 3] = np.nan
+    for source in (writer.fill(batch), writer.encode(batch)):
+        with pytest.raises(codec.CodecError, match="ranges holds NaN"):
+            codec.decode_observation(source)
+    command = codec.CommandWriter().fill(3, np.arange(2), np.zeros((2, 4), int), np.zeros((2, 4), int))
+    command.push[5] = 7
+    command.obstacle_near[2] = 3
+    data = serialize_message(command)
+    for source in (command, data):
+        with pytest.raises(codec.CodecError, match="push of corner 1 .copy 1. must be 0, 1, 2 or 3, got 7"):
+            codec.decode_command(source)
+    proposal = codec.ProposalWriter(0).fill(1, np.arange(3), np.zeros(3), np.zeros((3, 4)), np.zeros((3, 4)))
+    proposal.obstacle_near[1] = 2
+    with pytest.raises(codec.CodecError, match="obstacle_near must hold 0 or 1, got 2"):
+        codec.decode_proposal(serialize_message(proposal))
