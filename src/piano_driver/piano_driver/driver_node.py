@@ -120,6 +120,9 @@ class DriverNode(Node):
         self.map_frame = d(self, "map_frame", names.MAP_FRAME, "The fixed frame of the pose.")
         self.object_frame = d(self, "object_frame", "piano", "The object's body frame (odometry child "
                               "frame, TF frame).")
+        self.scale = d(self, "scale", 1.0, "Metres per world unit: the robots' poses and ranges (metres) are "
+                       "divided by it into the scenario's units (as the MuJoCo stand-in's scale).",
+                       float_range=(1e-9, 1e9))
         range_max = d(self, "range_max", SimParams().sensor_range, "The contract's range_max: a range beyond "
                       "it is inf (nothing within range), as the corners quantise.", float_range=(1e-9, 1e9))
         self.auto_reset = d(self, "auto_reset", False, f"At an episode's end call {RESET_SERVICE} "
@@ -149,8 +152,8 @@ class DriverNode(Node):
         start_turn = d(self, "start_turn_tolerance", 0.3, "Heading error within which a reset object is "
                        "accepted, rad.", float_range=(0.0, 10.0))
         owned = ["scenario", "episodes", "eval_episodes", "max_steps", "seed", "envs", "step_period",
-                 "step_length", "clock_period", "rate", "push_force", "push_periods", "settle_periods",
-                 "sensor_timeout",
+                 "step_length", "clock_period", "scale", "rate", "push_force", "push_periods",
+                 "settle_periods", "sensor_timeout",
                  "command_timeout", "pose_source", "map_frame", "object_frame", "range_max", "auto_reset",
                  "move_threshold", "turn_threshold", "start_tolerance", "start_turn_tolerance"]
         runtime.refuse_changes(self, owned)
@@ -228,7 +231,13 @@ class DriverNode(Node):
         except PoseError as exc:
             self.rejects.reject(ODOM_TOPIC, str(exc))
             return
-        self.readings.pose, self.readings.pose_time = pose, time.monotonic()
+        self.readings.pose, self.readings.pose_time = self._units(pose), time.monotonic()
+
+    def _units(self, pose):
+        """A pose in metres as world units (scale: metres per unit)."""
+        if self.scale == 1.0:
+            return pose
+        return type(pose)(pose.x / self.scale, pose.y / self.scale, pose.theta)
 
     def _on_tf(self, msg, static: bool) -> None:
         now = time.monotonic()
@@ -241,7 +250,7 @@ class DriverNode(Node):
                 self.rejects.reject("/tf_static" if static else "/tf", str(exc))
         found = self._tf.lookup(self.map_frame, self.object_frame)
         if found is not None:
-            self.readings.pose, self.readings.pose_time = found
+            self.readings.pose, self.readings.pose_time = self._units(found[0]), found[1]
 
     def _on_scan(self, corner: int, msg: LaserScan) -> None:
         topic = self.core.s.scan_labels[corner]
@@ -258,7 +267,8 @@ class DriverNode(Node):
         if not self._in_order(topic, msg.header.stamp):
             return
         r = self.readings
-        r.ranges[corner] = scan.select(msg.ranges, beams, msg.range_min, msg.range_max, self.range_max)
+        ranges = scan.select(msg.ranges, beams, msg.range_min, msg.range_max, self.range_max * self.scale)
+        r.ranges[corner] = ranges / np.float32(self.scale) if self.scale != 1.0 else ranges
         r.scan_time[corner], r.scan_error[corner] = time.monotonic(), None
 
     # -- the piano side ---------------------------------------------------------------------------

@@ -123,6 +123,8 @@ class MujocoNode(Node):
         mass = d(self, "mass", 0.0, "Object mass, kg; 0: the scenario's object.mass.", float_range=(0.0, 1e6))
         friction = d(self, "friction", 0.5, "Sliding friction coefficient of floor and walls.",
                      float_range=(0.0, 10.0))
+        damping = d(self, "damping", 0.0, "Viscous damping of the object's sliding, N s/m (its turning gets "
+                    "damping * I / M: one time constant M / damping); 0: none.", float_range=(0.0, 1e9))
         timestep = d(self, "timestep", 0.002, "Physics timestep, s.", float_range=(1e-5, 0.1))
         self.rate = d(self, "rate", 20.0, "Ticks per second (wall time): each steps the physics, then "
                       "publishes odometry, TF and the four scans.", float_range=(0.1, 1000.0))
@@ -147,9 +149,10 @@ class MujocoNode(Node):
         d(self, "body_frame", "piano", "The object's frame; corner frames are <body_frame>_corner_<i>.")
         self._check_ranges(height, wall_height)
         self.options = WorldOptions(scale=scale, height=height, wall_height=wall_height, mass=mass,
-                                    friction=friction, timestep=timestep)
+                                    friction=friction, timestep=timestep, damping=damping)
         runtime.refuse_changes(self, ["world", "scale", "height", "wall_height", "mass", "friction",
-                                      "timestep", "rate", "real_time_factor", "command_timeout", "max_force",
+                                      "damping", "timestep", "rate", "real_time_factor", "command_timeout",
+                                      "max_force",
                                       "scan_angle_min", "scan_angle_max", "scan_count", "range_min",
                                       "range_max", "publish_clock", "map_frame", "body_frame"])
 

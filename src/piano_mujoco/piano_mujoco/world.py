@@ -52,13 +52,14 @@ class WorldOptions:
     timestep: float = 0.002  # s
     gravity: float = 9.81  # m/s^2
     border: float = 0.0  # thickness of the walls around the map; 0: the object's width
+    damping: float = 0.0  # N s/m on the slides x, y; the hinge gets damping * I / M (same time constant)
 
     def check(self) -> None:
         for name in ("scale", "height", "wall_height", "timestep", "gravity"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value}")
-        for name in ("mass", "friction", "border"):
+        for name in ("mass", "friction", "border", "damping"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a number >= 0, got {value}")
@@ -127,6 +128,9 @@ def mjcf(scenario: Scenario, options: WorldOptions | None = None) -> str:
     walls = wall_boxes(world, s) + border_boxes(world, s, border)
     wh = options.wall_height / 2
     mu = _f(options.friction)
+    # viscous damping with one time constant M / damping for translation and rotation: I = M (a^2 + b^2) / 3
+    linear = options.damping
+    angular = linear * (a * a + b * b) / 3.0
     lines = [
         f'<mujoco model="{_xml_name(scenario.name)}">',
         '  <compiler angle="radian"/>',
@@ -141,10 +145,10 @@ def mjcf(scenario: Scenario, options: WorldOptions | None = None) -> str:
     start = scenario.start
     lines += [
         f'    <body name="{BODY_NAME}" pos="0 0 {_f(hz)}">',  # the joints hold the pose: qpos = x, y, z, yaw
-        '      <joint name="x" type="slide" axis="1 0 0"/>',
-        '      <joint name="y" type="slide" axis="0 1 0"/>',
+        f'      <joint name="x" type="slide" axis="1 0 0" damping="{_f(linear)}"/>',
+        f'      <joint name="y" type="slide" axis="0 1 0" damping="{_f(linear)}"/>',
         '      <joint name="z" type="slide" axis="0 0 1"/>',
-        '      <joint name="yaw" type="hinge" axis="0 0 1"/>',
+        f'      <joint name="yaw" type="hinge" axis="0 0 1" damping="{_f(angular)}"/>',
         f'      <geom name="{BODY_NAME}" type="box" group="{BODY_GROUP}" size="{_f(a)} {_f(b)} {_f(hz)}" '
         f'mass="{_f(mass)}"/>',
         "    </body>",

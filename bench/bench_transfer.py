@@ -1,0 +1,301 @@
+"""Transfer, measured (issue 17 part 5): frozen tables drive the MuJoCo object through the robot driver.
+
+    . scripts/setup.sh
+    python bench/bench_transfer.py --worlds open room --agents planner paper -o runs/transfer
+
+Per world and agent pair: train the tables with `piano train` (or take `--tables DIR/<world>-<agent>/
+tables.npz` given), evaluate them frozen in the project's own simulator (`piano train --init tables.npz
+--episodes 0`), then run the whole chain: `piano run WORLD --external sim --init tables.npz --episodes 0`,
+the MuJoCo stand-in (piano_mujoco mujoco_node) and the robot driver (piano_driver driver_node, joined
+with `-r __node:=piano_sim --params-file <run>/params.yaml`) as subprocesses, in a private
+ROS_DOMAIN_ID with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST. Collects the run's summary.json and
+metrics.csv, stops every process it started (SIGINT, then SIGTERM, then SIGKILL, by process group),
+also on failure, and prints the table (and writes it to OUT/transfer.md and OUT/transfer.json).
+`--online N` instead trains N episodes through the driver (learning on) from the given tables.
+
+The physical parameters (PHYSICS, docs/mujoco.md "Driving it with piano_driver") make a unanimous push
+move the centre about step_length (4 units) per step: scale 0.04 m per unit (a 1.6 x 0.8 m object),
+1 kg, friction 0.5, damping 200 N s/m, 21 N per corner for 0.4 s of physics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import random
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PIANO = str(ROOT / "piano")
+INSTALL = ROOT / "install"
+
+SCALE = 0.04  # m per world unit: the 40 x 20 object is 1.6 x 0.8 m
+# the MuJoCo stand-in: physics 10x faster than wall time, ticks at 200 Hz (5 ms wall, 50 ms physics)
+MUJOCO = {"scale": SCALE, "damping": 200.0, "friction": 0.5, "real_time_factor": 10.0, "rate": 200.0,
+          "scan_angle_min": -1.5707963267948966, "scan_angle_max": 1.5707963267948966, "scan_count": 5,
+          "command_timeout": 0.5}
+# the driver: 50 Hz control, pushes for 2 periods (40 ms wall = 0.4 s physics), 2 settle periods
+DRIVER = {"scale": SCALE, "push_force": 21.0, "rate": 50.0, "push_periods": 2, "settle_periods": 2,
+          "auto_reset": True, "sensor_timeout": 0.5}
+
+
+def ros_args(params: dict) -> list[str]:
+    out = []
+    for key, value in params.items():
+        text = str(value).lower() if isinstance(value, bool) else repr(value) if isinstance(value, float) \
+            else str(value)
+        out += ["-p", f"{key}:={text}"]
+    return out
+
+
+@dataclass
+class Proc:
+    """A child in its own process group, its output to a log file (and lines kept for parsing)."""
+
+    name: str
+    argv: list[str]
+    env: dict
+    log: Path
+    keep_lines: bool = False
+    lines: list[str] = field(default_factory=list)
+    popen: subprocess.Popen | None = None
+
+    def start(self) -> Proc:
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        self.popen = subprocess.Popen(self.argv, env=self.env, stdout=subprocess.PIPE,
+                                      stderr=subprocess.STDOUT, text=True, start_new_session=True, cwd=ROOT)
+        threading.Thread(target=self._pump, daemon=True).start()
+        return self
+
+    def _pump(self) -> None:
+        with open(self.log, "w") as out:
+            for line in self.popen.stdout:
+                out.write(line)
+                out.flush()
+                if self.keep_lines:
+                    self.lines.append(line.rstrip("\n"))
+
+    def running(self) -> bool:
+        return self.popen is not None and self.popen.poll() is None
+
+    def stop(self, grace: float = 5.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL to the child's process group (only ours)."""
+        if self.popen is None:
+            return None
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.popen.poll() is not None:
+                break
+            try:
+                os.killpg(self.popen.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.popen.wait(grace)
+            except subprocess.TimeoutExpired:
+                continue
+        return self.popen.wait()
+
+
+def exe(package: str, name: str) -> str:
+    return str(INSTALL / package / "lib" / package / name)
+
+
+def agent_flags(agent: str) -> list[str]:
+    return ["--training-agent", "planner", "--intermediate-agent", "heading"] if agent == "planner" else []
+
+
+def train(world: str, agent: str, episodes: int, seed: int, out: Path) -> Path:
+    if not (out / "tables.npz").exists():
+        subprocess.run([PIANO, "train", world, "--episodes", str(episodes), "--eval-episodes", "1", "--seed",
+                        str(seed), "-o", str(out), "--no-progress", "--no-pictures", *agent_flags(agent)],
+                       check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+    return out / "tables.npz"
+
+
+def own_sim(world: str, agent: str, tables: Path, eval_episodes: int, max_steps: int, seed: int,
+            out: Path) -> dict:
+    """The same frozen tables in the project's own simulator."""
+    started = time.perf_counter()
+    subprocess.run([PIANO, "train", world, "--init", str(tables), "--episodes", "0", "--eval-episodes",
+                    str(eval_episodes), "--max-steps", str(max_steps), "--seed", str(seed), "-o", str(out),
+                    "--no-progress", "--no-pictures", *agent_flags(agent)], check=True, cwd=ROOT,
+                   stdout=subprocess.DEVNULL)
+    summary = json.loads((out / "summary.json").read_text())
+    summary["metrics"] = metrics(out)
+    summary["bench_wall_s"] = time.perf_counter() - started
+    return summary
+
+
+JOIN = re.compile(r"join with: (.*)$")
+
+
+def parse_join(line: str) -> tuple[dict, Path]:
+    """The environment and the params file of `piano run`'s join line."""
+    words = shlex.split(JOIN.search(line).group(1))
+    env = {}
+    for w in words:
+        if "=" in w and not w.startswith("-") and w.split("=", 1)[0].isupper():
+            key, value = w.split("=", 1)
+            env[key] = value
+        else:
+            break
+    params = Path(words[words.index("--params-file") + 1])
+    return env, params
+
+
+def chain(world: str, agent: str, tables: Path, out: Path, episodes: int, eval_episodes: int, max_steps: int,
+          seed: int, timeout: float, mujoco: dict | None = None, driver: dict | None = None) -> dict:
+    """One `piano run --external sim` with the driver and the MuJoCo node; the run's summary (plus
+    bench_wall_s, the whole chain's wall time, and metrics rows). Raises RuntimeError on failure."""
+    mujoco = {**MUJOCO, **(mujoco or {})}
+    driver = {**DRIVER, **(driver or {})}
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = env.get("PIANO_BENCH_DOMAIN", str(random.randint(150, 230)))
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    argv = [PIANO, "run", world, "--external", "sim", "--init", str(tables), "--episodes", str(episodes),
+            "--eval-episodes", str(eval_episodes), "--max-steps", str(max_steps), "--seed", str(seed),
+            "-o", str(out), "--no-record", "--no-pictures", "--no-progress", "--step-timeout", "60",
+            "--startup-timeout", "120", *agent_flags(agent)]
+    run = Proc("piano run", argv, env, out / "bench_piano_run.log", keep_lines=True)
+    procs = [run]
+    started = time.perf_counter()
+    try:
+        run.start()
+        join = None
+        while join is None:
+            if not run.running():
+                raise RuntimeError(f"piano run exited ({run.popen.returncode}) before its join line: "
+                                   f"{run.log}")
+            join = next((line for line in run.lines if "join with:" in line), None)
+            if time.perf_counter() - started > 180:
+                raise RuntimeError(f"no join line from piano run within 180 s: {run.log}")
+            time.sleep(0.1)
+        join_env, params = parse_join(join)
+        child_env = {**env, **join_env}
+        mujoco_argv = [exe("piano_mujoco", "mujoco_node"), "--ros-args", "-p", f"world:={world}",
+                       *ros_args(mujoco)]
+        driver_argv = [exe("piano_driver", "driver_node"), "--ros-args", "-r", "__node:=piano_sim",
+                       "--params-file", str(params), *ros_args(driver)]
+        procs.append(Proc("mujoco", mujoco_argv, child_env, out / "bench_mujoco.log").start())
+        procs.append(Proc("driver", driver_argv, child_env, out / "bench_driver.log").start())
+        deadline = started + timeout
+        while run.running():
+            for p in procs[1:]:
+                if not p.running():
+                    raise RuntimeError(f"{p.name} exited ({p.popen.returncode}) during the run: {p.log}")
+            if time.perf_counter() > deadline:
+                raise RuntimeError(f"the chain did not finish within {timeout:g} s: {run.log}")
+            time.sleep(0.2)
+        wall = time.perf_counter() - started
+        if run.popen.returncode != 0:
+            tail = "\n".join(run.lines[-5:])
+            raise RuntimeError(f"piano run exited {run.popen.returncode}: {tail}")
+    finally:
+        for p in reversed(procs):  # the robots' side first: they stop (zero wrench) when asked
+            p.stop()
+    summary = json.loads((out / "summary.json").read_text())
+    summary["metrics"] = metrics(out)
+    summary["bench_wall_s"] = wall
+    return summary
+
+
+def metrics(out: Path) -> list[dict]:
+    with open(out / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def row(world: str, agent: str, where: str, summary: dict, wall: float, phase: str = "eval") -> dict:
+    """One line of the table from a run's metrics.csv rows (summary["metrics"]) or its summary."""
+    metrics = summary.get("metrics")
+    if metrics is not None:
+        episodes = [m for m in metrics if m["phase"] == phase]
+        reached = sum(int(m["reached"]) for m in episodes)
+        lengths = [float(m["path_length"]) for m in episodes if int(m["reached"])]
+        steps = [int(m["steps"]) for m in episodes]
+        collisions = [int(m["collisions"]) for m in episodes]
+    else:
+        reached = summary["eval_reached"]
+        lengths = [x for x in summary["eval_path_length"] if x == x]
+        steps, collisions = summary["eval_steps"], []
+    return {"world": world, "agents": agent, "where": where, "eval_episodes": len(steps),
+            "reached": reached, "path_lengths": [round(x, 1) for x in lengths], "steps": steps,
+            "collisions": collisions, "wall_s": round(wall, 1)}
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| world | agents | where | reached | path length (reached episodes) | mean | steps per episode "
+             "| wall s |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        mean = f"{sum(r['path_lengths']) / len(r['path_lengths']):.0f}" if r["path_lengths"] else "-"
+        lines.append(f"| {r['world']} | {r['agents']} | {r['where']} | {r['reached']}/{r['eval_episodes']} | "
+                     f"{', '.join(f'{x:.0f}' for x in r['path_lengths']) or '-'} | {mean} | "
+                     f"{', '.join(map(str, r['steps']))} | {r['wall_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--worlds", nargs="+", default=["open", "room"])
+    ap.add_argument("--agents", nargs="+", default=["planner", "paper"], choices=["planner", "paper"])
+    ap.add_argument("--train-episodes", type=int, default=100)
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--max-steps", type=int, nargs=2, default=[600, 200], metavar=("PLANNER", "PAPER"),
+                    help="steps per episode of the planner pair and of the paper's agents (both simulators)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tables", type=Path, help="folder of <world>-<agent>/tables.npz (else trained)")
+    ap.add_argument("--online", type=int, default=0,
+                    help="train this many episodes through the driver instead")
+    ap.add_argument("--skip-own", action="store_true", help="do not evaluate in the project's simulator")
+    ap.add_argument("--timeout", type=float, default=1800.0, help="s per chain run")
+    ap.add_argument("-o", "--output", type=Path, default=ROOT / "runs" / "transfer")
+    args = ap.parse_args(argv)
+    out = args.output.resolve()
+    rows = []
+    for world in args.worlds:
+        for agent in args.agents:
+            name = f"{world}-{agent}"
+            max_steps = args.max_steps[0] if agent == "planner" else args.max_steps[1]
+            tables = (args.tables / name / "tables.npz") if args.tables else \
+                train(world, agent, args.train_episodes, args.seed, out / name / "train")
+            if not args.skip_own and not args.online:
+                own = own_sim(world, agent, tables, args.eval_episodes, max_steps, args.seed,
+                              out / name / "own")
+                rows.append(row(world, agent, "piano_sim", own, own["bench_wall_s"]))
+                print(table(rows[-1:]).splitlines()[-1], flush=True)
+            tag = f"online{args.online}" if args.online else "mujoco"
+            try:
+                got = chain(world, agent, tables, out / name / tag, args.online, 0 if args.online else
+                            args.eval_episodes, max_steps, args.seed, args.timeout)
+            except RuntimeError as exc:
+                print(f"{name}: {exc}", file=sys.stderr, flush=True)
+                rows.append({"world": world, "agents": agent, "where": f"MuJoCo ({tag}): FAILED {exc}",
+                             "eval_episodes": args.eval_episodes, "reached": "-", "path_lengths": [],
+                             "steps": [], "wall_s": 0.0})
+                continue
+            where = "MuJoCo via driver" + (f", {args.online} training episodes" if args.online else "")
+            phase = "train" if args.online else "eval"
+            rows.append(row(world, agent, where, got, got["bench_wall_s"], phase))
+            print(table(rows[-1:]).splitlines()[-1], flush=True)
+    text = table(rows)
+    print(text)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "transfer.md").write_text(text + "\n")
+    (out / "transfer.json").write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
