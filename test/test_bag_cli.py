@@ -13,7 +13,7 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from piano_bringup import bag_cli
-from piano_bringup.cli import UserError
+from piano_bringup.cli_common import UserError
 from piano_contract import codec
 from piano_recorder.bag import BagWriter
 from piano_recorder.qos import default_profile, dump_profiles

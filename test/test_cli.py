@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from piano_bringup import cli
-from piano_training.trainer import METRIC_FIELDS
+from piano_training.results import METRIC_FIELDS
 
 ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLE = "install/piano_bringup/lib/piano_bringup/piano"

@@ -249,7 +249,7 @@ def test_external_unknown_node_is_a_user_error(value, capsys):
 
 def _plan(tmp_path: Path):
     from piano_bringup.cli import build_parser, run_config
-    from piano_bringup.graph_run import plan_graph
+    from piano_bringup.graph_plan import plan_graph
     from piano_sim.world import load
 
     config = run_config(build_parser().parse_args(["train", "open", "--episodes", "3", "--max-steps", "150"]))

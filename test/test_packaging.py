@@ -123,7 +123,10 @@ def test_packages_discovered(workspace):
     assert {"piano_sim", "learning_agents", "training_agent", "intermediate_agent"} <= names
     # the parser reads what setup.py declares (a sanity check of the ast reading, not the list)
     assert "sim_node" in workspace["packages"]["piano_sim"][1]
-    assert sum(len(s) for _, s in workspace["packages"].values()) >= len(names) - 1
+    # every package has an executable but the message package and the libraries (piano_training)
+    libraries = {"piano_training"}
+    assert not any(workspace["packages"][name][1] for name in libraries & names)
+    assert sum(len(s) for _, s in workspace["packages"].values()) >= len(names - libraries) - 1
 
 
 def test_console_script_parser_reads_variables_and_fstrings(tmp_path):

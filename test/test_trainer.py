@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from piano_sim.world import load
+from piano_training.results import METRIC_FIELDS
 from piano_training.tables import FORMAT, VERSION, TablesError, load_tables, save_tables
-from piano_training.trainer import METRIC_FIELDS, InProcessRun, RunConfig, train
+from piano_training.trainer import InProcessRun, RunConfig, train
 
 TIME_COLUMNS = {"wall_time_s", "steps_per_s"}
 # Seed 0 on `open` reaches the goal in training episode 1 (948 steps) with this budget, in seconds.

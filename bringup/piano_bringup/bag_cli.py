@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import UserError
+from .cli_common import UserError
 
 OBSERVATION_TOPIC = "/piano/observation"
 

@@ -15,7 +15,7 @@ import importlib
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .graph_run import GraphPlan
+    from .graph_plan import GraphPlan
 
 
 def make_executor(context):
@@ -38,7 +38,7 @@ def compose(plan: GraphPlan, context) -> list:
     """Every node of the plan as an object of its class in this process (same parameters)."""
     from rclpy.parameter import Parameter
 
-    from .graph_run import GraphError
+    from .graph_plan import GraphError
 
     nodes = []
     for spec in plan.nodes:

@@ -1,5 +1,5 @@
-"""`piano experiment CONFIG`: run an experiment config (bringup/config/experiments/*.yaml) over its
-seeds, against the OMPL yardstick, and write results.csv and results.md (piano_bringup.experiment).
+"""`piano experiment CONFIG`: run an experiment config (bringup/experiments/*.yaml) over its
+seeds, against the OMPL yardstick, and write results.csv and results.md (piano_training.experiment).
 """
 
 from __future__ import annotations
@@ -8,7 +8,9 @@ import argparse
 import os
 from pathlib import Path
 
-from .cli import UserError, _count, _positive_int
+from piano_training.options import argument_type
+
+from .cli_common import UserError, positive_int
 
 # The shipped configs: bringup/experiments/ of the checkout, installed to share/piano_bringup/experiments.
 CONFIG_DIRS = ("experiments",)
@@ -62,7 +64,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("experiment", help="run an experiment config over seeds, write a results table")
     parser.add_argument("config", help="experiment YAML, or a shipped config name (paper, robustness, "
                                        "short_routes, smoke)")
-    parser.add_argument("--jobs", "-j", type=_positive_int,
+    parser.add_argument("--jobs", "-j", type=positive_int,
                         help="jobs at a time: the CPUs of the local Ray (default 1); with --address, "
                              "at most this many in flight (default: as many as the cluster's CPUs take)")
     parser.add_argument("--address", help="join the running Ray cluster at ADDR (host:port of its head, "
@@ -70,10 +72,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--engine", choices=("ray", "pool"), default="ray",
                         help="ray (default), or pool: the former pool of spawned processes, no Ray")
     parser.add_argument("--output", "-o", type=Path, help="output folder (default runs/experiments/<name>)")
-    parser.add_argument("--seeds", type=_count, nargs="+", help="override every run's seeds")
-    parser.add_argument("--episodes", type=_count, help="override every run's training episodes")
-    parser.add_argument("--max-steps", type=_positive_int, help="override every run's max steps")
-    parser.add_argument("--eval-every", type=_count,
+    # the overrides' checks are those of the run options (piano_training.options)
+    parser.add_argument("--seeds", type=argument_type("seeds"), nargs="+", help="override every run's seeds")
+    parser.add_argument("--episodes", type=argument_type("episodes"),
+                        help="override every run's training episodes")
+    parser.add_argument("--max-steps", type=argument_type("max_steps"), help="override every run's max steps")
+    parser.add_argument("--eval-every", type=argument_type("eval_every"),
                         help="override: frozen greedy evaluation every N episodes")
     parser.add_argument("--runs", nargs="+", help="only these runs of the config (and what they start from)")
     parser.set_defaults(func=cmd_experiment)

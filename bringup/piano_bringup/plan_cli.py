@@ -13,7 +13,7 @@ import argparse
 import math
 from pathlib import Path
 
-from piano_bringup.cli import UserError, _count, _load_scenario
+from .cli_common import UserError, count, load_scenario
 
 EXIT_UNSOLVED = 1
 
@@ -38,7 +38,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                              "of the budget; rrtconnect: stop at the first path (default rrtstar)")
     parser.add_argument("--time", type=_seconds, default=10.0,
                         help="planning time budget in seconds (default 10)")
-    parser.add_argument("--seed", type=_count, default=0, help="OMPL's random seed (default 0)")
+    parser.add_argument("--seed", type=count, default=0, help="OMPL's random seed (default 0)")
     parser.add_argument("--output", "-o", type=Path, help="folder for path.csv and plan.png")
     parser.set_defaults(func=cmd_plan)
 
@@ -46,7 +46,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 def cmd_plan(args: argparse.Namespace) -> int:
     from piano_training.baseline import plan
 
-    scenario = _load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario)
     if args.output is not None and args.output.exists() and not args.output.is_dir():
         raise UserError(f"--output: {args.output} exists and is not a folder")
     result = plan(scenario, planner=args.planner, time_budget=args.time, seed=args.seed)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .cli import UserError
+from .cli_common import UserError
 
 
 def cmd_plot(args: argparse.Namespace) -> int:

@@ -80,7 +80,7 @@ class Recording:
     @classmethod
     def prepare(cls, options, plan, scenario):
         """Check the bag folder and add the viz node to the plan (before anything starts)."""
-        from .graph_run import RECORDER, VIZ, GraphError
+        from .graph_plan import RECORDER, VIZ, GraphError
 
         if options.record is None:
             return None
@@ -118,7 +118,7 @@ class Recording:
     def start(self, *, out: Path, env, grace: float, cpus: frozenset[int] | None = None) -> None:
         """The recorder, before any other node (so that it sees the latched map as it is published);
         `cpus`: the CPUs its processes run on (affinity.py), None: any."""
-        from .graph_run import RECORDER
+        from .graph_plan import RECORDER
 
         spec = NodeSpec(names.RECORDER_NODE, RECORDER.package, RECORDER.executable, self.parameters())
         self.launch = Launcher([spec, *self.side_nodes], out, env=env, grace=grace,
@@ -134,7 +134,7 @@ class Recording:
         """Until the recorder matches every publisher of the graph (then `settle` s); returns the seconds."""
         from piano_recorder.recorder_node import wait_until_recording
 
-        from .graph_run import GraphError
+        from .graph_plan import GraphError
 
         started = time.monotonic()
         topics = graph_topics()

@@ -23,7 +23,7 @@ import signal
 import sys
 from pathlib import Path
 
-from .cli import UserError, _load_scenario, _positive_int, add_run_options, run_config
+from .cli_common import UserError, add_run_options, load_scenario, positive_int, run_config, summary_line
 
 EXIT_GRAPH = 1
 
@@ -78,7 +78,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         help="record the run to the rosbag2 MCAP bag folder DIR (default: <output>/bag; "
                         "docs/recording.md)")
     record.add_argument("--no-record", action="store_true", help="do not record the run")
-    run.add_argument("--record-every", type=_positive_int, default=1, metavar="N",
+    run.add_argument("--record-every", type=positive_int, default=1, metavar="N",
                      help="record the step-rate topics of every N-th episode only; the per-episode "
                      "statistics of every episode are kept (default 1: everything)")
     run.add_argument("--record-copies", metavar="C,C,...|all", type=_copy_list, default=None,
@@ -101,11 +101,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .graph_run import DEFAULT_STEP_PERIOD, GraphError, GraphOptions, run_graph
+    from .graph_plan import DEFAULT_STEP_PERIOD, GraphError
+    from .graph_run import GraphOptions, run_graph
 
     if args.config:
         _apply_config(args, args.parser, args.config)
-    scenario = _load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario)
     config = run_config(args)
     if args.init is not None and not Path(args.init).exists():
         raise UserError(f"--init: {args.init}: file not found")
@@ -158,9 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
         signal.signal(signal.SIGINT, previous_int)
-    from .cli import _summary_line
-
-    print(_summary_line(summary, output).replace(" steps/s;", f" steps/s ({summary['mode']});"))
+    print(summary_line(summary, output).replace(" steps/s;", f" steps/s ({summary['mode']});"))
     if not args.no_pictures:
         from piano_training.pictures import run_pictures
 

@@ -24,7 +24,7 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-from .world import ObjectSpec, OccupancyMap
+from .geometry import ObjectSpec, OccupancyMap
 
 SAMPLE_SPACING = 0.5  # in cells: boundary sample spacing and largest sub-step displacement
 

@@ -12,13 +12,15 @@ line naming the file and the field.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 from PIL import Image, UnidentifiedImageError
+
+from .geometry import ObjectSpec, OccupancyMap
 
 MAP_MODES = ("trinary", "scale", "raw")
 
@@ -32,54 +34,6 @@ class WorldError(ValueError):
         self.reason = reason
         where = f"{self.path}: {field_name}" if field_name else self.path
         super().__init__(f"{where}: {reason}")
-
-
-@dataclass(frozen=True)
-class OccupancyMap:
-    """Obstacles on a grid. occupied[iy, ix] is the cell at x = origin_x + (ix + 0.5) * resolution.
-
-    Row 0 is the lowest y (map_server's image row 0 is the top edge; it is flipped on load).
-    The object may only move where the map says free (0): unknown cells (-1) and partly occupied
-    ones (1..99 of a scale map) count as obstacles.
-    """
-
-    occupied: np.ndarray
-    resolution: float
-    origin_x: float = 0.0
-    origin_y: float = 0.0
-    source: str = "<memory>"
-    occupancy: np.ndarray | None = field(default=None, compare=False, repr=False)
-
-    @property
-    def rows(self) -> int:
-        return int(self.occupied.shape[0])
-
-    @property
-    def cols(self) -> int:
-        return int(self.occupied.shape[1])
-
-    @property
-    def width(self) -> float:
-        return self.cols * self.resolution
-
-    @property
-    def height(self) -> float:
-        return self.rows * self.resolution
-
-    def contains(self, x: float, y: float) -> bool:
-        return (self.origin_x <= x < self.origin_x + self.width
-                and self.origin_y <= y < self.origin_y + self.height)
-
-    @property
-    def unknown_cells(self) -> int:
-        """Cells the map marks unknown (-1): obstacles for the object."""
-        return int((self.occupancy_values() < 0).sum())
-
-    def occupancy_values(self) -> np.ndarray:
-        """Cells as OccupancyGrid values (0 free, 100 occupied, -1 unknown), row 0 lowest y."""
-        if self.occupancy is not None:
-            return self.occupancy
-        return np.where(self.occupied, 100, 0).astype(np.int8)
 
 
 @dataclass(frozen=True)
@@ -97,23 +51,6 @@ class Goal:
 
     def contains(self, x: float, y: float) -> bool:
         return abs(x - self.x) <= self.half_size and abs(y - self.y) <= self.half_size
-
-
-@dataclass(frozen=True)
-class ObjectSpec:
-    """The rigid rectangle: long side 2a = length, short side 2b = width."""
-
-    length: float = 40.0
-    width: float = 20.0
-    mass: float = 1.0
-
-    @property
-    def a(self) -> float:
-        return self.length / 2.0
-
-    @property
-    def b(self) -> float:
-        return self.width / 2.0
 
 
 @dataclass(frozen=True)
@@ -364,7 +301,7 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def validate_scenario(scenario: Scenario) -> None:
     """Geometric checks: start inside the map and free, goal inside the map, object fits."""
-    from .collision import pose_is_free  # local import: collision compiles kernels
+    from .collision import pose_is_free  # local import: collision compiles kernels (it imports geometry)
 
     world = scenario.map
     path = scenario.path

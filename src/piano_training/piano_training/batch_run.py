@@ -31,8 +31,9 @@ from training_agent.td import Grid
 from . import fused_planner
 from .follower import RunFollower
 from .fused import FusedLoop, can_fuse
+from .options import RunConfig
+from .results import progress_bar, summarise, write_outputs
 from .tables import load_into
-from .trainer import RunConfig, _progress_bar, summarise, write_outputs
 
 
 class BatchRun:
@@ -60,7 +61,7 @@ class BatchRun:
 
     def run(self, follower: RunFollower) -> None:
         """Every step of the run: each observation and command given to the follower, or, for the agents
-        the fused loop runs (piano_bringup.fused), each episode."""
+        the fused loop runs (piano_training.fused), each episode."""
         if self.compiled and can_fuse(self.learners, self.training.agent, self.intermediate.agent):
             self._run_fused(follower, FusedLoop)
         elif self.compiled and fused_planner.can_fuse(self.learners, self.training.agent,
@@ -148,7 +149,7 @@ def train_batch(scenario: Scenario, config: RunConfig, output: str | Path | None
     out = Path(output) if output else None
     if out:
         out.mkdir(parents=True, exist_ok=True)
-    bar = _progress_bar(config.envs * config.episodes + config.eval_episodes, progress, scenario.name)
+    bar = progress_bar(config.envs * config.episodes + config.eval_episodes, progress, scenario.name)
     started = time.perf_counter()
 
     def advance(result, successes: int, total_steps: int) -> None:

@@ -1,7 +1,7 @@
 """`piano experiment CONFIG.yaml`: rerun a set of trainings over several seeds, measure them
 against the OMPL yardstick, and write one results table.
 
-A config (bringup/config/experiments/*.yaml) holds:
+A config (bringup/experiments/*.yaml) holds:
   name, description
   defaults:  keys of a run, applied to every run
   baseline:  planner (rrtstar), time_budget (s), seed: the OMPL yardstick, planned once per world
@@ -39,20 +39,17 @@ import statistics
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from intermediate_agent.registry import INTERMEDIATE_AGENTS
+from .options import declared, experiment_defaults, experiment_keys, run_config
 
-RUN_KEYS = {"name", "world", "seeds", "episodes", "max_steps", "eval_episodes", "eval_every",
-            "training_agent", "intermediate_agent", "literal", "init_from", "in_table", "pictures"}
-RUN_DEFAULTS: dict[str, Any] = {"seeds": [0], "episodes": 1000, "max_steps": 5000, "eval_episodes": 1,
-                                "eval_every": 0, "training_agent": "paper", "intermediate_agent": "paper",
-                                "literal": False, "init_from": None, "in_table": True, "pictures": True}
+# A run's keys and their defaults: the experiment's fields of the run options (options.RunOptions).
+RUN_KEYS = experiment_keys()
+RUN_DEFAULTS: dict[str, Any] = experiment_defaults()
 BASELINE_DEFAULTS: dict[str, Any] = {"planner": "rrtstar", "time_budget": 20.0, "seed": 0}
 NEAR_OMPL = 1.5  # "within 1.5x of OMPL"
 
@@ -99,15 +96,7 @@ def load_config(path: str | Path, *, seeds: list[int] | None = None, episodes: i
         if unknown:
             raise ExperimentError(f"{path}: run {entry['name']!r}: unknown key(s) "
                                   f"{', '.join(sorted(unknown))}")
-        run = {**defaults, **entry, **overrides}
-        run["seeds"] = [int(s) for s in (run["seeds"] if isinstance(run["seeds"], list) else [run["seeds"]])]
-        if run["training_agent"] not in ("paper", "planner", "route"):
-            raise ExperimentError(f"{path}: run {run['name']!r}: unknown training agent "
-                                  f"{run['training_agent']!r}")
-        if run["intermediate_agent"] not in INTERMEDIATE_AGENTS:
-            raise ExperimentError(f"{path}: run {run['name']!r}: unknown intermediate agent "
-                                  f"{run['intermediate_agent']!r}")
-        runs.append(run)
+        runs.append(_checked(path, {**defaults, **entry, **overrides}))
     names = [r["name"] for r in runs]
     if len(set(names)) != len(names):
         raise ExperimentError(f"{path}: run names must be unique")
@@ -127,6 +116,22 @@ def load_config(path: str | Path, *, seeds: list[int] | None = None, episodes: i
         runs = [r for r in runs if r["name"] in keep]
     return {"name": raw.get("name", path.stem), "description": raw.get("description", ""), "path": str(path),
             "baseline": baseline, "runs": runs}
+
+
+def _checked(path: Path, run: dict[str, Any]) -> dict[str, Any]:
+    """A run's values by the declaration's checks: one line naming the file, the run and the key."""
+    for f, o in declared():
+        if not o.experiment or f.name in ("name", "world") or (run[f.name] is None and f.default is None):
+            continue
+        try:
+            run[f.name] = o.parse(run[f.name])
+        except ValueError as exc:
+            raise ExperimentError(f"{path}: run {run['name']!r}: {f.name}: {exc}") from None
+        choices = o.choices_of(experiment=True)
+        if choices is not None and run[f.name] not in choices:
+            raise ExperimentError(f"{path}: run {run['name']!r}: unknown {f.name.replace('_', ' ')} "
+                                  f"{run[f.name]!r}")
+    return run
 
 
 # -- the OMPL yardstick ----------------------------------------------------------------
@@ -155,24 +160,10 @@ def plan_world(world: str, planner: str, time_budget: float, seed: int, out: str
 # -- one job -----------------------------------------------------------------------------
 
 def job_config(job: dict[str, Any]):
-    """The RunConfig of a job, built as `piano train` builds it (cli.run_config)."""
-    from intermediate_agent.params import IntermediateParams
-    from learning_agents.params import LearnerParams
-    from training_agent.params import TrainingParams
-
-    from .trainer import RunConfig
-
-    penalty = -1.0 / job["max_steps"]  # the paper: r = -1 / (max step number)
-    training = TrainingParams(blocked_penalty=penalty)
-    intermediate = IntermediateParams()
-    if job["literal"]:
-        training = replace(training, blocked_target_update=False)
-        intermediate = replace(intermediate, deadlock_rule=False)
+    """The RunConfig of a job, built as `piano train` builds it (options.run_config); the route agent
+    replaces the paper's training agent after it is built (make_run)."""
     agent = job["training_agent"]
-    return RunConfig(episodes=job["episodes"], eval_episodes=job["eval_episodes"], max_steps=job["max_steps"],
-                     seed=job["seed"], training_agent="paper" if agent == "route" else agent,
-                     intermediate_agent=job["intermediate_agent"], learner=LearnerParams(penalty=penalty),
-                     training=training, intermediate=intermediate)
+    return run_config({**job, "training_agent": "paper" if agent == "route" else agent})
 
 
 def make_run(scenario, job: dict[str, Any]):
@@ -206,7 +197,7 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     from piano_sim.world import load
 
     from .pictures import _switch_back
-    from .trainer import summarise, write_outputs
+    from .results import summarise, write_outputs
 
     out = Path(job["output"])
     out.mkdir(parents=True, exist_ok=True)

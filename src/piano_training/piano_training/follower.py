@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .trainer import EpisodeResult, RunConfig
+from .options import RunConfig
+from .results import EpisodeResult
 
 
 class FollowError(RuntimeError):
@@ -179,7 +180,7 @@ class RunFollower:
         if self.on_episode is not None:
             self.on_episode(result, self.successes, self.total_steps)
 
-    # whole episodes (the fused loop, piano_bringup.fused)
+    # whole episodes (the fused loop, piano_training.fused)
     def record_episode(self, c: int, episode: int, learning: bool, stats: np.ndarray, reached: bool,
                        poses: np.ndarray, actions: np.ndarray, wall_time: float) -> None:
         """An episode of copy c run in one go: stats (steps, collisions, path length), poses[k] the pose

@@ -1,7 +1,7 @@
 """The planner training agent and the heading intermediate agent in the fused compiled loop: `piano train
 --training-agent planner --intermediate-agent heading` without Python per step.
 
-The same loop as piano_bringup.fused (read its docstring: the corners and the simulator are its code),
+The same loop as piano_training.fused (read its docstring: the corners and the simulator are its code),
 with the planner (training_agent.shortest: update, then the indicated direction with its seeded
 tie-break) and the heading agent (intermediate_agent.heading_kernels: observe, set_pose, choose) in the
 places of the paper's training and intermediate agents. A step of every copy in `active`, in BatchRun's
@@ -39,6 +39,7 @@ from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
 
 from .fused import _learn, _mark_ended, _propose
+from .results import EpisodeResult
 
 
 def _fused_steps(world, motion, corners, planner, heading, active, state, stats, flags, ranges, learning,
@@ -162,7 +163,7 @@ def _typed(items) -> List:
 
 
 class FusedPlannerLoop:
-    """piano_bringup.fused.FusedLoop for the planner and the heading agent: the copies' state in arrays,
+    """piano_training.fused.FusedLoop for the planner and the heading agent: the copies' state in arrays,
     the agents' own (shared tables, per-copy buffers, generators) in typed lists.
 
     trainings: one PlannerTrainingAgent per copy sharing its tables (TrainingBatch.agents); intermediates:
@@ -275,8 +276,6 @@ def _map_extent(training: PlannerTrainingAgent) -> tuple[float, float, float, fl
 def run_episode(run, episode: int, learning: bool, keep_path: bool,
                 on_step: Callable[[int, int, tuple[float, float, float], int], None] | None):
     """InProcessRun.run_episode in the fused loop: one copy, the agents' own tables and generators."""
-    from .trainer import EpisodeResult
-
     env, training = run.env, run.agents.training
     started = time.perf_counter()
     obs, _ = env.reset(seed=run.config.seed + episode)

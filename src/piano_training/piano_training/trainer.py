@@ -13,88 +13,28 @@ Training episodes learn online with greedy policies; evaluation episodes freeze 
 
 from __future__ import annotations
 
-import csv
-import json
-import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from intermediate_agent.params import IntermediateParams
 from intermediate_agent.registry import make_intermediate_agent
-from learning_agents.params import LearnerParams
 from learning_agents.qlearning import CornerLearner, update_corners
 from learning_agents.qlearning import corner_states as corner_states_kernel
 from piano_sim.env import PianoEnv
-from piano_sim.params import SimParams
 from piano_sim.vec_env import kernel_args
 from piano_sim.world import Scenario
-from training_agent.params import TrainingParams
 from training_agent.registry import make_training_agent
 from training_agent.td import Grid
 
 from . import fused_planner
+from .batch_run import train_batch
 from .fused import FusedLoop, can_fuse
-from .tables import load_into, save_tables
-
-METRIC_FIELDS = ["phase", "copy", "episode", "steps", "collisions", "reached", "path_length", "wall_time_s",
-                 "steps_per_s"]
-
-
-@dataclass
-class RunConfig:
-    episodes: int = 1000
-    eval_episodes: int = 1
-    max_steps: int = 5000
-    seed: int = 0
-    training_agent: str = "paper"
-    intermediate_agent: str = "paper"
-    learner: LearnerParams = field(default_factory=LearnerParams)
-    training: TrainingParams = field(default_factory=TrainingParams)
-    intermediate: IntermediateParams = field(default_factory=IntermediateParams)
-    step_length: float = 4.0
-    path_every: int = 50  # keep the path of every n-th training episode (for pictures)
-    envs: int = 1  # copies of the world stepped together into the same tables (each trains `episodes`)
-
-    def validate(self) -> None:
-        if self.episodes < 0 or self.eval_episodes < 0:
-            raise ValueError("episodes and eval_episodes must be >= 0")
-        if not 1 <= self.envs <= 65535:
-            raise ValueError(f"envs must be in 1..65535, got {self.envs}")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
-
-    def sim_params(self) -> SimParams:
-        return SimParams(step_length=self.step_length, max_steps=self.max_steps,
-                         sensor_range=self.learner.sensor_range, sensor_levels=self.learner.sensor_levels)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-@dataclass
-class EpisodeResult:
-    phase: str
-    episode: int
-    steps: int
-    collisions: int
-    reached: bool
-    path_length: float
-    wall_time_s: float
-    path: np.ndarray | None = None  # (steps + 1, 3) poses, when kept
-    actions: np.ndarray | None = None  # (steps,) joint actions, when kept
-    copy: int = 0  # which copy of the world (piano train --envs)
-
-    def row(self) -> dict[str, Any]:
-        sps = self.steps / self.wall_time_s if self.wall_time_s > 0 else 0.0
-        return {"phase": self.phase, "copy": self.copy, "episode": self.episode, "steps": self.steps,
-                "collisions": self.collisions, "reached": int(self.reached),
-                "path_length": round(self.path_length, 6), "wall_time_s": round(self.wall_time_s, 6),
-                "steps_per_s": round(sps, 1)}
+from .options import RunConfig
+from .results import EpisodeResult, advance, progress_bar, summarise, write_outputs
+from .tables import load_into
 
 
 class Agents:
@@ -124,7 +64,7 @@ class InProcessRun:
     """A run of episodes with the simulator core and the agents in this process."""
 
     def __init__(self, scenario: Scenario, config: RunConfig | None = None, *, compiled: bool = True):
-        """compiled: run the paper's agents in the fused compiled loop (piano_bringup.fused); False keeps
+        """compiled: run the paper's agents in the fused compiled loop (piano_training.fused); False keeps
         the step-by-step loop below, the reference it is tested against."""
         config = config or RunConfig()
         config.validate()
@@ -272,35 +212,11 @@ class InProcessRun:
                              actions.copy() if keep_path else None)
 
 
-def summarise(results: list[EpisodeResult], wall_time: float, total_steps: int) -> dict[str, Any]:
-    train = [r for r in results if r.phase == "train"]
-    evals = [r for r in results if r.phase == "eval"]
-    first = next((r.episode for r in train if r.reached), None)
-    last = train[-100:]
-    return {
-        "episodes": len(train),
-        "first_success_episode": first,
-        "successes": sum(r.reached for r in train),
-        "successes_last_100": sum(r.reached for r in last),
-        "mean_steps_last_100": float(np.mean([r.steps for r in last])) if last else None,
-        "collisions_per_episode_last_100": float(np.mean([r.collisions for r in last])) if last else None,
-        "eval_episodes": len(evals),
-        "eval_reached": sum(r.reached for r in evals),
-        "eval_steps": [r.steps for r in evals],
-        "eval_path_length": [round(r.path_length, 3) for r in evals],
-        "wall_time_s": round(wall_time, 3),
-        "total_steps": total_steps,
-        "steps_per_s": round(total_steps / wall_time, 1) if wall_time > 0 else None,
-    }
-
-
 def train(scenario: Scenario, config: RunConfig, output: str | Path | None = None, *,
           init: str | Path | None = None, init_parts: str = "all", progress: bool = True,
           trace: bool = False) -> dict[str, Any]:
     """`piano train`: train, evaluate, and write metrics, summary, tables and paths to output."""
     if config.envs > 1:
-        from .batch_run import train_batch
-
         return train_batch(scenario, config, output, init=init, init_parts=init_parts, progress=progress,
                            trace=trace)
     run = InProcessRun(scenario, config)
@@ -312,7 +228,7 @@ def train(scenario: Scenario, config: RunConfig, output: str | Path | None = Non
     on_step = (lambda e, k, pose, joint: trace_rows.append((0, e, k, *pose, joint))) if trace else None
     results: list[EpisodeResult] = []
     started = time.perf_counter()
-    bar = _progress_bar(config.episodes + config.eval_episodes, progress, scenario.name)
+    bar = progress_bar(config.episodes + config.eval_episodes, progress, scenario.name)
     successes = 0
     try:
         for episode in range(config.episodes):
@@ -320,11 +236,11 @@ def train(scenario: Scenario, config: RunConfig, output: str | Path | None = Non
             result = run.run_episode(episode, learning=True, keep_path=keep, on_step=on_step)
             results.append(result)
             successes += result.reached
-            _advance(bar, result, successes, run.total_steps, started)
+            advance(bar, result, successes, run.total_steps, started)
         for k in range(config.eval_episodes):
             result = run.run_episode(config.episodes + k, learning=False, keep_path=True, on_step=on_step)
             results.append(result)
-            _advance(bar, result, successes, run.total_steps, started)
+            advance(bar, result, successes, run.total_steps, started)
     finally:
         if bar is not None:
             bar.close()
@@ -340,54 +256,3 @@ def train(scenario: Scenario, config: RunConfig, output: str | Path | None = Non
     return summary
 
 
-def write_outputs(out: Path, scenario: Scenario, config: RunConfig, q_tables: list[np.ndarray],
-                  training_tables: dict[str, np.ndarray], results: list[EpisodeResult],
-                  summary: dict[str, Any], trace_rows: list[tuple] | None,
-                  intermediate_tables: dict[str, np.ndarray] | None = None) -> None:
-    """A run's files: metrics.csv, tables.npz, paths.npz (and trace.csv), then summary.json, last and
-    whole (written aside and renamed): a run folder with a summary is complete (experiments resume by it)."""
-    with open(out / "metrics.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
-        writer.writeheader()
-        for r in results:
-            writer.writerow(r.row())
-    save_tables(out / "tables.npz", q_tables, training_tables,
-                {"scenario": scenario.name, "seed": config.seed, "training_agent": config.training_agent,
-                 "intermediate_agent": config.intermediate_agent, "config": config.to_dict()},
-                intermediate_tables)
-    kept = {f"{r.phase}_{r.episode}": r.path for r in results if r.path is not None}
-    kept.update({f"{r.phase}_{r.episode}_actions": r.actions for r in results if r.actions is not None})
-    np.savez_compressed(out / "paths.npz", **kept)
-    if trace_rows is not None:
-        with open(out / "trace.csv", "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(["copy", "episode", "step", "x", "y", "theta", "joint_action"])
-            writer.writerows(trace_rows)
-    partial = out / "summary.json.partial"
-    partial.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
-    partial.replace(out / "summary.json")
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
-def _progress_bar(total: int, enabled: bool, name: str):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=f"train {name}", unit="ep", dynamic_ncols=True)
-
-
-def _advance(bar, result: EpisodeResult, successes: int, total_steps: int, started: float) -> None:
-    if bar is None:
-        return
-    elapsed = max(1e-9, time.perf_counter() - started)
-    bar.set_postfix(ep=result.episode, steps=result.steps, ok=successes, sps=f"{total_steps / elapsed:.0f}",
-                    refresh=False)
-    bar.update(1)
