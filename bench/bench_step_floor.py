@@ -9,7 +9,11 @@ One step: the simulator node publishes an Observation; the four corner nodes eac
 Proposal, the training node with a Direction; the intermediate node, once it has all five answers of
 that stamp, publishes a Command; the simulator, on the Command, publishes the next Observation
 (7 publishes, 16 deliveries, 3 hops on the critical path). Separate: seven processes; composed: the
-seven nodes in one process on one EventsExecutor. Each run steps --steps times after a warm-up, in a
+seven nodes in one process on one EventsExecutor. Two patterns: `typed`, rclpy's message objects
+(what the graph's nodes took before piano_contract.cdr), and `raw`, what they take now: raw
+subscriptions (the callback gets the serialized bytes) and publishes of bytes serialized once, each
+answer carrying its observation's stamp (bytes 4..12 of the message, the header's stamp) as the
+graph's nodes do. Each run steps --steps times after a warm-up, in a
 random ROS_DOMAIN_ID (100..200) with localhost-only discovery and the graph's Fast DDS profile.
 """
 
@@ -47,10 +51,19 @@ def messages(envs: int):
     return obs, proposals, direction, command
 
 
-def make_node(role: str, envs: int, steps: int, context=None):
+STAMP = slice(4, 12)  # the header's stamp in a serialized message (after the encapsulation header)
+
+
+def _with_stamp(message: bytes, stamped: bytes) -> bytes:
+    return message[:4] + stamped[STAMP] + message[12:]
+
+
+def make_node(role: str, envs: int, steps: int, context=None, raw: bool = False):
     """The node of one role; the simulator's has `.result` (steps/s) once it has stepped `steps` times."""
     from rclpy.node import Node
 
+    if raw:
+        return _make_raw_node(role, envs, steps, context)
     from piano_contract import codec, names
     from piano_interfaces.msg import Command, Direction, Observation, Proposal
 
@@ -113,7 +126,67 @@ def make_node(role: str, envs: int, steps: int, context=None):
     return node
 
 
-def serve(role: str, envs: int, steps: int) -> None:
+def _make_raw_node(role: str, envs: int, steps: int, context=None):
+    """make_node's node with raw subscriptions and publishes of serialized bytes."""
+    import struct
+
+    from rclpy.node import Node
+    from rclpy.serialization import serialize_message
+
+    from piano_contract import codec, names
+    from piano_interfaces.msg import Command, Direction, Observation, Proposal
+
+    obs, proposals, direction, command = (serialize_message(m) if not isinstance(m, list) else
+                                          [serialize_message(p) for p in m] for m in messages(envs))
+    qos = codec.STEP_QOS
+    node = Node(f"floor_{role}", context=context)
+    node.result = None
+    if role == "sim":
+        pub = node.create_publisher(Observation, names.OBSERVATION_TOPIC, qos)
+        state = {"k": 0, "t0": None}
+
+        def on_command(data: bytes) -> None:
+            state["k"] += 1
+            if state["k"] == 50:
+                state["t0"] = time.perf_counter()
+            if state["k"] == 50 + steps:
+                node.result = steps * envs / (time.perf_counter() - state["t0"])
+                return
+            pub.publish(obs[:4] + struct.pack("<iI", state["k"], 0) + obs[12:])
+
+        node.create_subscription(Command, names.COMMAND_TOPIC, on_command, qos, raw=True)
+        node.kick = lambda: pub.publish(obs)
+        node.ready = lambda: pub.get_subscription_count() >= 6
+    elif role.startswith("corner"):
+        i = int(role[-1])
+        pub = node.create_publisher(Proposal, names.proposal_topic(i), qos)
+        answer = proposals[i]
+        node.create_subscription(Observation, names.OBSERVATION_TOPIC,
+                                 lambda data: pub.publish(_with_stamp(answer, data)), qos, raw=True)
+        node.create_subscription(Command, names.COMMAND_TOPIC, lambda data: None, qos, raw=True)
+    elif role == "training":
+        pub = node.create_publisher(Direction, names.DIRECTION_TOPIC, qos)
+        node.create_subscription(Observation, names.OBSERVATION_TOPIC,
+                                 lambda data: pub.publish(_with_stamp(direction, data)), qos, raw=True)
+    else:
+        pub = node.create_publisher(Command, names.COMMAND_TOPIC, qos)
+        heard: dict[bytes, int] = {}
+
+        def arrived(data: bytes) -> None:
+            key = data[STAMP]
+            heard[key] = heard.get(key, 0) + 1
+            if heard[key] == 6:
+                del heard[key]
+                pub.publish(_with_stamp(command, data))
+
+        node.create_subscription(Observation, names.OBSERVATION_TOPIC, arrived, qos, raw=True)
+        node.create_subscription(Direction, names.DIRECTION_TOPIC, arrived, qos, raw=True)
+        for i in range(4):
+            node.create_subscription(Proposal, names.proposal_topic(i), arrived, qos, raw=True)
+    return node
+
+
+def serve(role: str, envs: int, steps: int, raw: bool = False) -> None:
     """A process of one role (separate mode): spin until SIGTERM."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -121,7 +194,7 @@ def serve(role: str, envs: int, steps: int) -> None:
     from piano_contract import runtime
 
     rclpy.init()
-    node = make_node(role, envs, steps)
+    node = make_node(role, envs, steps, raw=raw)
     executor = runtime.make_executor()
     executor.add_node(node)
     try:
@@ -145,7 +218,7 @@ def _step(executor, node, timeout: float) -> float:
     return node.result
 
 
-def run(mode: str, envs: int, steps: int) -> float:
+def run(mode: str, envs: int, steps: int, raw: bool = False) -> float:
     import rclpy
 
     from piano_contract import middleware
@@ -157,10 +230,11 @@ def run(mode: str, envs: int, steps: int) -> float:
     try:
         if mode == "separate":
             children = [subprocess.Popen([sys.executable, __file__, "--serve", role, "--envs", str(envs),
-                                          "--steps", str(steps)]) for role in ROLES[1:]]
-            nodes = [make_node("sim", envs, steps, context)]
+                                          "--steps", str(steps), *(["--raw"] if raw else [])])
+                        for role in ROLES[1:]]
+            nodes = [make_node("sim", envs, steps, context, raw)]
         else:
-            nodes = [make_node(role, envs, steps, context) for role in ROLES]
+            nodes = [make_node(role, envs, steps, context, raw) for role in ROLES]
         from rclpy.experimental import EventsExecutor
 
         executor = EventsExecutor(context=context)
@@ -175,17 +249,19 @@ def run(mode: str, envs: int, steps: int) -> float:
         rclpy.try_shutdown(context=context)
 
 
-def section(results: list[tuple[str, int, float]], steps: int, where: str) -> str:
+def section(results: list[tuple[str, str, int, float]], steps: int, where: str) -> str:
     lines = [f"## {HEADING}", "",
              "Written by `bench/bench_step_floor.py`. Command (repository root, after `. scripts/setup.sh`):",
              "", "    .venv/bin/python bench/bench_step_floor.py --write", "",
              "The graph's step with rclpy alone (module docstring): seven nodes, the typed messages of the "
-             "graph's size, no work in the callbacks. Env-steps/s over "
-             f"{steps} steps after 50 of warm-up; compare with the \"Node graph\" section.", "",
-             "| mode | envs | env-steps/s (floor) | graph target |", "|---|---|---|---|"]
-    for mode, envs, rate in results:
+             "graph's size, no work in the callbacks. `typed`: rclpy's message objects; `raw`: raw "
+             "subscriptions and publishes of serialized bytes, as the graph's nodes take and send them now. "
+             f"Env-steps/s over {steps} steps after 50 of warm-up; compare with the \"Node graph\" section.",
+             "", "| mode | envs | pattern | env-steps/s (floor) | graph target |", "|---|---|---|---|---|"]
+    for mode, pattern, envs, rate in results:
         target = TARGETS.get((mode, envs))
-        lines.append(f"| {mode} | {envs} | **{rate:,.0f}** | {f'{target:,.0f}' if target else '-'} |")
+        lines.append(f"| {mode} | {envs} | {pattern} | **{rate:,.0f}** | "
+                     f"{f'{target:,.0f}' if target else '-'} |")
     lines += ["", provenance(where), ""]
     return "\n".join(lines)
 
@@ -197,10 +273,12 @@ def main() -> int:
     parser.add_argument("--envs", default="1,64")
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--modes", default="separate,composed")
+    parser.add_argument("--patterns", default="typed,raw", help="typed, raw or both (comma separated)")
+    parser.add_argument("--raw", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--write", action="store_true", help=f"update the {HEADING} section of {DOC.name}")
     args = parser.parse_args()
     if args.serve:
-        serve(args.serve, int(args.envs), args.steps)
+        serve(args.serve, int(args.envs), args.steps, args.raw)
         return 0
     os.environ["ROS_DOMAIN_ID"] = str(random.randint(100, 200))
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -208,9 +286,10 @@ def main() -> int:
     results = []
     for envs in [int(n) for n in args.envs.split(",")]:
         for mode in args.modes.split(","):
-            rate = run(mode, envs, args.steps)
-            results.append((mode, envs, rate))
-            print(f"{mode:>9} envs {envs:>3}: {rate:,.0f} env-steps/s (floor)", flush=True)
+            for pattern in args.patterns.split(","):
+                rate = run(mode, envs, args.steps, raw=pattern == "raw")
+                results.append((mode, pattern, envs, rate))
+                print(f"{mode:>9} envs {envs:>3} {pattern:>5}: {rate:,.0f} env-steps/s (floor)", flush=True)
     text = section(results, args.steps, where)
     if args.write:
         write_section(HEADING, text)

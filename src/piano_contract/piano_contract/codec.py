@@ -176,12 +176,12 @@ def _finite(values: np.ndarray, what: str) -> np.ndarray:
 
 
 def _copies(field) -> np.ndarray:
-    copy = _get(field, np.uint16, len(field), "copy")
+    copy = _get(field, np.uint16, len(field), "copy").astype(np.int64)
     if len(copy) == 0:
         raise CodecError("copy is empty: a message holds at least one copy of the world")
-    if len(copy) > 1 and not (np.diff(copy.astype(np.int64)) > 0).all():
+    if len(copy) > 1 and not (copy[1:] > copy[:-1]).all():  # slices: np.diff costs more at these sizes
         raise CodecError("copy must be strictly ascending")
-    return copy.astype(np.int64)
+    return copy
 
 
 # -- observation -----------------------------------------------------------------------------------
