@@ -22,8 +22,8 @@ from pathlib import Path
 from .baseline_rl import ALGOS, REWARDS, _Parser, _whole, moving_average
 
 COLUMNS = ("world", "algo", "reward", "seeds", "steps per seed", "training success rate", "first success",
-           "eval reached", "eval path / OMPL", "best distance left", "eval distance left", "wall s",
-           "steps/s")
+           "eval reached", "eval path / OMPL", "sampled eval reached", "best distance left",
+           "eval distance left", "wall s", "steps/s")
 
 
 def run_folder(root: Path, world: str, algo: str, seed: int) -> Path:
@@ -86,13 +86,18 @@ def table(found: dict[tuple, list[dict]]) -> str:
         reached = [r for r in runs if r["evaluation"]["reached"]]
         ratios = [r["evaluation"]["path_over_ompl"] for r in reached if r["evaluation"]["path_over_ompl"]]
         ratio = f"{_median(ratios):.2f}" if ratios else "-"
+        with_sampled = [r["evaluation_sampled"] for r in runs if "evaluation_sampled" in r]
+        sampled = f"{sum(e['reached'] for e in with_sampled)}/{len(with_sampled)}" if with_sampled else "-"
+        sampled_ratios = [e["path_over_ompl"] for e in with_sampled if e["reached"] and e["path_over_ompl"]]
+        if sampled_ratios:
+            sampled += f" ({_median(sampled_ratios):.2f}x)"
         best = _median([r["best_final_distance"] / r["start_distance"] for r in runs
                         if r["best_final_distance"] is not None])
         left = _median([r["evaluation"]["final_distance"] / r["start_distance"] for r in runs])
         budgets = sorted({r["env_steps"] for r in runs})
         row = [world, algo, runs[0]["reward"], str(len(runs)), "/".join(f"{b:,}" for b in budgets),
                f"{successes}/{episodes}" + (f" ({successes / episodes:.0%})" if episodes else ""), first,
-               f"{len(reached)}/{len(runs)}", ratio, "-" if best is None else f"{best:.2f}",
+               f"{len(reached)}/{len(runs)}", ratio, sampled, "-" if best is None else f"{best:.2f}",
                f"{left:.2f}", f"{_median([r['wall_time_s'] for r in runs]):.0f}",
                f"{_median([r['steps_per_s'] for r in runs]):.0f}"]
         lines.append("| " + " | ".join(row) + " |")
