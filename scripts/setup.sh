@@ -20,6 +20,16 @@ _piano_setup() (
     "$VENV/bin/python" scripts/fix_wheel_cmake.py "$VENV"
     echo "$req_hash" > "$VENV/.requirements.sha256"
   fi
+  # colcon builds our ament_python packages with setuptools' develop command, which setuptools 80 and
+  # later no longer carry whole; the deep-RL extra (torch wants setuptools >= 77) upgrades it. Put the
+  # pinned one back (torch runs with it: only its C++-extension builder would want the newer one).
+  local pinned
+  pinned=$(sed -n 's/^setuptools==//p' requirements.txt)
+  if [ -n "$pinned" ] && [ "$("$VENV/bin/python" -c 'import importlib.metadata as m; print(m.version("setuptools"))')" != "$pinned" ]; then
+    echo "setup: restoring setuptools==$pinned (colcon's build needs it)" >&2
+    "$VENV/bin/pip" install -q "setuptools==$pinned" >>log/pip-install.txt 2>&1 \
+      || { echo "setup: pip install setuptools==$pinned failed, see log/pip-install.txt" >&2; exit 1; }
+  fi
   # Stand-ins (shims/) for ROS packages the wheels lack, built only where none is installed: a real
   # ROS install's own tf2_msgs is never shadowed. Looked for without this workspace's install/.
   local paths="src bringup"
