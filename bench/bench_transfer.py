@@ -153,8 +153,9 @@ def parse_join(line: str) -> tuple[dict, Path]:
     return env, params
 
 
-def chain(world: str, agent: str, tables: Path, out: Path, episodes: int, eval_episodes: int, max_steps: int,
-          seed: int, timeout: float, mujoco: dict | None = None, driver: dict | None = None) -> dict:
+def chain(world: str, agent: str, tables: Path | None, out: Path, episodes: int, eval_episodes: int,
+          max_steps: int, seed: int, timeout: float, mujoco: dict | None = None,
+          driver: dict | None = None) -> dict:
     """One `piano run --external sim` with the driver and the MuJoCo node; the run's summary (plus
     bench_wall_s, the whole chain's wall time, and metrics rows). Raises RuntimeError on failure."""
     mujoco = {**MUJOCO, **(mujoco or {})}
@@ -165,7 +166,8 @@ def chain(world: str, agent: str, tables: Path, out: Path, episodes: int, eval_e
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)
     env["PYTHONUNBUFFERED"] = "1"
-    argv = [PIANO, "run", world, "--external", "sim", "--init", str(tables), "--episodes", str(episodes),
+    init = ["--init", str(tables)] if tables is not None else []  # None: the agents' initial tables
+    argv = [PIANO, "run", world, "--external", "sim", *init, "--episodes", str(episodes),
             "--eval-episodes", str(eval_episodes), "--max-steps", str(max_steps), "--seed", str(seed),
             "-o", str(out), "--no-record", "--no-pictures", "--no-progress", "--step-timeout", "60",
             "--startup-timeout", "120", *agent_flags(agent)]
@@ -258,6 +260,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tables", type=Path, help="folder of <world>-<agent>/tables.npz (else trained)")
     ap.add_argument("--online", type=int, default=0,
                     help="train this many episodes through the driver instead")
+    ap.add_argument("--online-eval", type=int, default=1, help="evaluation episodes after --online training")
+    ap.add_argument("--from-scratch", action="store_true", help="with --online: no tables, the initial ones")
     ap.add_argument("--skip-own", action="store_true", help="do not evaluate in the project's simulator")
     ap.add_argument("--timeout", type=float, default=1800.0, help="s per chain run")
     ap.add_argument("-o", "--output", type=Path, default=ROOT / "runs" / "transfer")
@@ -268,26 +272,37 @@ def main(argv=None) -> int:
         for agent in args.agents:
             name = f"{world}-{agent}"
             max_steps = args.max_steps[0] if agent == "planner" else args.max_steps[1]
-            tables = (args.tables / name / "tables.npz") if args.tables else \
-                train(world, agent, args.train_episodes, args.seed, out / name / "train")
+            if args.online and args.from_scratch:
+                tables = None
+            elif args.tables:
+                tables = args.tables / name / "tables.npz"
+            else:
+                tables = train(world, agent, args.train_episodes, args.seed, out / name / "train")
             if not args.skip_own and not args.online:
                 own = own_sim(world, agent, tables, args.eval_episodes, max_steps, args.seed,
                               out / name / "own")
                 rows.append(row(world, agent, "piano_sim", own, own["bench_wall_s"]))
                 print(table(rows[-1:]).splitlines()[-1], flush=True)
-            tag = f"online{args.online}" if args.online else "mujoco"
+            tag = f"online{args.online}" + ("-scratch" if tables is None else "") if args.online else "mujoco"
             try:
-                got = chain(world, agent, tables, out / name / tag, args.online, 0 if args.online else
-                            args.eval_episodes, max_steps, args.seed, args.timeout)
+                got = chain(world, agent, tables, out / name / tag, args.online,
+                            args.online_eval if args.online else args.eval_episodes, max_steps, args.seed,
+                            args.timeout)
             except RuntimeError as exc:
                 print(f"{name}: {exc}", file=sys.stderr, flush=True)
                 rows.append({"world": world, "agents": agent, "where": f"MuJoCo ({tag}): FAILED {exc}",
                              "eval_episodes": args.eval_episodes, "reached": "-", "path_lengths": [],
                              "steps": [], "wall_s": 0.0})
                 continue
-            where = "MuJoCo via driver" + (f", {args.online} training episodes" if args.online else "")
-            phase = "train" if args.online else "eval"
-            rows.append(row(world, agent, where, got, got["bench_wall_s"], phase))
+            if args.online:
+                start = "initial tables" if tables is None else "the frozen tables"
+                rows.append(row(world, agent, f"MuJoCo via driver, training from {start}", got,
+                                got["bench_wall_s"], "train"))
+                if args.online_eval:
+                    rows.append(row(world, agent, "MuJoCo via driver, evaluation after it", got,
+                                    got["bench_wall_s"], "eval"))
+            else:
+                rows.append(row(world, agent, "MuJoCo via driver", got, got["bench_wall_s"]))
             print(table(rows[-1:]).splitlines()[-1], flush=True)
     text = table(rows)
     print(text)
