@@ -104,7 +104,7 @@ def test_an_added_option_shows_up_on_the_command_line_in_experiments_and_as_a_no
 
 
 def test_the_checks_are_the_same_on_both_surfaces(tmp_path, capsys):
-    """--episodes -1 on the command line, episodes: -1 in an experiment: the same check, one line each."""
+    """--episodes -1 on the command line, episodes: -1 in an experiment's job: the same check."""
     with pytest.raises(SystemExit) as info:
         cli.main(["train", "open", "--episodes", "-1"])
     assert info.value.code == cli.EXIT_USAGE
@@ -112,12 +112,14 @@ def test_the_checks_are_the_same_on_both_surfaces(tmp_path, capsys):
     assert err.strip() == "piano train: argument --episodes: must be at least 0, got -1"
     bad = tmp_path / "bad.yaml"
     bad.write_text("runs:\n  - {name: a, world: open, episodes: -1}\n")
-    with pytest.raises(experiment.ExperimentError) as info:
-        experiment.load_config(bad)
-    assert str(info.value) == f"{bad}: run 'a': episodes: must be at least 0, got -1"
-    bad.write_text("runs:\n  - {name: a, world: open, literal: maybe}\n")
-    with pytest.raises(experiment.ExperimentError, match="literal: expected true or false"):
-        experiment.load_config(bad)
+    run = experiment.load_config(bad)["runs"][0]
+    with pytest.raises(ValueError) as info:  # the job fails (reported with its name; the others carry on)
+        experiment.job_config({**run, "seed": 0}).validate()
+    assert str(info.value) == "episodes: must be at least 0, got -1"
+    bad.write_text("runs:\n  - {name: a, world: open, episodes: two}\n")
+    run = experiment.load_config(bad)["runs"][0]
+    with pytest.raises(TypeError, match="episodes: expected a whole number, got 'two'"):
+        experiment.job_config({**run, "seed": 0}).validate()
 
 
 def test_every_field_has_an_option_with_help():

@@ -119,14 +119,18 @@ def load_config(path: str | Path, *, seeds: list[int] | None = None, episodes: i
 
 
 def _checked(path: Path, run: dict[str, Any]) -> dict[str, Any]:
-    """A run's values by the declaration's checks: one line naming the file, the run and the key."""
+    """A run's seeds as a list of whole numbers, and its names among the declaration's choices: one line
+    naming the file and the run. The numbers' ranges are the RunConfig's checks, in the job (a job that
+    raises is reported with its name, the others carry on)."""
+    seeds = run["seeds"] if isinstance(run["seeds"], list) else [run["seeds"]]
+    try:
+        run["seeds"] = [int(s) for s in seeds]
+    except (TypeError, ValueError):
+        raise ExperimentError(f"{path}: run {run['name']!r}: seeds: expected whole numbers, got {seeds!r}") \
+            from None
     for f, o in declared():
-        if not o.experiment or f.name in ("name", "world") or (run[f.name] is None and f.default is None):
+        if not o.experiment:
             continue
-        try:
-            run[f.name] = o.parse(run[f.name])
-        except ValueError as exc:
-            raise ExperimentError(f"{path}: run {run['name']!r}: {f.name}: {exc}") from None
         choices = o.choices_of(experiment=True)
         if choices is not None and run[f.name] not in choices:
             raise ExperimentError(f"{path}: run {run['name']!r}: unknown {f.name.replace('_', ' ')} "

@@ -283,11 +283,15 @@ class RunConfig:
     envs: int = _default("envs")  # copies of the world stepped together, learning into the same tables
 
     def validate(self) -> None:
-        """The declaration's checks of the options a RunConfig holds; ValueError names the option."""
+        """The declaration's ranges of the whole-number options a RunConfig holds: ValueError naming the
+        option (TypeError for a value that is not a whole number)."""
         for f, o in declared():
             if hasattr(self, f.name) and o.kind is int:
+                value = getattr(self, f.name)
+                if isinstance(value, bool) or not isinstance(value, int):
+                    raise TypeError(f"{f.name}: expected a whole number, got {value!r}")
                 try:
-                    o.parse(getattr(self, f.name))
+                    o.parse(value)
                 except ValueError as exc:
                     raise ValueError(f"{f.name}: {exc}") from None
 
