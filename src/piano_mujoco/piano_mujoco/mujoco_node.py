@@ -318,6 +318,11 @@ class MujocoNode(Node):
             msg.ranges = self.sim.scan(i, self.layouts[i]).tolist()
             self.scan_pubs[i].publish(msg)
 
+    def save(self) -> None:
+        """Called by runtime.run_node when the spin ends: how far the physics fell behind wall time."""
+        self.get_logger().info(f"{self.ticks} ticks, physics time {self.sim.time:.3f} s; {self.behind:.3f} s "
+                               f"of physics dropped (ticks more than {MAX_CATCH_UP:g} s of physics apart)")
+
 
 def main(args=None) -> int:
     return runtime.run_node(MujocoNode, NODE_NAME, args)
