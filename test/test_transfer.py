@@ -5,8 +5,8 @@ Tables learned with `piano train open` (planner + heading, a short budget) drive
 driver_node, in the simulator's place of `piano run open --external sim`), with the parameters of
 bench/bench_transfer.py (docs/mujoco.md, "Driving it with piano_driver"): one frozen evaluation episode,
 which must reach the goal. Every process runs in a private ROS_DOMAIN_ID, discovery LOCALHOST, and is
-stopped at the end, also when the test fails. About 1.5 minutes on a loaded 2-core machine (the
-training's numba compilation is most of it).
+stopped at the end, also when the test fails. 30-40 s on a loaded 2-core machine, the training
+included.
 """
 
 from __future__ import annotations
