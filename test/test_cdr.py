@@ -108,7 +108,8 @@ def test_encode_is_the_filled_message(n):
         proposal.fill(5, copy, bits, q[0], q[1])
     direction = codec.DirectionWriter()
     angles = rng.random(n)
-    assert deserialize_message(direction.encode(6, copy, angles), Direction) == direction.fill(6, copy, angles)
+    assert deserialize_message(direction.encode(6, copy, angles), Direction) == \
+        direction.fill(6, copy, angles)
     command = codec.CommandWriter(force=2.5)
     push, near = rng.integers(0, 4, (n, 4)), rng.integers(0, 2, (n, 4))
     assert deserialize_message(command.encode(7, copy, push, near), Command) == \
@@ -126,7 +127,8 @@ def test_decoders_read_bytes_as_they_read_messages(n):
         a, b = getattr(from_bytes, name), getattr(from_msg, name)
         assert np.array_equal(a, b) and np.asarray(a).dtype == np.asarray(b).dtype, name
     assert from_bytes.ranges.flags.writeable  # the compiled kernels take writable arrays
-    command = codec.CommandWriter().fill(3, np.arange(n), rng.integers(0, 4, (n, 4)), rng.integers(0, 2, (n, 4)))
+    push, near = rng.integers(0, 4, (n, 4)), rng.integers(0, 2, (n, 4))
+    command = codec.CommandWriter().fill(3, np.arange(n), push, near)
     a, b = codec.decode_command(serialize_message(command)), codec.decode_command(command)
     assert np.array_equal(a.push, b.push) and np.array_equal(a.obstacle_near, b.obstacle_near)
 
