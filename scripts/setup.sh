@@ -43,6 +43,7 @@ _piano_setup() (
              -not -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum) | sha256sum | cut -d' ' -f1)
   if [ ! -f install/setup.bash ] || [ "$(cat install/.source.sha256 2>/dev/null)" != "$src_hash" ]; then
     echo "setup: colcon build" >&2
+    "$VENV/bin/python" scripts/prune_install.py install $paths
     # Built in place (no rm -rf): commands running from install/ meanwhile keep working.
     command -v cmake >/dev/null && command -v cc >/dev/null \
       || { echo "setup: the message package needs cmake and a C compiler (apt-get install cmake g++)" >&2; exit 1; }
