@@ -17,6 +17,7 @@
   <exec_depend>intermediate_agent</exec_depend>
   <exec_depend>piano_recorder</exec_depend>
   <exec_depend>piano_training</exec_depend>
+  <exec_depend>piano_gym</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -171,3 +171,12 @@ def test_tiny_run_trains_and_writes_its_outputs(algo, envs, tmp_path, capsys):
     assert set(summary["evaluation_sampled"]) == set(summary["evaluation"])
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "model.zip").stat().st_size > 0
+
+
+def test_the_piano_command_hands_baseline_rl_its_arguments(capsys):
+    from piano_bringup.cli import build_parser, main
+
+    assert main(["baseline-rl", "nowhere", "--algo", "ppo"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("piano baseline-rl: nowhere:") and len(err.splitlines()) == 1
+    assert "baseline-rl" in build_parser().format_help()

@@ -36,7 +36,11 @@ MODULE_KEYS = {
     "gymnasium": ("python3-gymnasium", "gymnasium"),
     "pettingzoo": ("python3-pettingzoo", "pettingzoo"),
     "mujoco": ("python3-mujoco", "mujoco"),
+    # the deep-RL extra (requirements-rl.txt), imported by piano_gym's baselines only when they train
+    "torch": ("python3-torch", "torch"),
+    "stable_baselines3": ("python3-stable-baselines3", "stable-baselines3"),
 }
+REQUIREMENTS = ("requirements.txt", "requirements-rl.txt")  # the set-up's pins, and the extra's
 
 
 def package_dirs() -> list[Path]:
@@ -78,10 +82,11 @@ def ros_packages() -> set[str]:
 
 def pinned() -> set[str]:
     names = set()
-    for line in (ROOT / "requirements.txt").read_text().splitlines():
-        match = re.match(r"\s*([A-Za-z0-9_.\-]+)", line)
-        if match and not line.lstrip().startswith("#"):
-            names.add(match.group(1).lower().replace("_", "-"))
+    for requirements in REQUIREMENTS:
+        for line in (ROOT / requirements).read_text().splitlines():
+            match = re.match(r"\s*([A-Za-z0-9_.\-]+)", line)
+            if match and not line.lstrip().startswith(("#", "-")):
+                names.add(match.group(1).lower().replace("_", "-"))
     return names
 
 
@@ -109,7 +114,7 @@ def test_every_imported_library_is_pinned():
     pins = pinned()
     used = {module for d in package_dirs() for module in imported(d) if module in MODULE_KEYS}
     missing = sorted(MODULE_KEYS[m][1] for m in used if MODULE_KEYS[m][1] not in pins)
-    assert not missing, f"requirements.txt pins none of: {', '.join(missing)}"
+    assert not missing, f"{' and '.join(REQUIREMENTS)} pin none of: {', '.join(missing)}"
 
 
 def test_the_check_sees_a_missing_dependency(tmp_path):

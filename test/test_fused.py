@@ -99,6 +99,7 @@ def batch(world: str, config: RunConfig, compiled: bool):
 def test_copies_equal_the_step_by_step_batch(envs, parallel_from, monkeypatch):
     """Serial and parallel (numba threads over the copies) simulator steps alike."""
     monkeypatch.setattr(fused, "PARALLEL_FROM", parallel_from)
+    monkeypatch.setattr(fused, "THREADS", 2)  # as NUMBA_NUM_THREADS=2 asks
     config = RunConfig(episodes=3, eval_episodes=2, max_steps=400, seed=3, envs=envs)
     reference, ref_follower = batch("room", config, compiled=False)
     run, follower = batch("room", config, compiled=True)
@@ -178,3 +179,9 @@ def test_the_serial_and_parallel_kernels_have_cache_files_of_their_own():
     assert not serial.targetoptions.get("parallel") and parallel.targetoptions.get("parallel")
     names = {k._cache._cache_file._index_name for k in (serial, parallel)}  # noqa: SLF001
     assert len(names) == 2, names
+
+
+def test_threads_are_asked_for_not_numbas_default():
+    assert fused.asked_threads({}) == 1
+    assert fused.asked_threads({"NUMBA_NUM_THREADS": "2"}) == 2
+    assert fused.asked_threads({"NUMBA_NUM_THREADS": "many"}) == 1

@@ -77,10 +77,22 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=cmd_train)
     for module in SUBCOMMANDS:
         module.add_commands(sub)
+    # Listed here, parsed by piano_gym.baseline_rl (main hands it the arguments): importing the
+    # Gymnasium environments costs about 1 s, which no other command should pay.
+    sub.add_parser(BASELINE_RL, help="train a deep-RL baseline (stable-baselines3 PPO or DQN) on a world, "
+                                     "through the Gymnasium environment (docs/gym.md)")
     return parser
 
 
+BASELINE_RL = "baseline-rl"
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == [BASELINE_RL]:
+        from piano_gym.baseline_rl import main as baseline_rl
+
+        return baseline_rl(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -15,6 +15,10 @@
   <!-- pip only (requirements.txt pins them), named like the project's other pip-only keys (python3-ray) -->
   <exec_depend>python3-gymnasium</exec_depend>
   <exec_depend>python3-pettingzoo</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- the deep-RL extra (requirements-rl.txt): only `piano baseline-rl` trains with them -->
+  <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-stable-baselines3</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

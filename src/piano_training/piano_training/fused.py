@@ -21,6 +21,7 @@ corners of equal parameters. Anything else takes the step-by-step loops.
 from __future__ import annotations
 
 import math
+import os
 import types
 
 import numba
@@ -36,7 +37,21 @@ from training_agent.td import _ANGLES, _STEPS, TDTrainingAgent, _best_neighbours
 ANGLES = np.array(_ANGLES)
 STEP_ROWS = np.array([dr for dr, _ in _STEPS], dtype=np.int64)
 STEP_COLS = np.array([dc for _, dc in _STEPS], dtype=np.int64)
-PARALLEL_FROM = 8  # copies from which the simulator's step runs on numba's threads
+PARALLEL_FROM = 8  # copies from which the simulator's step runs on numba's threads, when asked for
+
+
+def asked_threads(environ=os.environ) -> int:
+    """numba threads the user asked for with NUMBA_NUM_THREADS; 1 (the serial kernel) when unset. Not
+    numba's own default (every core): a parallel step waits for its slowest thread every step, so
+    another busy process on one core made it 10x slower than the serial kernel (docs/BENCHMARKS.md,
+    "Training speed: fused loop"); on cores that are otherwise idle it pays, and the user says so."""
+    try:
+        return max(1, int(environ.get("NUMBA_NUM_THREADS", "1")))
+    except ValueError:
+        return 1  # numba itself refuses such a value when it starts its threads
+
+
+THREADS = asked_threads()
 
 
 def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alpha, gamma, penalty,
@@ -272,8 +287,7 @@ class FusedLoop:
         """Steps of the copies in `active` (sorted) until some episode ends; the copies whose episode
         ended."""
         active = np.ascontiguousarray(active, dtype=np.int64)
-        kernel = fused_steps_parallel if len(active) >= PARALLEL_FROM and numba.config.NUMBA_NUM_THREADS > 1 \
-            else fused_steps
+        kernel = fused_steps_parallel if THREADS > 1 and len(active) >= PARALLEL_FROM else fused_steps
         kernel(*self._static, active, self.state, self.stats, self.flags,
                self.ranges, self.learning, self.prev_state, self.prev_action, self.armed, self.prev_x,
                self.prev_y, self.t_learning, self.has_target, self.target, self.t_rngs, self.still,
