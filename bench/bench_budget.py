@@ -6,7 +6,8 @@ one copy on one core and 64 copies on every core, paper agents and planner + hea
 Each case trains from fresh tables (learning on, `piano train`'s code: InProcessRun for one copy,
 BatchRun for many) until at least --steps environment steps were made, after a warm-up run (numba's
 cache, compilation); the best of --repeats runs is reported. One-copy cases run pinned to one core,
-the many-copy cases on every core of the machine (numba's threads). With --write the table goes into
+the many-copy cases on every core of the machine (numba's threads: NUMBA_NUM_THREADS is set to the
+machine's cores unless given). With --write the table goes into
 the "Training speed: fused loop" section of docs/BENCHMARKS.md (only that section is touched).
 """
 
@@ -18,6 +19,10 @@ import sys
 import time
 
 from benchlib import ROOT, machine, provenance, write_section
+
+# The many-copy cases run on every core: piano_training.fused takes numba's threads only when asked
+# (NUMBA_NUM_THREADS), read when it is imported.
+os.environ.setdefault("NUMBA_NUM_THREADS", str(os.cpu_count() or 1))
 
 for _pkg in [ROOT / "bringup", *sorted((ROOT / "src").iterdir())]:
     if (_pkg / "package.xml").exists() and str(_pkg) not in sys.path:
