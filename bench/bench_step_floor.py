@@ -54,23 +54,64 @@ def messages(envs: int):
 STAMP = slice(4, 12)  # the header's stamp in a serialized message (after the encapsulation header)
 
 
-def _with_stamp(message: bytes, stamped: bytes) -> bytes:
-    return message[:4] + stamped[STAMP] + message[12:]
+class _Typed:
+    """rclpy's message objects: an answer carries its observation's stamp."""
+
+    @staticmethod
+    def key(msg):
+        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    @staticmethod
+    def answer(template, msg):
+        template.header.stamp = msg.header.stamp
+        return template
+
+    @staticmethod
+    def stamped(template, k: int):
+        from piano_contract import codec
+
+        codec.set_stamp(template.header.stamp, k)
+        return template
+
+
+class _Raw:
+    """Serialized bytes, as the graph's nodes take and send them: the stamp is bytes 4..12."""
+
+    @staticmethod
+    def key(data: bytes) -> bytes:
+        return data[STAMP]
+
+    @staticmethod
+    def answer(template: bytes, data: bytes) -> bytes:
+        return template[:4] + data[STAMP] + template[12:]
+
+    @staticmethod
+    def stamped(template: bytes, k: int) -> bytes:
+        import struct
+
+        return template[:4] + struct.pack("<iI", k, 0) + template[12:]
 
 
 def make_node(role: str, envs: int, steps: int, context=None, raw: bool = False):
     """The node of one role; the simulator's has `.result` (steps/s) once it has stepped `steps` times."""
     from rclpy.node import Node
+    from rclpy.serialization import serialize_message
 
-    if raw:
-        return _make_raw_node(role, envs, steps, context)
     from piano_contract import codec, names
     from piano_interfaces.msg import Command, Direction, Observation, Proposal
 
+    pattern = _Raw if raw else _Typed
     obs, proposals, direction, command = messages(envs)
+    if raw:
+        obs, direction, command = (serialize_message(m) for m in (obs, direction, command))
+        proposals = [serialize_message(m) for m in proposals]
     qos = codec.STEP_QOS
     node = Node(f"floor_{role}", context=context)
     node.result = None
+
+    def subscribe(msg_type, topic, callback) -> None:
+        node.create_subscription(msg_type, topic, callback, qos, raw=raw)
+
     if role == "sim":
         pub = node.create_publisher(Observation, names.OBSERVATION_TOPIC, qos)
         state = {"k": 0, "t0": None}
@@ -82,107 +123,36 @@ def make_node(role: str, envs: int, steps: int, context=None, raw: bool = False)
             if state["k"] == 50 + steps:
                 node.result = steps * envs / (time.perf_counter() - state["t0"])
                 return
-            codec.set_stamp(obs.header.stamp, state["k"])
-            pub.publish(obs)
+            pub.publish(pattern.stamped(obs, state["k"]))
 
-        node.create_subscription(Command, names.COMMAND_TOPIC, on_command, qos)
+        subscribe(Command, names.COMMAND_TOPIC, on_command)
         node.kick = lambda: pub.publish(obs)
         node.ready = lambda: pub.get_subscription_count() >= 6
     elif role.startswith("corner"):
         i = int(role[-1])
         pub = node.create_publisher(Proposal, names.proposal_topic(i), qos)
         answer = proposals[i]
-
-        def on_observation(msg, pub=pub, answer=answer) -> None:
-            answer.header.stamp = msg.header.stamp
-            pub.publish(answer)
-
-        node.create_subscription(Observation, names.OBSERVATION_TOPIC, on_observation, qos)
-        node.create_subscription(Command, names.COMMAND_TOPIC, lambda msg: None, qos)
+        subscribe(Observation, names.OBSERVATION_TOPIC, lambda msg: pub.publish(pattern.answer(answer, msg)))
+        subscribe(Command, names.COMMAND_TOPIC, lambda msg: None)
     elif role == "training":
         pub = node.create_publisher(Direction, names.DIRECTION_TOPIC, qos)
-
-        def on_observation(msg) -> None:
-            direction.header.stamp = msg.header.stamp
-            pub.publish(direction)
-
-        node.create_subscription(Observation, names.OBSERVATION_TOPIC, on_observation, qos)
+        subscribe(Observation, names.OBSERVATION_TOPIC,
+                  lambda msg: pub.publish(pattern.answer(direction, msg)))
     else:
         pub = node.create_publisher(Command, names.COMMAND_TOPIC, qos)
-        heard: dict[int, int] = {}
+        heard: dict = {}
 
         def arrived(msg) -> None:
-            key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            key = pattern.key(msg)
             heard[key] = heard.get(key, 0) + 1
             if heard[key] == 6:  # the observation, four proposals, the direction
                 del heard[key]
-                command.header.stamp = msg.header.stamp
-                pub.publish(command)
+                pub.publish(pattern.answer(command, msg))
 
-        node.create_subscription(Observation, names.OBSERVATION_TOPIC, arrived, qos)
-        node.create_subscription(Direction, names.DIRECTION_TOPIC, arrived, qos)
+        subscribe(Observation, names.OBSERVATION_TOPIC, arrived)
+        subscribe(Direction, names.DIRECTION_TOPIC, arrived)
         for i in range(4):
-            node.create_subscription(Proposal, names.proposal_topic(i), arrived, qos)
-    return node
-
-
-def _make_raw_node(role: str, envs: int, steps: int, context=None):
-    """make_node's node with raw subscriptions and publishes of serialized bytes."""
-    import struct
-
-    from rclpy.node import Node
-    from rclpy.serialization import serialize_message
-
-    from piano_contract import codec, names
-    from piano_interfaces.msg import Command, Direction, Observation, Proposal
-
-    obs, proposals, direction, command = (serialize_message(m) if not isinstance(m, list) else
-                                          [serialize_message(p) for p in m] for m in messages(envs))
-    qos = codec.STEP_QOS
-    node = Node(f"floor_{role}", context=context)
-    node.result = None
-    if role == "sim":
-        pub = node.create_publisher(Observation, names.OBSERVATION_TOPIC, qos)
-        state = {"k": 0, "t0": None}
-
-        def on_command(data: bytes) -> None:
-            state["k"] += 1
-            if state["k"] == 50:
-                state["t0"] = time.perf_counter()
-            if state["k"] == 50 + steps:
-                node.result = steps * envs / (time.perf_counter() - state["t0"])
-                return
-            pub.publish(obs[:4] + struct.pack("<iI", state["k"], 0) + obs[12:])
-
-        node.create_subscription(Command, names.COMMAND_TOPIC, on_command, qos, raw=True)
-        node.kick = lambda: pub.publish(obs)
-        node.ready = lambda: pub.get_subscription_count() >= 6
-    elif role.startswith("corner"):
-        i = int(role[-1])
-        pub = node.create_publisher(Proposal, names.proposal_topic(i), qos)
-        answer = proposals[i]
-        node.create_subscription(Observation, names.OBSERVATION_TOPIC,
-                                 lambda data: pub.publish(_with_stamp(answer, data)), qos, raw=True)
-        node.create_subscription(Command, names.COMMAND_TOPIC, lambda data: None, qos, raw=True)
-    elif role == "training":
-        pub = node.create_publisher(Direction, names.DIRECTION_TOPIC, qos)
-        node.create_subscription(Observation, names.OBSERVATION_TOPIC,
-                                 lambda data: pub.publish(_with_stamp(direction, data)), qos, raw=True)
-    else:
-        pub = node.create_publisher(Command, names.COMMAND_TOPIC, qos)
-        heard: dict[bytes, int] = {}
-
-        def arrived(data: bytes) -> None:
-            key = data[STAMP]
-            heard[key] = heard.get(key, 0) + 1
-            if heard[key] == 6:
-                del heard[key]
-                pub.publish(_with_stamp(command, data))
-
-        node.create_subscription(Observation, names.OBSERVATION_TOPIC, arrived, qos, raw=True)
-        node.create_subscription(Direction, names.DIRECTION_TOPIC, arrived, qos, raw=True)
-        for i in range(4):
-            node.create_subscription(Proposal, names.proposal_topic(i), arrived, qos, raw=True)
+            subscribe(Proposal, names.proposal_topic(i), arrived)
     return node
 
 
