@@ -40,7 +40,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from piano_training.trainer import train
 
     scenario = load_scenario(args.scenario)
-    config = run_config(args)
+    config = run_config(args, scenario)
     output = args.output or Path("runs") / scenario.name
     try:
         summary = train(scenario, config, output, init=args.init, init_parts=args.init_parts,

@@ -51,9 +51,11 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     add_arguments(parser)
 
 
-def run_config(args: argparse.Namespace):
-    """The RunConfig of the parsed options; an agent that does not exist is a one-line UserError."""
-    from piano_training.options import flag_of, run_config, unknown_choice
+def run_config(args: argparse.Namespace, scenario=None):
+    """The RunConfig of the parsed options on the scenario (its lengths, unless the command line gives
+    them: the command line wins); an agent that does not exist, or a length that cannot work with the
+    scenario's object, is a one-line UserError."""
+    from piano_training.options import flag_of, length_problem, run_config, unknown_choice
 
     values = vars(args)
     unknown = unknown_choice(values)
@@ -61,7 +63,10 @@ def run_config(args: argparse.Namespace):
         name, option, value, choices = unknown
         raise UserError(f"{flag_of(name)}: unknown {option.what} {value!r} "
                         f"(choose from {', '.join(choices)})")
-    return run_config(values)
+    problem = length_problem(values, scenario) if scenario is not None else None
+    if problem is not None:
+        raise UserError(problem)
+    return run_config(values, scenario)
 
 
 def summary_line(summary: dict, output: Path) -> str:

@@ -84,11 +84,11 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
     _check_supported(config)
     scenario_path = str(scenario.path)
     options = node_parameters(config)  # the run options each node takes (piano_training.options)
-    sim = {"scenario": scenario_path, **options["sim"], "step_period": float(step_period),
-           "step_length": float(config.step_length)}
+    # the lengths are among the options' node parameters: the scenario's effective ones (piano_sim.lengths)
+    # unless the command line gave them, as `piano train` runs them
+    sim = {"scenario": scenario_path, **options["sim"], "step_period": float(step_period)}
     learner = options["corner"]
-    training = {**options["training"], "cell_size": float(config.training.cell_size),
-                "tables_in": training_in, "tables_out": str(training_out)}
+    training = {**options["training"], "tables_in": training_in, "tables_out": str(training_out)}
     intermediate = {**options["intermediate"], "scenario": scenario_path,
                     "tables_in": intermediate_in, "tables_out": str(intermediate_out)}
     nodes = [NodeSpec(names.SIM_NODE, SIM.package, SIM.executable, sim)]
@@ -108,6 +108,24 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
     return GraphPlan(nodes, kinds, {}, corner_out, training_out, intermediate_out, init_meta)
 
 
+# Lengths the plan passes that a node does not declare yet: it keeps the paper's value, so a run that
+# needs another one is refused rather than run apart from `piano train` (length -> (node, the paper's)).
+LENGTHS_NODES_IGNORE = {"sensor_range": ("the simulator and corner nodes", 30.0),
+                        "heading_cell": ("the intermediate node", 10.0),
+                        "intermediate step_length": ("the intermediate node", 4.0)}
+
+
+def _lengths_of(config: RunConfig) -> dict[str, float]:
+    """The lengths of LENGTHS_NODES_IGNORE the run's agents use (the paper's intermediate agent none)."""
+    lengths = {"sensor_range": config.learner.sensor_range}
+    mode = config.intermediate_agent
+    if mode in ("tabu", "heading"):  # its memory's pose bin is the step / 4; heading's turns read the
+        lengths["intermediate step_length"] = config.step_length  # joint actions' rotations, which it scales
+    if mode == "heading":
+        lengths["heading_cell"] = config.intermediate.heading_cell
+    return lengths
+
+
 def _check_supported(config: RunConfig) -> None:
     """The nodes take the run's options as parameters; a RunConfig they cannot express is refused."""
     from dataclasses import replace
@@ -116,13 +134,21 @@ def _check_supported(config: RunConfig) -> None:
     from learning_agents.params import LearnerParams
     from training_agent.params import TrainingParams
 
+    for name, value in _lengths_of(config).items():
+        node, taken = LENGTHS_NODES_IGNORE[name]
+        if value != taken:
+            raise GraphError(f"the node graph cannot run this configuration yet: {name} {value:g} is not "
+                             f"a parameter of {node}, which keep the paper's {taken:g} (run it with piano "
+                             "train, or give the paper's lengths)")
     penalty = -1.0 / config.max_steps
     literal = not config.training.blocked_target_update
+    i = config.intermediate
     expressible = {
-        "learner": LearnerParams(penalty=penalty),
+        "learner": LearnerParams(penalty=penalty, sensor_range=config.learner.sensor_range),
         "training": replace(TrainingParams(blocked_penalty=penalty, cell_size=config.training.cell_size),
                             blocked_target_update=not literal),
-        "intermediate": replace(IntermediateParams(), deadlock_rule=config.intermediate.deadlock_rule),
+        "intermediate": replace(IntermediateParams(heading_cell=i.heading_cell),
+                                deadlock_rule=i.deadlock_rule),
     }
     for name, value in expressible.items():
         if getattr(config, name) != value:

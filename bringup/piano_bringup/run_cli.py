@@ -107,7 +107,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.config:
         _apply_config(args, args.parser, args.config)
     scenario = load_scenario(args.scenario)
-    config = run_config(args)
+    config = run_config(args, scenario)
     if args.init is not None and not Path(args.init).exists():
         raise UserError(f"--init: {args.init}: file not found")
     output = args.output or Path("runs") / scenario.name

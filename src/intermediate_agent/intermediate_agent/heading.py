@@ -41,7 +41,7 @@ import numpy as np
 
 from . import heading_kernels as hk
 from .params import IntermediateParams
-from .tabu import TabuIntermediateAgent
+from .tabu import TabuIntermediateAgent, pose_bin_of
 
 # The 8 cell-to-cell moves (d col, d row), counter-clockwise from east: move k points at k * 45 degrees.
 MOVES = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1))
@@ -184,10 +184,10 @@ class HeadingIntermediateAgent(TabuIntermediateAgent):
 
     def __init__(self, corner_actions: np.ndarray, translation_angle: np.ndarray, moves: np.ndarray,
                  params: IntermediateParams = IntermediateParams(), seed: int = 0, *,
-                 rotation: np.ndarray | None = None):
+                 rotation: np.ndarray | None = None, pose_bin: float = 1.0):
         self._hs = np.zeros(hk.HS_SIZE, dtype=np.int64)  # the kernels' per-episode state (heading_kernels)
         self._hf = np.zeros(1)
-        super().__init__(corner_actions, translation_angle, moves, params, seed)
+        super().__init__(corner_actions, translation_angle, moves, params, seed, pose_bin=pose_bin)
         if rotation is None:
             raise ValueError("the heading intermediate agent needs the joint actions' rotations")
         self.rotation = np.ascontiguousarray(rotation, dtype=np.float64)
@@ -207,7 +207,7 @@ class HeadingIntermediateAgent(TabuIntermediateAgent):
     @classmethod
     def for_table(cls, table, params: IntermediateParams = IntermediateParams(), seed: int = 0):
         return cls(table.corner_actions, table.translation_angle, table.moves, params, seed,
-                   rotation=table.rotation)
+                   rotation=table.rotation, pose_bin=pose_bin_of(table))
 
     @property
     def store(self) -> HeadingTables:

@@ -5,10 +5,12 @@ The physics is deterministic, so a greedy policy that returns to a pose it has b
 what it did there, and can cycle for ever (for example turning back and forth in front of a
 door, with frozen tables in evaluation). This agent remembers, for the current episode only,
 which joint actions it has taken at each pose (binned to pose_bin units and heading_bin
-radians) and does not take them again there while an untried candidate remains (the same
-escalation as the paper's deadlock rule). Nothing is learned across episodes: the memory is
-working memory, cleared by begin_episode. By default the memory is used only in episodes
-without learning (frozen evaluation): while learning, the corners' Q-values and the training
+radians; built from a joint-action table, pose_bin is its shortest translation, one corner's push,
+step_length / 4: the memory follows the step and with it the object, piano_sim.lengths) and does not
+take them again there while an untried candidate remains (the same escalation as the paper's
+deadlock rule). Nothing is learned across episodes: the memory is working memory, cleared by
+begin_episode. By default the memory is used only in episodes without learning (frozen
+evaluation): while learning, the corners' Q-values and the training
 agent's model change after every failure and break cycles themselves, and measured on `mouse`
 the memory then hindered training (0 of 60 episodes reached the goal with it, 26 without).
 """
@@ -36,6 +38,11 @@ class TabuIntermediateAgent(IntermediateAgent):
         self.heading_bin = heading_bin
         self._done: dict[tuple[int, int, int], np.ndarray] = {}
         self._key: tuple[int, int, int] | None = None
+
+    @classmethod
+    def for_table(cls, table, params: IntermediateParams = IntermediateParams(), seed: int = 0):
+        return cls(table.corner_actions, table.translation_angle, table.moves, params, seed,
+                   pose_bin=pose_bin_of(table))
 
     def begin_episode(self) -> None:
         super().begin_episode()
@@ -73,3 +80,9 @@ class TabuIntermediateAgent(IntermediateAgent):
                 done = self._done[self._key] = np.zeros(len(self.moves), dtype=bool)
             done[joint] = True
         super().observe(joint, moved)
+
+
+def pose_bin_of(table) -> float:
+    """The memory's pose bin for a joint-action table: its shortest translation, one corner's push
+    (step_length / 4: 1 for the paper's step of 4); 1 for a table that does not say its step."""
+    return float(getattr(table, "step_length", 4.0)) / 4.0

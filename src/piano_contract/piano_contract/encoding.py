@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-SENSOR_RANGE = 30.0  # paper section 4: sensor range = 30
+SENSOR_RANGE = 30.0  # paper section 4: range 30, for its 40 x 20 object (a scenario's: piano_sim.lengths)
 SENSOR_LEVELS = 6  # "sensibility = 6 levels": 0 = touching ... 5 = nothing within range
 RAYS_PER_CORNER = 5
 RAY_OFFSETS = np.deg2rad([-90.0, -45.0, 0.0, 45.0, 90.0])  # around the corner's outward diagonal

@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from piano_sim.env import PianoEnv
-from piano_sim.params import SimParams
+from piano_sim.params import SimParams, scenario_sim_params
 from piano_sim.physics import N_CORNER_ACTIONS, N_CORNERS, N_JOINT_ACTIONS
 from piano_sim.world import Scenario, load
 
@@ -40,7 +40,7 @@ class Config:
 
     @property
     def params(self) -> SimParams:
-        return SimParams(max_steps=self.max_episode_steps)
+        return scenario_sim_params(self.scenario, self.max_episode_steps)  # the scenario's step and range
 
 
 def make_config(scenario: str | Path | Scenario, action_mode: str, reward: str, max_episode_steps: int | None,

@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from .world import Scenario, WorldError, load_scenario, resolve_scenario, validate_scenario
+from .lengths import LENGTH_NAMES, EffectiveLengths, level_thresholds, scenario_lengths
+from .params import SimParams
+from .world import LENGTH_FIELDS, Scenario, WorldError, load_scenario, resolve_scenario, validate_scenario
 
 _FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
 
@@ -42,6 +44,7 @@ class CheckReport:
     narrowest_passage: float | None  # bottleneck width (world units) from start to goal; None: no route
     route_problem: str | None
     unknown_cells: int = 0  # cells the map marks unknown (-1): obstacles for the object
+    lengths: EffectiveLengths | None = None  # the model's lengths (piano_sim.lengths), as every run uses them
 
     @property
     def needs_rotation(self) -> bool | None:
@@ -168,7 +171,8 @@ def check_scenario(scenario: Scenario | str | Path) -> CheckReport:
         object_length=spec.length, object_width=spec.width,
         start_valid=start_problem is None, start_problem=start_problem,
         goal_valid=goal_problem is None, goal_problem=goal_problem,
-        narrowest_passage=narrowest, route_problem=route_problem, unknown_cells=world.unknown_cells)
+        narrowest_passage=narrowest, route_problem=route_problem, unknown_cells=world.unknown_cells,
+        lengths=scenario_lengths(scenario))
 
 
 def format_report(report: CheckReport) -> str:
@@ -184,6 +188,7 @@ def format_report(report: CheckReport) -> str:
         f"  free fraction: {report.free_fraction:.3f}",
         f"  unknown cells: {report.unknown_cells} (counted as obstacles)",
         f"  object: {report.object_length:g} x {report.object_width:g}",
+        *_length_lines(report.lengths),
         f"  start valid: {verdict(report.start_valid, report.start_problem)}",
         f"  goal valid: {verdict(report.goal_valid, report.goal_problem)}",
     ]
@@ -198,3 +203,22 @@ def format_report(report: CheckReport) -> str:
             lines.append(f"  route: NO ({report.route_problem})")
     lines.append(f"  result: {'ok' if report.ok else 'PROBLEMS'}")
     return "\n".join(lines)
+
+
+def _length_lines(lengths: EffectiveLengths | None) -> list[str]:
+    """The effective lengths, each with where it came from (the file's field, or scaled from the object)."""
+    if lengths is None:
+        return []
+    lines = [f"  lengths (world units; scaled = the paper's value for 40 x 20 x {lengths.factor:g}):"]
+    for name in LENGTH_NAMES:
+        value = getattr(lengths.values, name)
+        source = f"set by {LENGTH_FIELDS[name]}" if lengths.given(name) else "scaled"
+        extra = ""
+        if name == "sensor_range":
+            levels = SimParams().sensor_levels
+            bounds = ", ".join(f"{t:g}" for t in level_thresholds(value, levels))
+            extra = f"; {levels} levels, rising at {bounds}"
+        if name == "step_length":
+            extra = f"; the tabu memory's pose bin: step / 4 = {value / 4:g}"
+        lines.append(f"    {name}: {value:g} ({source}{extra})")
+    return lines

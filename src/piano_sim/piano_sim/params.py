@@ -1,4 +1,5 @@
-"""The simulator's parameters, with the paper's defaults (section 4), in one place."""
+"""The simulator's parameters, with the paper's defaults (section 4), in one place; scenario_sim_params
+gives a scenario's (its lengths follow its object, piano_sim.lengths)."""
 
 from __future__ import annotations
 
@@ -6,10 +7,14 @@ from dataclasses import dataclass
 
 from piano_contract.encoding import SENSOR_LEVELS, SENSOR_RANGE
 
+from .lengths import scenario_lengths
+
 
 @dataclass(frozen=True)
 class SimParams:
-    step_length: float = 4.0  # "movement length is 4 per step": a unanimous push moves the centre 4
+    # "movement length is 4 per step": a unanimous push moves the centre 4 (for the paper's 40 x 20 object;
+    # a scenario's: scenario_sim_params)
+    step_length: float = 4.0
     sensor_range: float = SENSOR_RANGE  # sensor range = 30
     sensor_levels: int = SENSOR_LEVELS  # sensibility = 6 levels
     max_steps: int = 5000  # "the max step number is 5000"
@@ -23,3 +28,10 @@ class SimParams:
             raise ValueError(f"sensor_levels must be at least 2, got {self.sensor_levels}")
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
+
+
+def scenario_sim_params(scenario, max_steps: int = SimParams.max_steps) -> SimParams:
+    """The simulator's parameters on a scenario (piano_sim.world.Scenario): its effective step length and
+    sensor range (piano_sim.lengths), what `piano train` and the node graph simulate it with."""
+    lengths = scenario_lengths(scenario).values
+    return SimParams(step_length=lengths.step_length, sensor_range=lengths.sensor_range, max_steps=max_steps)

@@ -5,7 +5,8 @@ free_thresh, mode) with a PGM or PNG image (any image Pillow reads), read the wa
 map_server reads it (load_map, occupancy_from_gray; docs/worlds.md), so any map made for nav2
 loads here, in its own units (metres) and origin. A scenario
 YAML names the map (relative to the scenario file), the start pose, the goal square and
-optionally the object's size. Every problem is reported as a WorldError whose message is one
+optionally the object's size and the model's lengths (piano_sim.lengths: scaled from the object
+unless given). Every problem is reported as a WorldError whose message is one
 line naming the file and the field.
 """
 
@@ -21,6 +22,7 @@ import yaml
 from PIL import Image, UnidentifiedImageError
 
 from .geometry import ObjectSpec, OccupancyMap
+from .lengths import SCENARIO_KEYS, refusal, resolve_lengths
 
 MAP_MODES = ("trinary", "scale", "raw")
 
@@ -62,6 +64,12 @@ class Scenario:
     start: Pose2D
     goal: Goal
     object: ObjectSpec = ObjectSpec()
+    # the lengths the file sets (world units; goal_half_size when goal.half_size is given), as (name, value)
+    # pairs; piano_sim.lengths.scenario_lengths resolves the others from the object
+    lengths_given: tuple[tuple[str, float], ...] = ()
+
+
+LENGTH_FIELDS = {**{name: f"lengths.{name}" for name in SCENARIO_KEYS}, "goal_half_size": "goal.half_size"}
 
 
 # ---------------------------------------------------------------------------------------
@@ -274,12 +282,24 @@ def load_scenario(path: str | Path) -> Scenario:
     start = Pose2D(_number(path, start_data, "x", prefix="start."),
                    _number(path, start_data, "y", prefix="start."),
                    _number(path, start_data, "theta", default=0.0, prefix="start."))
+    spec = _object(path, data)
     goal_data = _mapping(path, data, "goal")
+    given = _given_lengths(path, data, goal_data)
+    lengths = resolve_lengths(spec, given)
+    _refuse_lengths(path, lengths, spec, occupancy_map)
     goal = Goal(_number(path, goal_data, "x", prefix="goal."),
                 _number(path, goal_data, "y", prefix="goal."),
-                _number(path, goal_data, "half_size", default=20.0, prefix="goal."))
-    if goal.half_size <= 0:
-        raise WorldError(path, "goal.half_size", f"must be positive, got {goal.half_size}")
+                lengths.values.goal_half_size)
+    known = {"map", "start", "goal", "object", "lengths", "name", "description"}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise WorldError(path, unknown[0], f"unknown field (known: {', '.join(sorted(known))})")
+    name = data.get("name") or path.stem
+    return Scenario(name=str(name), path=str(path), map_path=str(map_path), map=occupancy_map,
+                    start=start, goal=goal, object=spec, lengths_given=tuple(given.items()))
+
+
+def _object(path: Path, data: dict[str, Any]) -> ObjectSpec:
     object_data = _mapping(path, data, "object", required=False)
     spec = ObjectSpec(_number(path, object_data, "length", default=40.0, prefix="object."),
                       _number(path, object_data, "width", default=20.0, prefix="object."),
@@ -290,13 +310,33 @@ def load_scenario(path: str | Path) -> Scenario:
     if spec.width > spec.length:
         raise WorldError(path, "object.width", f"the width ({spec.width}) must not exceed the length "
                          f"({spec.length}): length is the long side 2a")
-    known = {"map", "start", "goal", "object", "name", "description"}
-    unknown = sorted(set(data) - known)
+    return spec
+
+
+def _given_lengths(path: Path, data: dict[str, Any], goal_data: dict[str, Any]) -> dict[str, float]:
+    """The lengths the file sets, each a positive number; an unknown key of `lengths:` is refused."""
+    lengths_data = _mapping(path, data, "lengths", required=False)
+    unknown = sorted(set(lengths_data) - set(SCENARIO_KEYS))
     if unknown:
-        raise WorldError(path, unknown[0], f"unknown field (known: {', '.join(sorted(known))})")
-    name = data.get("name") or path.stem
-    return Scenario(name=str(name), path=str(path), map_path=str(map_path), map=occupancy_map,
-                    start=start, goal=goal, object=spec)
+        raise WorldError(path, f"lengths.{unknown[0]}", f"unknown length (known: {', '.join(SCENARIO_KEYS)}; "
+                         "the goal's size is goal.half_size)")
+    given = {key: _number(path, lengths_data, key, prefix="lengths.") for key in SCENARIO_KEYS
+             if key in lengths_data}
+    if "half_size" in goal_data:
+        given["goal_half_size"] = _number(path, goal_data, "half_size", prefix="goal.")
+    for key, value in given.items():
+        if value <= 0:
+            raise WorldError(path, LENGTH_FIELDS[key], f"must be positive, got {value}")
+    return given
+
+
+def _refuse_lengths(path: Path, lengths, spec: ObjectSpec, world: OccupancyMap) -> None:
+    """A combination of lengths that cannot work (piano_sim.lengths.refusal), as a WorldError."""
+    refused = refusal(lengths, spec, (world.width, world.height))
+    if refused is not None:
+        name, reason = refused
+        where = "given" if lengths.given(name) else f"scaled from the object x {lengths.factor:g}"
+        raise WorldError(path, LENGTH_FIELDS[name], f"{reason} ({name} {where})")
 
 
 def validate_scenario(scenario: Scenario) -> None:

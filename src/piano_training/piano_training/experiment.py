@@ -163,18 +163,18 @@ def plan_world(world: str, planner: str, time_budget: float, seed: int, out: str
 
 # -- one job -----------------------------------------------------------------------------
 
-def job_config(job: dict[str, Any]):
-    """The RunConfig of a job, built as `piano train` builds it (options.run_config); the route agent
-    replaces the paper's training agent after it is built (make_run)."""
+def job_config(job: dict[str, Any], scenario=None):
+    """The RunConfig of a job on its scenario (its lengths), built as `piano train` builds it
+    (options.run_config); the route agent replaces the paper's training agent after it is built (make_run)."""
     agent = job["training_agent"]
-    return run_config({**job, "training_agent": "paper" if agent == "route" else agent})
+    return run_config({**job, "training_agent": "paper" if agent == "route" else agent}, scenario)
 
 
 def make_run(scenario, job: dict[str, Any]):
     """An InProcessRun for the job; the route-given training agent replaces the built one."""
     from .trainer import InProcessRun
 
-    config = job_config(job)
+    config = job_config(job, scenario)
     run = InProcessRun(scenario, config)
     if job["training_agent"] == "route":
         from .route_agent import RouteTrainingAgent

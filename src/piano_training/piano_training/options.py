@@ -9,7 +9,9 @@ name. From it:
     their defaults and their checks (piano_training.experiment);
   - node_parameters: the run's ROS parameters per node (piano_bringup.graph_plan.plan_graph);
   - run_config: the RunConfig of the option values (the one the trainer, the batched run and
-    the graph run take; its own defaults are the declaration's).
+    the graph run take; its own defaults are the declaration's). The lengths (--step-length, ...) come
+    from the scenario (piano_sim.lengths: the paper's, scaled with its object, or the file's own) unless
+    the command line gives them: an option given on the command line wins over the scenario.
 Adding an option is one field here, plus its use.
 """
 
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -24,6 +27,17 @@ from typing import Any
 
 from intermediate_agent.params import IntermediateParams
 from learning_agents.params import LearnerParams
+from piano_sim.lengths import (
+    GIVEN,
+    LENGTH_NAMES,
+    PAPER_LENGTHS,
+    SCALED,
+    EffectiveLengths,
+    Lengths,
+    refusal,
+    resolve_lengths,
+    scale_factor,
+)
 from piano_sim.params import SimParams
 from training_agent.params import TrainingParams
 
@@ -42,7 +56,7 @@ class NodeParameter:
 @dataclass(frozen=True)
 class Option:
     help: str
-    kind: type = int  # int, str, bool (a switch on the command line), Path
+    kind: type = int  # int, float (a positive length; None: the scenario's), str, bool (a switch), Path
     command_line: bool = True  # an option of `piano train` and `piano run`
     experiment: bool = True  # a key of an experiment's runs (and its defaults)
     flags: tuple[str, ...] = ()  # the command-line names; () = --<name with dashes>; ("name",) positional
@@ -71,6 +85,8 @@ class Option:
             if self.maximum is not None and number > self.maximum:
                 raise ValueError(f"must be at most {self.maximum}, got {number}")
             return number
+        if self.kind is float:
+            return None if value is None else _positive_length(value)
         if self.kind is bool:
             if not isinstance(value, bool):
                 raise ValueError(f"expected true or false, got {value!r}")
@@ -84,6 +100,18 @@ class Option:
             return None
         names = tuple(self.choices() if callable(self.choices) else self.choices)
         return names + (self.experiment_choices if experiment else ())
+
+
+def _positive_length(value: Any) -> float:
+    if isinstance(value, bool):
+        raise ValueError(f"expected a length, got {value!r}")
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected a length, got {value!r}") from None
+    if not (math.isfinite(number) and number > 0):
+        raise ValueError(f"must be a positive length, got {value}")
+    return number
 
 
 def option(default: Any, help: str, **kw: Any) -> Any:
@@ -107,6 +135,12 @@ def _intermediate_agents() -> Sequence[str]:
 
 
 ALL_NODES = tuple(NodeParameter(node, "envs") for node in NODES)
+
+
+def length_option(help: str, *parameters: NodeParameter) -> Any:
+    """A length of the model (world units) on the command line; None: the scenario's (piano_sim.lengths)."""
+    return option(None, help + " (world units; default: the scenario's, the paper's value scaled with its "
+                  "object, docs/worlds.md)", kind=float, experiment=False, parameters=parameters)
 
 
 @dataclass
@@ -149,6 +183,20 @@ class RunOptions:
                                              lambda c: not c.training.blocked_target_update),
                                NodeParameter("intermediate", "literal",
                                              lambda c: not c.intermediate.deadlock_rule)))
+    step_length: float | None = length_option(
+        "centre translation of a unanimous push (the paper's 4)",
+        NodeParameter("sim", "step_length", lambda c: c.step_length),
+        NodeParameter("intermediate", "step_length", lambda c: c.step_length))
+    sensor_range: float | None = length_option(
+        "range of the corners' sensors, quantised in 6 levels (the paper's 30)",
+        NodeParameter("sim", "sensor_range", lambda c: c.learner.sensor_range),
+        NodeParameter("corner", "sensor_range", lambda c: c.learner.sensor_range))
+    cell_size: float | None = length_option(
+        "the training agent's grid cell (the paper's 10)",
+        NodeParameter("training", "cell_size", lambda c: c.training.cell_size))
+    heading_cell: float | None = length_option(
+        "the heading intermediate agent's grid cell (10)",
+        NodeParameter("intermediate", "heading_cell", lambda c: c.intermediate.heading_cell))
     init: Path | None = option(None, "start from a tables file (tables.npz of an earlier run)", kind=Path,
                                experiment=False)
     init_parts: str = option("all", "what to load with --init: all tables, or only the four corners' Q "
@@ -197,7 +245,7 @@ def add_arguments(parser: argparse.ArgumentParser, declaration: type = RunOption
         else:
             if flags[0].startswith("-"):
                 kw["default"] = default_of(f)
-            if o.kind is int or o.kind is Path:
+            if o.kind in (int, float, Path):
                 kw["type"] = _argument_type(o, f.name)
             if isinstance(o.choices, tuple):
                 kw["choices"] = o.choices
@@ -278,7 +326,7 @@ class RunConfig:
     learner: LearnerParams = field(default_factory=LearnerParams)
     training: TrainingParams = field(default_factory=TrainingParams)
     intermediate: IntermediateParams = field(default_factory=IntermediateParams)
-    step_length: float = 4.0
+    step_length: float = PAPER_LENGTHS.step_length  # the other lengths are in learner, training, intermediate
     path_every: int = 50  # keep the path of every n-th training episode (for pictures)
     envs: int = _default("envs")  # copies of the world stepped together, learning into the same tables
 
@@ -303,17 +351,55 @@ class RunConfig:
         return asdict(self)
 
 
-def run_config(values: Mapping[str, Any]) -> RunConfig:
-    """The RunConfig of option values (argparse's, or an experiment job's; a missing one: its default).
-    The paper's penalty r = -1 / (max step number); literal: no blocked-target update, no deadlock rule."""
+LENGTH_OPTIONS = ("step_length", "sensor_range", "cell_size", "heading_cell")  # command line's
+
+
+def given_lengths(values: Mapping[str, Any]) -> dict[str, float]:
+    """The lengths the options give explicitly (the command line's, not None)."""
+    return {name: float(values[name]) for name in LENGTH_OPTIONS if values.get(name) is not None}
+
+
+def run_lengths(values: Mapping[str, Any], scenario=None) -> Lengths:
+    """The run's lengths: those the options give, else the scenario's effective ones (piano_sim.lengths:
+    set by the file or scaled with its object), else the paper's. The command line wins over the scenario."""
+    if scenario is None:
+        return dataclasses.replace(PAPER_LENGTHS, **given_lengths(values))
+    given = {**dict(scenario.lengths_given), **given_lengths(values)}
+    return resolve_lengths(scenario.object, given).values
+
+
+def length_problem(values: Mapping[str, Any], scenario) -> str | None:
+    """A command-line length that cannot work with the scenario (piano_sim.lengths.refusal), as one line
+    naming the option, or None. The scenario's own lengths were checked by its loader."""
+    options = given_lengths(values)
+    if not options:
+        return None
+    values_now = resolve_lengths(scenario.object, {**dict(scenario.lengths_given), **options}).values
+    # blame the options: only they count as given (the file's own lengths passed its loader's check)
+    sources = {name: GIVEN if name in options else SCALED for name in LENGTH_NAMES}
+    lengths = EffectiveLengths(values_now, sources, scale_factor(scenario.object))
+    world = scenario.map
+    refused = refusal(lengths, scenario.object, (world.width, world.height))
+    if refused is None:
+        return None
+    name, reason = refused
+    return f"{flag_of(name)}: {reason}" if name in options else f"{scenario.path}: {reason}"
+
+
+def run_config(values: Mapping[str, Any], scenario=None) -> RunConfig:
+    """The RunConfig of option values (argparse's, or an experiment job's; a missing one: its default) on a
+    scenario (piano_sim.world.Scenario; None: the paper's lengths). The paper's penalty r = -1 / (max step
+    number); literal: no blocked-target update, no deadlock rule."""
     given = {f.name: values.get(f.name, default_of(f)) for f, _ in declared()}
+    lengths = run_lengths(given, scenario)
     penalty = -1.0 / given["max_steps"]
-    training = TrainingParams(blocked_penalty=penalty)
-    intermediate = IntermediateParams()
+    training = TrainingParams(blocked_penalty=penalty, cell_size=lengths.cell_size)
+    intermediate = IntermediateParams(heading_cell=lengths.heading_cell)
     if given["literal"]:
         training = dataclasses.replace(training, blocked_target_update=False)
         intermediate = dataclasses.replace(intermediate, deadlock_rule=False)
     return RunConfig(episodes=given["episodes"], eval_episodes=given["eval_episodes"],
                      max_steps=given["max_steps"], seed=given["seed"], envs=given["envs"],
                      training_agent=given["training_agent"], intermediate_agent=given["intermediate_agent"],
-                     learner=LearnerParams(penalty=penalty), training=training, intermediate=intermediate)
+                     learner=LearnerParams(penalty=penalty, sensor_range=lengths.sensor_range),
+                     training=training, intermediate=intermediate, step_length=lengths.step_length)

@@ -32,7 +32,7 @@ from training_agent.td import Grid
 from . import fused_planner
 from .batch_run import train_batch
 from .fused import FusedLoop, can_fuse
-from .options import RunConfig
+from .options import RunConfig, run_config
 from .results import EpisodeResult, advance, progress_bar, summarise, write_outputs
 from .tables import load_into
 
@@ -65,8 +65,9 @@ class InProcessRun:
 
     def __init__(self, scenario: Scenario, config: RunConfig | None = None, *, compiled: bool = True):
         """compiled: run the paper's agents in the fused compiled loop (piano_training.fused); False keeps
-        the step-by-step loop below, the reference it is tested against."""
-        config = config or RunConfig()
+        the step-by-step loop below, the reference it is tested against. Without a config: the options'
+        defaults on the scenario's lengths (piano_sim.lengths)."""
+        config = config or run_config({}, scenario)
         config.validate()
         self.scenario = scenario
         self.config = config
