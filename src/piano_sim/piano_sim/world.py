@@ -331,12 +331,19 @@ def _given_lengths(path: Path, data: dict[str, Any], goal_data: dict[str, Any]) 
 
 
 def _refuse_lengths(path: Path, lengths, spec: ObjectSpec, world: OccupancyMap) -> None:
-    """A combination of lengths that cannot work (piano_sim.lengths.refusal), as a WorldError."""
+    """A combination of lengths that cannot work (piano_sim.lengths.refusal), as a WorldError. An object
+    too large for its map is left to validate_scenario: that reason comes before its lengths'."""
+    if _too_large(spec, world):
+        return
     refused = refusal(lengths, spec, (world.width, world.height))
     if refused is not None:
         name, reason = refused
         where = "given" if lengths.given(name) else f"scaled from the object x {lengths.factor:g}"
         raise WorldError(path, LENGTH_FIELDS[name], f"{reason} ({name} {where})")
+
+
+def _too_large(spec: ObjectSpec, world: OccupancyMap) -> bool:
+    return spec.width >= min(world.width, world.height) or spec.length >= max(world.width, world.height)
 
 
 def validate_scenario(scenario: Scenario) -> None:
@@ -346,7 +353,7 @@ def validate_scenario(scenario: Scenario) -> None:
     world = scenario.map
     path = scenario.path
     spec = scenario.object
-    if spec.width >= min(world.width, world.height) or spec.length >= max(world.width, world.height):
+    if _too_large(spec, world):
         raise WorldError(path, "object", f"the object ({spec.length} x {spec.width}) is larger than the "
                          f"map ({world.width:g} x {world.height:g})")
     start = scenario.start
