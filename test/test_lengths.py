@@ -217,6 +217,14 @@ def test_the_graph_takes_the_lengths_its_nodes_declare_and_refuses_the_others(tm
         plan_graph(metres, run_config({}, metres), tmp_path / "run2")
 
 
+def test_piano_run_refuses_lengths_its_nodes_do_not_take_in_one_line(tmp_path, capsys):
+    path = write_world(tmp_path, 0.04)
+    assert cli.main(["run", str(path), "--episodes", "1", "--no-record", "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert err.startswith("piano run: the node graph cannot run this configuration yet: sensor_range 1.2")
+
+
 # -- refused: one line naming the file and the field ---------------------------------------------
 
 BAD = [  # (what the scenario adds, the field named, words of the reason)

@@ -126,6 +126,17 @@ def _lengths_of(config: RunConfig) -> dict[str, float]:
     return lengths
 
 
+def length_refusal(config: RunConfig) -> str | None:
+    """Why the nodes cannot run the run's lengths (one line), or None: a length they do not take yet."""
+    for name, value in _lengths_of(config).items():
+        node, taken = LENGTHS_NODES_IGNORE[name]
+        if value != taken:
+            return (f"the node graph cannot run this configuration yet: {name} {value:g} is not a parameter "
+                    f"of {node}, which keep the paper's {taken:g} (run it with piano train, or give the "
+                    "paper's lengths)")
+    return None
+
+
 def _check_supported(config: RunConfig) -> None:
     """The nodes take the run's options as parameters; a RunConfig they cannot express is refused."""
     from dataclasses import replace
@@ -134,12 +145,9 @@ def _check_supported(config: RunConfig) -> None:
     from learning_agents.params import LearnerParams
     from training_agent.params import TrainingParams
 
-    for name, value in _lengths_of(config).items():
-        node, taken = LENGTHS_NODES_IGNORE[name]
-        if value != taken:
-            raise GraphError(f"the node graph cannot run this configuration yet: {name} {value:g} is not "
-                             f"a parameter of {node}, which keep the paper's {taken:g} (run it with piano "
-                             "train, or give the paper's lengths)")
+    refused = length_refusal(config)
+    if refused is not None:
+        raise GraphError(refused)
     penalty = -1.0 / config.max_steps
     literal = not config.training.blocked_target_update
     i = config.intermediate
