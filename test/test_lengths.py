@@ -16,7 +16,15 @@ import pytest
 from piano_bringup import cli
 from piano_bringup.graph_plan import GraphError, plan_graph
 from piano_sim.check import check_scenario, format_report
-from piano_sim.lengths import GIVEN, PAPER_LENGTHS, SCALED, Lengths, level_thresholds, scenario_lengths
+from piano_sim.lengths import (
+    GIVEN,
+    PAPER_LENGTHS,
+    SCALED,
+    Lengths,
+    effective_lengths,
+    level_thresholds,
+    scenario_lengths,
+)
 from piano_sim.params import SimParams, scenario_sim_params
 from piano_sim.world import SHIPPED_WORLDS, WorldError, load, load_scenario
 from piano_training.options import RunConfig, run_config
@@ -188,6 +196,19 @@ def test_the_command_line_wins_over_the_scenario(tmp_path):
     config = cli.run_config(args, scenario)
     assert (config.step_length, config.training.cell_size) == (0.12, 0.7)
     assert (config.learner.sensor_range, config.intermediate.heading_cell) == (2.0, 0.25)  # the file's
+
+
+def test_a_node_takes_its_length_parameters_or_the_scenarios(tmp_path):
+    """What a node that loads the scenario calls with its parameters (0: left unset, the scenario's)."""
+    metres = load(write_world(tmp_path, 0.04, extra="lengths: {cell_size: 0.5}\n"))
+    assert effective_lengths(metres, step_length=0.0, sensor_range=None) == scenario_lengths(metres).values
+    assert effective_lengths(metres, step_length=0.2).step_length == 0.2
+    assert effective_lengths(metres, heading_cell=0.3).cell_size == 0.5  # the file's, the others scaled
+    assert effective_lengths(None, sensor_range=0.0) == PAPER_LENGTHS  # no scenario: the paper's
+    assert scenario_sim_params(metres, 100, sensor_range=2.0) == SimParams(
+        step_length=scenario_lengths(metres).values.step_length, sensor_range=2.0, max_steps=100)
+    with pytest.raises(KeyError, match="unknown length 'range'"):
+        effective_lengths(metres, range=1.0)
 
 
 def test_piano_check_prints_the_lengths_and_where_they_came_from(tmp_path, capsys):

@@ -82,6 +82,22 @@ def scenario_lengths(scenario) -> EffectiveLengths:
     return resolve_lengths(scenario.object, scenario.lengths_given)
 
 
+def effective_lengths(scenario=None, **given: float | None) -> Lengths:
+    """The lengths a run or a node uses: each given one (world units; None or 0, a ROS parameter left unset,
+    is not given) wins, else the scenario's effective one (scenario_lengths), else the paper's.
+
+    A node that loads the scenario calls it with its own length parameters, e.g. the simulator node:
+    effective_lengths(scenario, step_length=step_length_parameter, sensor_range=sensor_range_parameter).
+    """
+    chosen = {name: float(value) for name, value in given.items() if value}
+    unknown = sorted(set(given) - set(LENGTH_NAMES))
+    if unknown:
+        raise KeyError(f"unknown length {unknown[0]!r} (known: {', '.join(LENGTH_NAMES)})")
+    if scenario is None:
+        return Lengths(**{**{name: getattr(PAPER_LENGTHS, name) for name in LENGTH_NAMES}, **chosen})
+    return resolve_lengths(scenario.object, {**dict(scenario.lengths_given), **chosen}).values
+
+
 def level_thresholds(sensor_range: float, levels: int) -> list[float]:
     """The ranges at which the level rises: level k is [k, k + 1) x range / (levels - 1); beyond: the top."""
     width = sensor_range / (levels - 1)

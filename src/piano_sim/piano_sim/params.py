@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from piano_contract.encoding import SENSOR_LEVELS, SENSOR_RANGE
 
-from .lengths import scenario_lengths
+from .lengths import effective_lengths
 
 
 @dataclass(frozen=True)
@@ -30,8 +30,10 @@ class SimParams:
             raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
 
 
-def scenario_sim_params(scenario, max_steps: int = SimParams.max_steps) -> SimParams:
+def scenario_sim_params(scenario, max_steps: int = SimParams.max_steps, *, step_length: float | None = None,
+                        sensor_range: float | None = None) -> SimParams:
     """The simulator's parameters on a scenario (piano_sim.world.Scenario): its effective step length and
-    sensor range (piano_sim.lengths), what `piano train` and the node graph simulate it with."""
-    lengths = scenario_lengths(scenario).values
+    sensor range (piano_sim.lengths), unless given (None or 0: not given; the simulator node's parameters),
+    what `piano train` and the node graph simulate it with."""
+    lengths = effective_lengths(scenario, step_length=step_length, sensor_range=sensor_range)
     return SimParams(step_length=lengths.step_length, sensor_range=lengths.sensor_range, max_steps=max_steps)

@@ -34,6 +34,7 @@ from piano_sim.lengths import (
     SCALED,
     EffectiveLengths,
     Lengths,
+    effective_lengths,
     refusal,
     resolve_lengths,
     scale_factor,
@@ -362,10 +363,7 @@ def given_lengths(values: Mapping[str, Any]) -> dict[str, float]:
 def run_lengths(values: Mapping[str, Any], scenario=None) -> Lengths:
     """The run's lengths: those the options give, else the scenario's effective ones (piano_sim.lengths:
     set by the file or scaled with its object), else the paper's. The command line wins over the scenario."""
-    if scenario is None:
-        return dataclasses.replace(PAPER_LENGTHS, **given_lengths(values))
-    given = {**dict(scenario.lengths_given), **given_lengths(values)}
-    return resolve_lengths(scenario.object, given).values
+    return effective_lengths(scenario, **given_lengths(values))
 
 
 def length_problem(values: Mapping[str, Any], scenario) -> str | None:
