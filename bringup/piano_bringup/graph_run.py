@@ -350,13 +350,15 @@ class _BringupNode:
         # machine). Its readers keep every sample (KEEP_ALL) so that nothing is dropped on its side.
         qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+        # raw: the codec reads the bytes (no message object is built), as the agents' nodes do
         self.step_sub = self.node.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_step,
-                                                      qos)
-        self.command_sub = self.node.create_subscription(Command, names.COMMAND_TOPIC, self._on_command, qos)
+                                                      qos, raw=True)
+        self.command_sub = self.node.create_subscription(Command, names.COMMAND_TOPIC, self._on_command, qos,
+                                                         raw=True)
         self.done_stamp: int | None = None
         self.start_client = self.node.create_client(Trigger, names.START_SERVICE)
 
-    def _on_step(self, msg) -> None:
+    def _on_step(self, msg: bytes) -> None:
         if self.error is not None:
             return
         try:
@@ -367,7 +369,7 @@ class _BringupNode:
         except (FollowError, self.codec.CodecError) as exc:
             self.error = exc
 
-    def _on_command(self, msg) -> None:
+    def _on_command(self, msg: bytes) -> None:
         if self.error is not None:
             return
         try:

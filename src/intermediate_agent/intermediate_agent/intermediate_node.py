@@ -10,6 +10,7 @@ stamped t_k. It learns of the outcome from the next observation (moved).
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -92,7 +93,7 @@ class IntermediateNode(Node):
         self.observations: list[codec.ObservationBatch] = []
         # Faults (docs/faults.md): a corner silent for proposal_timeout is decided without, until it speaks.
         self.health = health.Health(self, self.rejects)
-        self.steady = health.steady_clock()
+        self.steady = health.steady_clock()  # the timer's; waits are read with time.monotonic_ns, its clock
         self.silent: set[int] = set()
         self.last_decided = -1  # stamp of the last observation answered: older messages are stale
         self.waiting_since: int | None = None  # steady ns since the head observation waits for proposals
@@ -160,7 +161,7 @@ class IntermediateNode(Node):
             live = 0b1111 & ~sum(1 << c for c in self.silent)
             if (self.heard.get(ns, 0) & live) != live or ns not in self.directions:
                 if self.waiting_since is None:
-                    self.waiting_since = self.steady.now().nanoseconds
+                    self.waiting_since = time.monotonic_ns()
                 return
             direction = self.directions.pop(ns)
             proposals = self.proposals.pop(ns, [None] * 4)
@@ -206,7 +207,7 @@ class IntermediateNode(Node):
         """Wall-clock timer: the head observation waited proposal_timeout s with the direction in: decide."""
         if self.waiting_since is None or not self.observations:
             return
-        waited = (self.steady.now().nanoseconds - self.waiting_since) * 1e-9
+        waited = (time.monotonic_ns() - self.waiting_since) * 1e-9
         r = self.observations[0]
         if waited < self.proposal_timeout or r.stamp not in self.directions:
             return

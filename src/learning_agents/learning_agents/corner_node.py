@@ -9,6 +9,7 @@ it knows its state, learns from the previous step, and takes the next observatio
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +67,7 @@ class CornerNode(Node):
         self.last_stamp = -1  # of the last observation proposed on: older messages are stale
         self.decided = -1  # stamp of the latest command seen: observations up to it need no proposal
         self.saved = False
-        self.steady = health.steady_clock()
+        self.steady = health.steady_clock()  # the timer's; waits are read with time.monotonic_ns, its clock
         self.waiting_since: int | None = None
         self.create_timer(0.05, self._check_timeout, clock=self.steady)
 
@@ -138,7 +139,7 @@ class CornerNode(Node):
         clear, near = self.batch.observe(obs.copy, index[:, i], obs.step, obs.collided, obs.moved)
         self.proposal_pub.publish(self._proposal.encode(obs.stamp, obs.copy, bits[:, i], clear, near))
         self.proposed, self.last_stamp = obs, obs.stamp
-        self.waiting_since = self.steady.now().nanoseconds
+        self.waiting_since = time.monotonic_ns()
 
     def _after(self, obs: codec.ObservationBatch) -> None:
         """Saves: at the end of the run, and every checkpoint_every episodes of copy 0."""
@@ -158,7 +159,7 @@ class CornerNode(Node):
         obs = self.proposed
         if obs is None or self.waiting_since is None:
             return
-        waited = (self.steady.now().nanoseconds - self.waiting_since) * 1e-9
+        waited = (time.monotonic_ns() - self.waiting_since) * 1e-9
         if waited < self.command_timeout or not (self.queue or obs.done):
             return
         self.get_logger().warning(f"no {names.COMMAND_TOPIC} for the observation at {obs.stamp * 1e-9:.9f} s "

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import importlib
 import struct
+import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,6 +36,7 @@ _STRUCT = {"u1": "B", "i1": "b", "u2": "H", "i2": "h", "u4": "I", "i4": "i", "f4
 _ENDIAN = {1: "<", 0: ">"}  # the encapsulation's second byte: CDR_LE, CDR_BE
 LITTLE_ENDIAN_HEADER = b"\x00\x01\x00\x00"
 SCALAR, STRING, SEQUENCE, ARRAY, NESTED = range(5)
+NATIVE = "<" if sys.byteorder == "little" else ">"
 
 
 class CdrError(ValueError):
@@ -106,57 +108,215 @@ def _message_class(namespaced):
 
 
 # -- read ------------------------------------------------------------------------------------------
-def read(data, slots: tuple[Slot, ...]) -> Fields:
-    """The fields of a serialized message (bytes); CdrError when it does not fit the layout."""
+@dataclass(frozen=True, slots=True)
+class Entry:
+    """Where one field of a serialized message lies (what `walk` finds)."""
+
+    path: str  # dotted, as on the message object: "header.stamp.sec"
+    kind: int  # SCALAR, STRING, SEQUENCE or ARRAY
+    dtype: str  # numpy dtype without byte order; "" for a string
+    count: int  # elements; a string: its bytes, the NUL included
+    offset: int  # of its first element, from the start of the data
+    length_at: int = -1  # where its uint32 length lies (a string or a sequence); -1: it has none
+    boolean: bool = False
+
+
+def _order(data) -> str:
     if len(data) < 4:
         raise CdrError(f"{len(data)} bytes: too short for a CDR message")
     order = _ENDIAN.get(data[1]) if data[0] == 0 else None
     if order is None:
         raise CdrError(f"encapsulation {bytes(data[:2]).hex()} is not classic CDR")
-    fields, _ = _read(data, slots, 4, order, len(data))
-    return fields
+    return order
 
 
-def _read(data, slots, pos: int, order: str, end: int) -> tuple[Fields, int]:
-    out = Fields()
+def walk(data, slots: tuple[Slot, ...]) -> tuple[str, list[Entry]]:
+    """(byte order, where each field lies) of a serialized message; CdrError when it does not fit."""
+    order = _order(data)
+    entries: list[Entry] = []
+    _walk(data, slots, 4, order, len(data), "", entries)
+    return order, entries
+
+
+def _walk(data, slots, pos: int, order: str, end: int, prefix: str, out: list[Entry]) -> int:
     u32 = order + "I"
     for slot in slots:
-        kind = slot.kind
+        path, kind = prefix + slot.name, slot.kind
         if kind == NESTED:
-            value, pos = _read(data, slot.nested, pos, order, end)
-        elif kind == SCALAR:
+            pos = _walk(data, slot.nested, pos, order, end, path + ".", out)
+            continue
+        if kind == SCALAR:
             size = int(slot.dtype[1])
             pos += -(pos - 4) % size
             if pos + size > end:
                 raise CdrError(f"cut short in {slot.name}")
-            value = struct.unpack_from(order + _STRUCT[slot.dtype], data, pos)[0]
-            if slot.boolean:
-                value = bool(value)
+            out.append(Entry(path, SCALAR, slot.dtype, 1, pos, boolean=slot.boolean))
             pos += size
+            continue
+        length_at = -1
+        if kind == ARRAY:
+            count = slot.length
         else:
-            if kind == ARRAY:
-                count = slot.length
-            else:
-                pos += -(pos - 4) & 3
-                if pos + 4 > end:
-                    raise CdrError(f"cut short in the length of {slot.name}")
-                count = struct.unpack_from(u32, data, pos)[0]
-                pos += 4
-            if kind == STRING:
-                if count == 0 or pos + count > end:
-                    raise CdrError(f"{slot.name}: a string of {count} bytes does not fit")
-                value = bytes(data[pos:pos + count - 1]).decode("utf-8", "replace")
-                pos += count
-            else:
-                size = int(slot.dtype[1])
-                if count:
-                    pos += -(pos - 4) % size
-                if pos + count * size > end:
-                    raise CdrError(f"{slot.name}: {count} values run past the message's end")
-                value = np.frombuffer(data, order + slot.dtype, count, pos)
-                pos += count * size
-        setattr(out, slot.name, value)
-    return out, pos
+            pos += -(pos - 4) & 3
+            if pos + 4 > end:
+                raise CdrError(f"cut short in the length of {slot.name}")
+            length_at = pos
+            count = struct.unpack_from(u32, data, pos)[0]
+            pos += 4
+        if kind == STRING:
+            if count == 0 or pos + count > end:
+                raise CdrError(f"{slot.name}: a string of {count} bytes does not fit")
+            out.append(Entry(path, STRING, "", count, pos, length_at))
+            pos += count
+            continue
+        size = int(slot.dtype[1])
+        if count:
+            pos += -(pos - 4) % size
+        if pos + count * size > end:
+            raise CdrError(f"{slot.name}: {count} values run past the message's end")
+        out.append(Entry(path, kind, slot.dtype, count, pos, length_at))
+        pos += count * size
+    return pos
+
+
+def read(data, slots: tuple[Slot, ...]) -> Fields:
+    """The fields of a serialized message (bytes); CdrError when it does not fit the layout."""
+    order, entries = walk(data, slots)
+    root = Fields()
+    for entry in entries:
+        *parents, name = entry.path.split(".")
+        node = root
+        for parent in parents:
+            child = getattr(node, parent, None)
+            if child is None:
+                child = Fields()
+                setattr(node, parent, child)
+            node = child
+        setattr(node, name, _value(data, entry, order))
+    return root
+
+
+def _value(data, entry: Entry, order: str):
+    if entry.kind == STRING:
+        return bytes(data[entry.offset:entry.offset + entry.count - 1]).decode("utf-8", "replace")
+    if entry.kind == SCALAR:
+        value = struct.unpack_from(order + _STRUCT[entry.dtype], data, entry.offset)[0]
+        return bool(value) if entry.boolean else value
+    return np.frombuffer(data, order + entry.dtype, entry.count, entry.offset)
+
+
+class Shape:
+    """One shape of a message type (every sequence and string of a given length): where each field lies,
+    as a numpy structured dtype over the message's bytes, and how to tell that other bytes have it."""
+
+    __slots__ = ("size", "order", "dtype", "native", "counts", "strings", "_lengths", "_expected", "problem",
+                 "_groups")
+
+    def __init__(self, data, order: str, entries: list[Entry], check, groups) -> None:
+        self.size, self.order = len(data), order
+        # A record reads a copy of the bytes 4 bytes in (Python allocates buffers on 16-byte boundaries),
+        # so that the data after the encapsulation header, from which CDR counts alignment, starts on an
+        # 8-byte boundary: every field is then an aligned numpy view.
+        fields = [e for e in entries if e.kind != STRING]
+
+        def structured(prefix: str) -> np.dtype:
+            return np.dtype({
+                "names": [e.path for e in fields],
+                "formats": [prefix + e.dtype if e.kind == SCALAR else (prefix + e.dtype, (e.count,))
+                            for e in fields],
+                "offsets": [e.offset + 4 for e in fields],
+                "itemsize": len(data) + 4})
+
+        self.dtype = structured(order)
+        self.native = self.dtype if order == NATIVE else structured("=")  # what a record converts to
+        self.counts = {e.path: e.count for e in entries}
+        self.strings = {e.path: bytes(data[e.offset:e.offset + e.count - 1]).decode("utf-8", "replace")
+                        for e in entries if e.kind == STRING}
+        # The positions of the length words, in order: bytes whose words there hold these lengths have
+        # this shape (each offset follows from the lengths before it).
+        lengths = sorted((e.length_at, e.count) for e in entries if e.length_at >= 0)
+        spec, end = [], 0
+        for at, _ in lengths:
+            spec.append(f"{at - end}xI" if at > end else "I")
+            end = at + 4
+        self._lengths = struct.Struct(order + "".join(spec))
+        self._expected = tuple(count for _, count in lengths)
+        self.problem = check(self.counts) if check else None
+        self._groups = {}
+        for name, paths in groups.items():
+            chosen = [e for e in fields if e.path in paths]
+            dtype = {e.dtype for e in chosen}
+            if len(dtype) != 1:
+                raise ValueError(f"group {name}: its fields must share one type, got {sorted(dtype)}")
+            size = int(chosen[0].dtype[1])
+            index = np.concatenate([(e.offset + 4) // size + np.arange(e.count) for e in chosen])
+            self._groups[name] = (np.dtype(order + chosen[0].dtype), index)
+
+    def fits(self, data) -> bool:
+        return self._lengths.unpack_from(data) == self._expected
+
+
+class Record:
+    """A message read by a Reader: `record[path]` is a field, an aligned, writable numpy view of this
+    record's own copy of the bytes (an array for a sequence, a 0-d array for a scalar: int(), float()
+    and bool() read it); `record.group(name)` every value of a group of fields at once, for checks."""
+
+    __slots__ = ("shape", "_buffer", "_values")
+
+    def __init__(self, shape: Shape, data) -> None:
+        self.shape = shape
+        self._buffer = buffer = bytearray(4) + data
+        self._values = np.ndarray((), shape.dtype, buffer)
+
+    def __getitem__(self, path: str):
+        return self._values[path]
+
+    def group(self, name: str) -> np.ndarray:
+        dtype, index = self.shape._groups[name]
+        return np.ndarray((len(self._buffer) // dtype.itemsize,), dtype, self._buffer)[index]
+
+
+class Reader:
+    """Reads the messages of one type fast when their shape repeats, as a step topic's do (the same
+    copies, the same frame): the first message of a shape is walked field by field; the next ones are
+    recognised by their length words (one struct call) and read through the shape's structured dtype.
+
+    `check(counts)`, optional, judges a shape once (counts: field path -> its number of elements) and
+    returns a one-line problem or None; `groups` names sets of fields of one type that `Record.group`
+    gathers. Bytes in the other byte order than the machine's are converted as they are read."""
+
+    MAX_SHAPES = 256  # a publisher sending ever new shapes must not grow the cache without bound
+
+    def __init__(self, slots: tuple[Slot, ...], check=None, groups: dict[str, tuple[str, ...]] | None = None
+                 ) -> None:
+        self.slots, self._check, self._group_paths = slots, check, groups or {}
+        self._shapes: dict[tuple[int, int], list[Shape]] = {}
+        self._count = 0
+
+    def read(self, data) -> Record:
+        """The record of a serialized message; CdrError when the bytes do not fit the layout."""
+        key = (len(data), data[1] if len(data) > 1 else -1)
+        for shape in self._shapes.get(key, ()):
+            if shape.fits(data):
+                return self._record(shape, data)
+        return self._record(self._learn(key, data), data)
+
+    def _learn(self, key, data) -> Shape:
+        order, entries = walk(data, self.slots)
+        shape = Shape(data, order, entries, self._check, self._group_paths)
+        if self._count >= self.MAX_SHAPES:
+            self._shapes.clear()
+            self._count = 0
+        self._shapes.setdefault(key, []).append(shape)
+        self._count += 1
+        return shape
+
+    @staticmethod
+    def _record(shape: Shape, data) -> Record:
+        record = Record(shape, data)
+        if shape.native is not shape.dtype:
+            record._values = record._values.astype(shape.native)
+        return record
 
 
 # -- write -----------------------------------------------------------------------------------------
@@ -204,3 +364,68 @@ def _write(out: bytearray, values, slots) -> None:
         if len(array):
             out += bytes(-(len(out) - 4) % int(slot.dtype[1]))
             out += array.tobytes()
+
+
+class Writer:
+    """Writes the messages of one type fast when their shape repeats: the first message of a shape (its
+    sequences' lengths and its strings) is written by `write`, and kept; the next ones are a copy of
+    its bytes with their numbers put in through the shape's structured dtype.
+
+    `values` maps each field's dotted path ("header.stamp.sec", "copy") to its value: sequences and
+    arrays as anything numpy takes (flattened), strings as str."""
+
+    MAX_SHAPES = 256
+
+    def __init__(self, slots: tuple[Slot, ...]) -> None:
+        self.slots = slots
+        leaves = list(_leaves(slots, ""))
+        self._sequences = tuple(path for path, slot in leaves if slot.kind in (SEQUENCE, ARRAY))
+        self._strings = tuple(path for path, slot in leaves if slot.kind == STRING)
+        self._scalars = tuple(path for path, slot in leaves if slot.kind == SCALAR)
+        self._shapes: dict[tuple, tuple[np.dtype, bytes]] = {}
+
+    def write(self, values: dict[str, Any]) -> bytes:
+        arrays = []
+        for path in self._sequences:
+            value = values[path]
+            arrays.append(value if getattr(value, "ndim", 0) == 1 else np.ravel(value))
+        key = tuple(len(a) for a in arrays) + tuple(values[path] for path in self._strings)
+        known = self._shapes.get(key)
+        if known is None:
+            known = self._learn(key, values)
+        dtype, template = known
+        buffer = bytearray(template)
+        record = np.ndarray((), dtype, buffer)
+        for path in self._scalars:
+            record[path] = values[path]
+        for path, array in zip(self._sequences, arrays, strict=True):
+            record[path] = array
+        return bytes(memoryview(buffer)[4:])
+
+    def _learn(self, key: tuple, values: dict[str, Any]) -> tuple[np.dtype, bytes]:
+        data = write(_nest(values), self.slots)
+        shape = Shape(data, "<", walk(data, self.slots)[1], None, {})
+        if len(self._shapes) >= self.MAX_SHAPES:
+            self._shapes.clear()
+        known = self._shapes[key] = (shape.dtype, bytes(4) + data)  # its bytes as a Record holds them
+        return known
+
+
+def _leaves(slots: tuple[Slot, ...], prefix: str):
+    for slot in slots:
+        if slot.kind == NESTED:
+            yield from _leaves(slot.nested, prefix + slot.name + ".")
+        else:
+            yield prefix + slot.name, slot
+
+
+def _nest(values: dict[str, Any]) -> dict:
+    """{"header.stamp.sec": 1} -> {"header": {"stamp": {"sec": 1}}}, what `write` takes."""
+    out: dict = {}
+    for path, value in values.items():
+        *parents, name = path.split(".")
+        node = out
+        for parent in parents:
+            node = node.setdefault(parent, {})
+        node[name] = value
+    return out

@@ -14,6 +14,7 @@ Also here: the QoS profiles, stamps <-> integer nanoseconds, yaw <-> quaternion,
 from __future__ import annotations
 
 import array
+import functools
 import math
 from collections import Counter
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from nav_msgs.msg import OccupancyGrid
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 
 from piano_interfaces.msg import Command, Direction, EpisodeStats, Observation, Proposal
@@ -123,27 +125,6 @@ def _put(values: np.ndarray, dtype, typecode: str) -> array.array:
     return out
 
 
-def _get(field, dtype, length: int, what: str) -> np.ndarray:
-    """A message's array field (an array.array of a message object, or a numpy view of serialized bytes)
-    as a new numpy array, checked for its length. A copy, not a view of the message's buffer: the
-    compiled kernels downstream are compiled for writable arrays."""
-    if len(field) != length:
-        raise CodecError(f"{what} has {len(field)} values, expected {length}")
-    if isinstance(field, array.array) and length:
-        return np.frombuffer(field, dtype=dtype).copy()
-    return np.array(field, dtype=dtype)
-
-
-def _flags(field, length: int, what: str) -> np.ndarray:
-    """0/1 values -> bool."""
-    values = _get(field, np.uint8, length, what)  # the length first: max() of an empty field fails
-    if length:  # Python's max on a short array.array beats a numpy reduction
-        top = max(field) if isinstance(field, array.array) else int(values.max())
-        if top > 1:
-            raise CodecError(f"{what} must hold 0 or 1, got {top}")
-    return values.view(np.bool_)
-
-
 _LAYOUTS: dict[type, tuple[cdr.Slot, ...]] = {}
 
 
@@ -154,31 +135,79 @@ def _layout(msg_class) -> tuple[cdr.Slot, ...]:
     return slots
 
 
-def _fields(msg, msg_class):
-    """What a decoder reads: the message object itself, or the fields of its serialized bytes."""
-    if isinstance(msg, (bytes, bytearray, memoryview)):
-        try:
-            return cdr.read(msg, _layout(msg_class))
-        except cdr.CdrError as exc:
-            raise CodecError(f"not a {msg_class.__name__}: {exc}") from None
-    return msg
+def _record(msg, msg_class, reader: cdr.Reader) -> cdr.Record:
+    """What a decoder reads: a record of the serialized bytes (a message object is serialized first, as
+    a publish would), its shape's problem (a field of the wrong length) raised as a CodecError."""
+    data = msg if isinstance(msg, (bytes, bytearray, memoryview)) else serialize_message(msg)
+    try:
+        record = reader.read(data)
+    except cdr.CdrError as exc:
+        raise CodecError(f"not a {msg_class.__name__}: {exc}") from None
+    if record.shape.problem:
+        raise CodecError(record.shape.problem)
+    return record
 
 
-def _header(ns: int, frame_id: str) -> dict:
+def _lengths_problem(counts: dict[str, int], per_copy: dict[str, int]) -> str | None:
+    """The first field whose length is not (copies x its values per copy), or an empty batch."""
+    n = counts["copy"]
+    if n == 0:
+        return "copy is empty: a message holds at least one copy of the world"
+    for name, per in per_copy.items():
+        if counts[name] != n * per:
+            return f"{name} has {counts[name]} values, expected {n * per}"
+    return None
+
+
+def _checked_reader(msg_class, per_copy: dict[str, int], **groups: tuple[str, ...]) -> cdr.Reader:
+    return cdr.Reader(_layout(msg_class), lambda counts: _lengths_problem(counts, per_copy), groups)
+
+
+def _shared(decode):
+    """A decoder that keeps its last result: the nodes of one process (a composed graph) each receive
+    the same serialized message, and all but the first get the batch the first decoded. Batches are
+    inputs no node changes (docs/interfaces.md, "Middleware"); a message that fails is decoded, and
+    refused, by each node again (each counts its own drops)."""
+    last: tuple = (None, None)
+
+    @functools.wraps(decode)
+    def shared(msg):
+        nonlocal last
+        if type(msg) is bytes and msg == last[0]:
+            return last[1]
+        result = decode(msg)
+        if type(msg) is bytes:
+            last = (msg, result)  # one assignment: a reader in another thread sees a matching pair
+        return result
+
+    return shared
+
+
+def _stamp(record: cdr.Record) -> int:
+    return int(record["header.stamp.sec"]) * 1_000_000_000 + int(record["header.stamp.nanosec"])
+
+
+def _header_values(ns: int, frame_id: str) -> dict:
     sec, nanosec = divmod(int(ns), 1_000_000_000)
-    return {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": frame_id}
+    return {"header.stamp.sec": sec, "header.stamp.nanosec": nanosec, "header.frame_id": frame_id}
 
 
-def _finite(values: np.ndarray, what: str) -> np.ndarray:
-    if not math.isfinite(float(values.sum())) and not np.isfinite(values).all():
-        raise CodecError(f"{what} holds NaN or infinite values")
-    return values
+def _refuse_flags(record: cdr.Record, names: tuple[str, ...]) -> None:
+    """Raise for the first of these 0/1 fields holding another value (called when one does)."""
+    for name in names:
+        values = record[name]
+        if len(values) and int(values.max()) > 1:
+            raise CodecError(f"{name} must hold 0 or 1, got {int(values.max())}")
 
 
-def _copies(field) -> np.ndarray:
-    copy = _get(field, np.uint16, len(field), "copy").astype(np.int64)
-    if len(copy) == 0:
-        raise CodecError("copy is empty: a message holds at least one copy of the world")
+def _refuse_not_finite(record: cdr.Record, names: tuple[str, ...]) -> None:
+    for name in names:
+        if not np.isfinite(record[name]).all():
+            raise CodecError(f"{name} holds NaN or infinite values")
+
+
+def _copies(record: cdr.Record) -> np.ndarray:
+    copy = record["copy"].astype(np.int64)
     if len(copy) > 1 and not (copy[1:] > copy[:-1]).all():  # slices: np.diff costs more at these sizes
         raise CodecError("copy must be strictly ascending")
     return copy
@@ -245,34 +274,45 @@ class ObservationWriter:
     def encode(self, batch: ObservationBatch) -> bytes:
         """The Observation `fill` makes, serialized (to publish as it is)."""
         b = batch
-        return cdr.write({"header": _header(b.stamp, names.MAP_FRAME), "done": bool(b.done), "copy": b.copy,
-                          "episode": b.episode, "step": b.step, "x": b.x, "y": b.y, "theta": b.theta,
-                          "collided": b.collided, "moved": b.moved, "reached": b.reached,
-                          "terminated": b.terminated, "truncated": b.truncated, "learning": b.learning,
-                          "path_length": b.path_length, "collisions": b.collisions,
-                          "range_max": self.msg.range_max, "ranges": b.ranges}, _layout(Observation))
+        return _OBSERVATION_OUT.write({
+            **_header_values(b.stamp, names.MAP_FRAME), "done": bool(b.done), "copy": b.copy,
+            "episode": b.episode, "step": b.step, "x": b.x, "y": b.y, "theta": b.theta,
+            "collided": b.collided, "moved": b.moved, "reached": b.reached, "terminated": b.terminated,
+            "truncated": b.truncated, "learning": b.learning, "path_length": b.path_length,
+            "collisions": b.collisions, "range_max": self.msg.range_max, "ranges": b.ranges})
 
 
+_OBSERVATION_FLAGS = ("collided", "moved", "reached", "terminated", "truncated", "learning")
+_OBSERVATION_FINITE = ("x", "y", "theta", "path_length")
+_OBSERVATION_PER_COPY = ("episode", "step", *_OBSERVATION_FINITE, *_OBSERVATION_FLAGS, "collisions")
+_OBSERVATION = _checked_reader(Observation, {**dict.fromkeys(_OBSERVATION_PER_COPY, 1), "ranges": RAYS},
+                               flags=_OBSERVATION_FLAGS, finite=_OBSERVATION_FINITE)
+_OBSERVATION_OUT = cdr.Writer(_layout(Observation))
+
+
+@_shared
 def decode_observation(msg: Observation | bytes) -> ObservationBatch:
-    msg = _fields(msg, Observation)
-    copy = _copies(msg.copy)
+    r = _record(msg, Observation, _OBSERVATION)
+    copy = _copies(r)
     n = len(copy)
-    x, y, theta = (_finite(_get(getattr(msg, f), np.float64, n, f), f) for f in ("x", "y", "theta"))
-    flags = {f: _flags(getattr(msg, f), n, f) for f in
-             ("collided", "moved", "reached", "terminated", "truncated", "learning")}
-    ranges = _get(msg.ranges, np.float32, n * RAYS, "ranges")
-    if not (ranges >= 0).all():  # NaN fails the comparison too
+    if r.group("flags").max() > 1:
+        _refuse_flags(r, _OBSERVATION_FLAGS)
+    if not math.isfinite(float(r.group("finite").sum())):
+        _refuse_not_finite(r, _OBSERVATION_FINITE)
+    ranges = r["ranges"]
+    if not ranges.min() >= 0:  # NaN fails the comparison too
         raise CodecError("ranges holds NaN or negative values")
-    range_max = float(msg.range_max)
+    range_max = float(r["range_max"])
     if not (math.isfinite(range_max) and range_max > 0):
         raise CodecError(f"range_max must be a positive number, got {range_max:g}")
-    path_length = _finite(_get(msg.path_length, np.float64, n, "path_length"), "path_length")
+    flag = r.__getitem__
     return ObservationBatch(
-        stamp_ns(msg.header.stamp), bool(msg.done), copy,
-        _get(msg.episode, np.uint32, n, "episode").astype(np.int64),
-        _get(msg.step, np.uint32, n, "step").astype(np.int64), x, y, theta, **flags,
-        path_length=path_length, collisions=_get(msg.collisions, np.uint32, n, "collisions").astype(np.int64),
-        ranges=ranges.reshape(n, N_CORNERS, RAYS_PER_CORNER), range_max=range_max)
+        _stamp(r), bool(r["done"]), copy, r["episode"].astype(np.int64), r["step"].astype(np.int64),
+        r["x"], r["y"], r["theta"], flag("collided").view(np.bool_), flag("moved").view(np.bool_),
+        flag("reached").view(np.bool_), flag("terminated").view(np.bool_), flag("truncated").view(np.bool_),
+        flag("learning").view(np.bool_), path_length=r["path_length"],
+        collisions=r["collisions"].astype(np.int64), ranges=ranges.reshape(n, N_CORNERS, RAYS_PER_CORNER),
+        range_max=range_max)
 
 
 # -- proposal --------------------------------------------------------------------------------------
@@ -311,22 +351,31 @@ class ProposalWriter:
     def encode(self, ns: int, copy: np.ndarray, obstacle_near: np.ndarray, q_clear: np.ndarray,
                q_near: np.ndarray) -> bytes:
         """The Proposal `fill` makes, serialized."""
-        return cdr.write({"header": _header(ns, self.msg.header.frame_id), "corner": self.msg.corner,
-                          "copy": copy, "obstacle_near": obstacle_near, "q_clear": q_clear, "q_near": q_near},
-                         _layout(Proposal))
+        return _PROPOSAL_OUT.write({**_header_values(ns, self.msg.header.frame_id), "corner": self.msg.corner,
+                                    "copy": copy, "obstacle_near": obstacle_near, "q_clear": q_clear,
+                                    "q_near": q_near})
 
 
+_PROPOSAL = _checked_reader(Proposal, {"obstacle_near": 1, "q_clear": N_ACTIONS, "q_near": N_ACTIONS},
+                            finite=("q_clear", "q_near"))
+_PROPOSAL_OUT = cdr.Writer(_layout(Proposal))
+
+
+@_shared
 def decode_proposal(msg: Proposal | bytes) -> ProposalBatch:
-    msg = _fields(msg, Proposal)
-    corner = int(msg.corner)
+    r = _record(msg, Proposal, _PROPOSAL)
+    corner = int(r["corner"])
     if not 0 <= corner < N_CORNERS:
         raise CodecError(f"corner must be 0, 1, 2 or 3, got {corner}")
-    copy = _copies(msg.copy)
+    copy = _copies(r)
     n = len(copy)
-    q = [_finite(_get(getattr(msg, f), np.float64, n * N_ACTIONS, f), f).reshape(n, N_ACTIONS)
-         for f in ("q_clear", "q_near")]
-    return ProposalBatch(stamp_ns(msg.header.stamp), corner, copy,
-                         _flags(msg.obstacle_near, n, "obstacle_near"), q[0], q[1])
+    if not math.isfinite(float(r.group("finite").sum())):
+        _refuse_not_finite(r, ("q_clear", "q_near"))
+    near = r["obstacle_near"]
+    if near.max() > 1:
+        _refuse_flags(r, ("obstacle_near",))
+    return ProposalBatch(_stamp(r), corner, copy, near.view(np.bool_), r["q_clear"].reshape(n, N_ACTIONS),
+                         r["q_near"].reshape(n, N_ACTIONS))
 
 
 # -- direction -------------------------------------------------------------------------------------
@@ -350,17 +399,22 @@ class DirectionWriter:
 
     def encode(self, ns: int, copy: np.ndarray, direction: np.ndarray) -> bytes:
         """The Direction `fill` makes, serialized."""
-        return cdr.write({"header": _header(ns, names.MAP_FRAME), "copy": copy, "direction": direction},
-                         _layout(Direction))
+        return _DIRECTION_OUT.write({**_header_values(ns, names.MAP_FRAME), "copy": copy,
+                                     "direction": direction})
 
 
+_DIRECTION = _checked_reader(Direction, {"direction": 1})
+_DIRECTION_OUT = cdr.Writer(_layout(Direction))
+
+
+@_shared
 def decode_direction(msg: Direction | bytes) -> DirectionBatch:
-    msg = _fields(msg, Direction)
-    copy = _copies(msg.copy)
-    direction = _get(msg.direction, np.float64, len(copy), "direction")
+    r = _record(msg, Direction, _DIRECTION)
+    copy = _copies(r)
+    direction = r["direction"]
     if np.isinf(direction).any():
         raise CodecError("direction holds infinite values")
-    return DirectionBatch(stamp_ns(msg.header.stamp), copy, direction)
+    return DirectionBatch(_stamp(r), copy, direction)
 
 
 # -- command ---------------------------------------------------------------------------------------
@@ -393,24 +447,32 @@ class CommandWriter:
 
     def encode(self, ns: int, copy: np.ndarray, push: np.ndarray, obstacle_near: np.ndarray) -> bytes:
         """The Command `fill` makes, serialized."""
-        return cdr.write({"header": _header(ns, names.MAP_FRAME), "copy": copy, "push": push,
-                          "obstacle_near": obstacle_near, "force": self.msg.force}, _layout(Command))
+        return _COMMAND_OUT.write({**_header_values(ns, names.MAP_FRAME), "copy": copy, "push": push,
+                                   "obstacle_near": obstacle_near, "force": self.msg.force})
 
 
+_COMMAND = _checked_reader(Command, {"push": N_CORNERS, "obstacle_near": N_CORNERS})
+_COMMAND_OUT = cdr.Writer(_layout(Command))
+
+
+@_shared
 def decode_command(msg: Command | bytes) -> CommandBatch:
-    msg = _fields(msg, Command)
-    copy = _copies(msg.copy)
+    r = _record(msg, Command, _COMMAND)
+    copy = _copies(r)
     n = len(copy)
-    push = _get(msg.push, np.uint8, n * N_CORNERS, "push").astype(np.int64).reshape(n, N_CORNERS)
-    if (push >= N_ACTIONS).any():
-        bad = int(np.flatnonzero(push.ravel() >= N_ACTIONS)[0])
+    raw_push = r["push"]
+    if raw_push.max() >= N_ACTIONS:
+        bad = int(np.flatnonzero(raw_push >= N_ACTIONS)[0])
         raise CodecError(f"push of corner {bad % N_CORNERS} (copy {int(copy[bad // N_CORNERS])}) must be "
-                         f"0, 1, 2 or 3, got {int(push.ravel()[bad])}")
-    near = _flags(msg.obstacle_near, n * N_CORNERS, "obstacle_near").reshape(n, N_CORNERS)
-    force = float(msg.force)
+                         f"0, 1, 2 or 3, got {int(raw_push[bad])}")
+    near = r["obstacle_near"]
+    if near.max() > 1:
+        _refuse_flags(r, ("obstacle_near",))
+    force = float(r["force"])
     if not math.isfinite(force) or force < 0:
         raise CodecError(f"force must be a finite number >= 0, got {force:g}")
-    return CommandBatch(stamp_ns(msg.header.stamp), copy, push, near, force)
+    return CommandBatch(_stamp(r), copy, raw_push.astype(np.int64).reshape(n, N_CORNERS),
+                        near.view(np.bool_).reshape(n, N_CORNERS), force)
 
 
 def joint_actions(push: np.ndarray) -> np.ndarray:
