@@ -86,8 +86,9 @@ def trajectory_figure(scenario: Scenario, paths: dict[str, np.ndarray], out: Pat
             for x, y, theta in shown[max(0, k - 30):k + 30:2]:
                 inset.add_patch(Polygon(_footprint(scenario.object, x, y, theta), closed=True,
                                         facecolor="none", edgecolor="tab:orange", linewidth=0.5))
-            inset.set_xlim(x0 - 60, x0 + 60)
-            inset.set_ylim(y0 - 60, y0 + 60)
+            half = 1.5 * scenario.object.length  # 60 for the paper's object: the zoom follows the object
+            inset.set_xlim(x0 - half, x0 + half)
+            inset.set_ylim(y0 - half, y0 + half)
             inset.set_xticks([])
             inset.set_yticks([])
             inset.set_xlabel("")
