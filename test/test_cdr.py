@@ -152,3 +152,75 @@ def test_bad_values_in_bytes_are_refused_as_in_messages():
     proposal.obstacle_near[1] = 2
     with pytest.raises(codec.CodecError, match="obstacle_near must hold 0 or 1, got 2"):
         codec.decode_proposal(serialize_message(proposal))
+
+
+def test_reader_keeps_one_layout_per_shape_and_reads_every_message():
+    """Messages of one length but another layout (a longer frame_id, one copy fewer) and shapes read in
+    turn: each is read as the general reader reads it, whatever the reader saw before."""
+    slots = cdr.layout(Direction)
+    reader = cdr.Reader(slots)
+    rng = np.random.default_rng(4)
+    messages = []
+    for frame, n in (("map", 3), ("map", 3), ("mapmapmapmap", 2), ("", 5), ("map", 3), ("m" * 19, 1)):
+        msg = Direction()
+        msg.header.frame_id, msg.header.stamp.sec = frame, int(rng.integers(0, 1000))
+        msg.copy, msg.direction = list(range(n)), rng.random(n).tolist()
+        messages.append(serialize_message(msg))
+    assert len(messages[0]) == len(messages[2])  # same length, another layout: told apart by its lengths
+    for data in messages * 2:
+        record, fields = reader.read(data), cdr.read(data, slots)
+        assert int(record["header.stamp.sec"]) == fields.header.stamp.sec
+        assert record.shape.strings["header.frame_id"] == fields.header.frame_id
+        assert np.array_equal(record["copy"], fields.copy) and np.array_equal(record["direction"],
+                                                                              fields.direction)
+        assert record["direction"].flags.aligned and record["direction"].flags.writeable
+    assert sum(len(shapes) for shapes in reader._shapes.values()) == 4  # one per shape, learned once
+
+
+def test_reader_cache_is_bounded(monkeypatch):
+    monkeypatch.setattr(cdr.Reader, "MAX_SHAPES", 3)
+    reader = cdr.Reader(cdr.layout(Direction))
+    for n in range(1, 10):
+        msg = Direction()
+        msg.copy, msg.direction = list(range(n)), [0.5] * n
+        assert reader.read(serialize_message(msg))["direction"].tolist() == [0.5] * n
+        assert sum(len(shapes) for shapes in reader._shapes.values()) <= 3
+
+
+def test_reader_converts_big_endian_and_writer_writes_what_write_writes():
+    body = struct.pack(">iI", 7, 9) + struct.pack(">I", 4) + b"map\x00"
+    body += struct.pack(">I", 2) + struct.pack(">HH", 3, 5)
+    body += bytes(-len(body) % 8) + struct.pack(">I", 2)
+    body += bytes(-len(body) % 8) + struct.pack(">dd", 0.5, -1.25)
+    record = cdr.Reader(cdr.layout(Direction)).read(b"\x00\x00\x00\x00" + body)
+    assert record["direction"].dtype.isnative and record["direction"].tolist() == [0.5, -1.25]
+    assert int(record["header.stamp.nanosec"]) == 9 and record["copy"].tolist() == [3, 5]
+    slots = cdr.layout(Command)
+    writer = cdr.Writer(slots)
+    rng = np.random.default_rng(5)
+    for n in (1, 4, 1, 64, 4):  # shapes in turn: each written into its own kept bytes
+        msg = random_message(Command, n, rng)
+        values = {"header.stamp.sec": msg.header.stamp.sec, "header.stamp.nanosec": msg.header.stamp.nanosec,
+                  "header.frame_id": msg.header.frame_id, "copy": np.asarray(msg.copy),
+                  "push": np.asarray(msg.push).reshape(n, 4), "obstacle_near": list(msg.obstacle_near),
+                  "force": msg.force}
+        written = writer.write(values)
+        assert written == cdr.write(msg, slots)  # (rclpy's own bytes may differ in their padding)
+        assert deserialize_message(written, Command) == msg
+
+
+def test_a_composed_graphs_nodes_share_one_decode_and_each_refuses_a_bad_message():
+    writer = codec.ObservationWriter()
+    batch = _batch(3, np.random.default_rng(6))
+    data = writer.encode(batch)
+    first = codec.decode_observation(data)
+    assert codec.decode_observation(bytes(bytearray(data))) is first  # the same bytes, another object
+    batch.x[0] = np.nan
+    bad = writer.encode(batch)
+    for _ in range(2):  # each node that receives it refuses it
+        with pytest.raises(codec.CodecError, match="x holds NaN"):
+            codec.decode_observation(bad)
+    assert codec.decode_observation(data) is first  # a refused message does not replace the last result
+    batch.x[0] = 1.0
+    other = codec.decode_observation(writer.encode(batch))
+    assert other is not first and other.x[0] == 1.0
