@@ -81,10 +81,14 @@ CASES = [
      "exit 2: parameter tables_in = ... refused: cannot read a .npy table"),
     ("world-missing", "file", "piano check no_such.yaml", "exit 2, one line naming the file"),
     ("world-yaml", "file", "piano check of a file that is not YAML", "exit 2, one line naming the file"),
+    ("world-lengths", "file", "piano check of a scenario whose step (25) is longer than the object's width",
+     "exit 2: ...: lengths.step_length: a step of 25 is longer than the object's width 20"),
     ("tables-file", "file", "piano train open --init of a file that is not a tables file",
      "exit 2: ...: not a readable tables file"),
     ("cli-negative", "command line", "piano train open --episodes -1",
      "exit 2: argument --episodes: must be at least 0"),
+    ("cli-length", "command line", "piano train open --sensor-range 2",
+     "exit 2: --sensor-range: the sensor range 2 is shorter than a step (4)"),
     ("cli-external", "command line", "piano run open --external corner9",
      "exit 2: --external: unknown node 'corner9'"),
     ("cli-resume", "command line", "piano run open --resume no_such_dir",
@@ -461,12 +465,21 @@ def test_bad_file_or_argument_is_one_line(case, tmp_path, capsys, monkeypatch):
     elif case[0] == "world-yaml":
         (tmp_path / "bad.yaml").write_text("map: [unclosed\n")
         argv = ["check", "bad.yaml"]
+    elif case[0] == "world-lengths":
+        from piano_sim.world import worlds_dir
+
+        (tmp_path / "bad.yaml").write_text(f"map: {worlds_dir() / 'maps' / 'open.yaml'}\n"
+                                           "start: {x: 40.0, y: 40.0}\ngoal: {x: 160.0, y: 160.0}\n"
+                                           "lengths: {step_length: 25.0}\n")
+        argv = ["check", "bad.yaml"]
     elif case[0] == "tables-file":
         np.save(tmp_path / "t.npy", np.zeros(3))
         (tmp_path / "t.npz").write_bytes(b"not a zip")
         argv = ["train", "open", "--episodes", "1", "--init", "t.npz", "--no-progress", "--no-pictures"]
     elif case[0] == "cli-negative":
         argv = ["train", "open", "--episodes", "-1"]
+    elif case[0] == "cli-length":
+        argv = ["train", "open", "--sensor-range", "2"]
     elif case[0] == "cli-external":
         argv = ["run", "open", "--external", "corner9"]
     else:
@@ -481,6 +494,8 @@ def test_bad_file_or_argument_is_one_line(case, tmp_path, capsys, monkeypatch):
     expected = case[3].removeprefix("exit 2: ")
     if case[0].startswith("world"):
         assert "no_such.yaml" in err[0] or "bad.yaml" in err[0]
+        if case[0] == "world-lengths":
+            assert expected.split("...: ")[1] in err[0], err[0]
     else:
         for part in expected.split("..."):
             assert part.strip(" :") in err[0], (part, err[0])
