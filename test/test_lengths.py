@@ -155,6 +155,29 @@ def test_a_world_scaled_to_metres_gives_the_same_trace_up_to_the_scale(tmp_path,
         assert reached >= 1  # the traces go through the door, not only along a wall
 
 
+def test_the_batched_run_and_the_gym_env_take_the_scaled_lengths(tmp_path):
+    """piano train --envs 2 (the batched fused loop) on the metre world: the paper world's trace, scaled;
+    the Gymnasium environment simulates with the scenario's step and range."""
+    from piano_gym.env import make_config
+    from piano_training.trainer import train
+
+    scale = 0.04
+    traces = []
+    for name, s in (("paper", 1.0), ("metres", scale)):
+        scenario = load(write_world(tmp_path / name, s))
+        config = run_config({"episodes": 2, "max_steps": 600, "envs": 2}, scenario)
+        train(scenario, config, tmp_path / f"{name}_run", progress=False, trace=True)
+        traces.append(np.loadtxt(tmp_path / f"{name}_run" / "trace.csv", delimiter=",", skiprows=1))
+    paper, metres = traces
+    assert paper.shape == metres.shape and paper.shape[0] > 2000
+    # copy, episode, step and joint action
+    np.testing.assert_array_equal(metres[:, [0, 1, 2, 6]], paper[:, [0, 1, 2, 6]])
+    np.testing.assert_allclose(metres[:, 3:5] / scale, paper[:, 3:5], rtol=0, atol=1e-9)
+    metres_world = load(write_world(tmp_path / "metres", scale))
+    gym = make_config(metres_world, "joint", "sparse", None, None, 64)
+    assert gym.params == scenario_sim_params(metres_world)
+
+
 def test_a_power_of_two_scale_is_exact_to_the_bit(tmp_path):
     """1/32 is exact in binary: the scaled world's poses are the paper world's / 32 to the bit, even from a
     start on the grid lines (integer coordinates), where 1/25 is not (see above)."""
