@@ -2,8 +2,9 @@
 
 `check_scenario` never raises for geometric problems (a start in a wall, a goal outside the
 map, no route at all): it reports them, so that one run shows everything that is wrong.
-Format problems (missing file, broken YAML, bad fields) are raised as WorldError by
-world.load_scenario before there is a scenario to check.
+Format problems (missing file, broken YAML, bad fields, lengths that cannot work: piano_sim.lengths)
+are raised as WorldError by world.load_scenario before there is a scenario to check. The report
+holds the effective lengths, each with where it came from (set by the file, or scaled from the object).
 """
 
 from __future__ import annotations
