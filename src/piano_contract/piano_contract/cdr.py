@@ -368,47 +368,57 @@ def _write(out: bytearray, values, slots) -> None:
 
 class Writer:
     """Writes the messages of one type fast when their shape repeats: the first message of a shape (its
-    sequences' lengths and its strings) is written by `write`, and kept; the next ones are a copy of
-    its bytes with their numbers put in through the shape's structured dtype.
+    sequences' lengths and its strings) is written by `write` and cut into its fixed bytes (the
+    encapsulation, length words, strings, padding) and its numbers; the next ones are those fixed bytes
+    joined with their own numbers' bytes.
 
     `values` maps each field's dotted path ("header.stamp.sec", "copy") to its value: sequences and
-    arrays as anything numpy takes (flattened), strings as str."""
+    arrays as anything numpy takes (flattened in C order), strings as str."""
 
     MAX_SHAPES = 256
 
     def __init__(self, slots: tuple[Slot, ...]) -> None:
         self.slots = slots
         leaves = list(_leaves(slots, ""))
-        self._sequences = tuple(path for path, slot in leaves if slot.kind in (SEQUENCE, ARRAY))
+        self._sequences = tuple((path, np.dtype("<" + slot.dtype)) for path, slot in leaves
+                                if slot.kind in (SEQUENCE, ARRAY))
         self._strings = tuple(path for path, slot in leaves if slot.kind == STRING)
-        self._scalars = tuple(path for path, slot in leaves if slot.kind == SCALAR)
-        self._shapes: dict[tuple, tuple[np.dtype, bytes]] = {}
+        self._scalars = {path: struct.Struct("<" + _STRUCT[slot.dtype]) for path, slot in leaves
+                         if slot.kind == SCALAR}
+        self._plans: dict[tuple, list] = {}
 
     def write(self, values: dict[str, Any]) -> bytes:
-        arrays = []
-        for path in self._sequences:
-            value = values[path]
-            arrays.append(value if getattr(value, "ndim", 0) == 1 else np.ravel(value))
-        key = tuple(len(a) for a in arrays) + tuple(values[path] for path in self._strings)
-        known = self._shapes.get(key)
-        if known is None:
-            known = self._learn(key, values)
-        dtype, template = known
-        buffer = bytearray(template)
-        record = np.ndarray((), dtype, buffer)
-        for path in self._scalars:
-            record[path] = values[path]
-        for path, array in zip(self._sequences, arrays, strict=True):
-            record[path] = array
-        return bytes(memoryview(buffer)[4:])
+        arrays = [np.asarray(values[path], dtype=dtype).tobytes() for path, dtype in self._sequences]
+        key = tuple(map(len, arrays)) + tuple(values[path] for path in self._strings)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._learn(key, values)
+        return b"".join([piece if type(piece) is bytes else
+                         arrays[piece] if type(piece) is int else piece[1].pack(values[piece[0]])
+                         for piece in plan])
 
-    def _learn(self, key: tuple, values: dict[str, Any]) -> tuple[np.dtype, bytes]:
+    def _learn(self, key: tuple, values: dict[str, Any]) -> list:
+        """The pieces of a shape's messages, in order: fixed bytes, the index of a sequence (its bytes)
+        or (path, struct) of a scalar."""
         data = write(_nest(values), self.slots)
-        shape = Shape(data, "<", walk(data, self.slots)[1], None, {})
-        if len(self._shapes) >= self.MAX_SHAPES:
-            self._shapes.clear()
-        known = self._shapes[key] = (shape.dtype, bytes(4) + data)  # its bytes as a Record holds them
-        return known
+        sequence_index = {path: i for i, (path, _) in enumerate(self._sequences)}
+        plan: list = []
+        pos = 0
+        for entry in walk(data, self.slots)[1]:
+            if entry.kind == STRING:
+                continue  # in the fixed bytes: the key holds it
+            plan.append(data[pos:entry.offset])
+            if entry.kind == SCALAR:
+                plan.append((entry.path, self._scalars[entry.path]))
+            else:
+                plan.append(sequence_index[entry.path])
+            pos = entry.offset + entry.count * int(entry.dtype[1])
+        plan.append(data[pos:])
+        plan = [piece for piece in plan if piece != b""]
+        if len(self._plans) >= self.MAX_SHAPES:
+            self._plans.clear()
+        self._plans[key] = plan
+        return plan
 
 
 def _leaves(slots: tuple[Slot, ...], prefix: str):

@@ -168,6 +168,8 @@ class VecPianoEnv:
         if ((joints < 0) | (joints >= len(self._motion[3]))).any():
             raise ValueError(f"joint actions outside 0..{len(self._motion[3]) - 1}")
         final = last.final
+        if not final.any():  # the common step: every copy goes on, in the same order
+            return self._step_all(last.copy, np.ascontiguousarray(joints))
         going = last.copy[~final]
         resets = [c for c in last.copy[final].tolist() if self._more(c)]
         for c in resets:
@@ -192,6 +194,12 @@ class VecPianoEnv:
         for k in np.flatnonzero(~stepped):
             ranges[k] = self._reset_ranges[int(copies[k])]
         self.active = copies.tolist()
+        return self._observe(copies, flags, ranges)
+
+    def _step_all(self, copies: np.ndarray, joints: np.ndarray) -> Batch:
+        flags = np.zeros((len(copies), 5), dtype=np.bool_)
+        ranges = np.empty((len(copies), 4, 5))
+        step_copies(*self._world, *self._motion, copies, joints, self.state, self.stats, flags, ranges)
         return self._observe(copies, flags, ranges)
 
     @staticmethod
