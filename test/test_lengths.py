@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from piano_bringup import cli
-from piano_bringup.graph_plan import GraphError, plan_graph
+from piano_bringup.graph_plan import plan_graph
 from piano_sim.check import check_scenario, format_report
 from piano_sim.lengths import (
     GIVEN,
@@ -248,25 +248,46 @@ def test_piano_check_prints_the_lengths_and_where_they_came_from(tmp_path, capsy
     assert "    goal_half_size: 20 (set by goal.half_size)" in report
 
 
-def test_the_graph_takes_the_lengths_its_nodes_declare_and_refuses_the_others(tmp_path):
-    """The plan passes every effective length as a node parameter; a sensor range other than the paper's
-    is refused while the simulator and corner nodes do not declare it (they would keep 30)."""
+def test_the_graph_passes_every_effective_length_to_the_nodes_that_use_it(tmp_path):
     path = write_world(tmp_path, extra="lengths: {step_length: 3.0, cell_size: 12.0}\n")
     scenario = load(path)
     plan = plan_graph(scenario, run_config({}, scenario), tmp_path / "run")
     params = {spec.name: spec.parameters for spec in plan.nodes}
     assert params["piano_sim"]["step_length"] == 3.0 and params["training_agent"]["cell_size"] == 12.0
     metres = load(write_world(tmp_path / "metres", 0.04))
-    with pytest.raises(GraphError, match="sensor_range 1.2 is not a parameter of the simulator and corner"):
-        plan_graph(metres, run_config({}, metres), tmp_path / "run2")
+    config = run_config({"intermediate_agent": "heading"}, metres)
+    params = {spec.name: spec.parameters for spec in plan_graph(metres, config, tmp_path / "run2").nodes}
+    assert params["piano_sim"]["sensor_range"] == pytest.approx(1.2)
+    assert params["corner2"]["sensor_range"] == pytest.approx(1.2)
+    assert params["intermediate_agent"]["step_length"] == pytest.approx(0.16)
+    assert params["intermediate_agent"]["heading_cell"] == pytest.approx(0.4)
 
 
-def test_piano_run_refuses_lengths_its_nodes_do_not_take_in_one_line(tmp_path, capsys):
-    path = write_world(tmp_path, 0.04)
-    assert cli.main(["run", str(path), "--episodes", "1", "--no-record", "-o", str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1
-    assert err.startswith("piano run: the node graph cannot run this configuration yet: sensor_range 1.2")
+@pytest.mark.parametrize("agents", [("paper", "paper"), ("planner", "heading")])
+def test_the_node_graph_on_a_world_in_metres_equals_piano_train_there(tmp_path, agents):
+    """The simulator, corner and intermediate nodes take the scaled lengths: the composed graph on the
+    1/25 world gives piano train's trace on it, step for step."""
+    import os
+    import subprocess
+
+    from piano_bringup import launcher
+    from piano_training.trainer import train
+
+    path = write_world(tmp_path / "metres", 0.04)
+    scenario = load(path)
+    options = {"episodes": 2, "max_steps": 400, "eval_episodes": 1, "training_agent": agents[0],
+               "intermediate_agent": agents[1]}
+    train(scenario, run_config(options, scenario), tmp_path / "train", progress=False, trace=True)
+    common = [str(path), "--episodes", "2", "--max-steps", "400", "--eval-episodes", "1",
+              "--training-agent", agents[0], "--intermediate-agent", agents[1], "--trace", "--no-progress"]
+    env = {**os.environ, "ROS_DOMAIN_ID": str(launcher.pick_domain_id()),
+           "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    command = [str(launcher.executable_path("piano_bringup", "piano")), "run", *common, "--composed",
+               "--no-record", "--no-pictures", "-o", str(tmp_path / "run")]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    traces = [(tmp_path / name / "trace.csv").read_text().splitlines() for name in ("train", "run")]
+    assert len(traces[0]) > 800 and traces[0] == traces[1]
 
 
 # -- refused: one line naming the file and the field ---------------------------------------------

@@ -108,35 +108,6 @@ def plan_graph(scenario, config: RunConfig, work: Path, *, init: str | Path | No
     return GraphPlan(nodes, kinds, {}, corner_out, training_out, intermediate_out, init_meta)
 
 
-# Lengths the plan passes that a node does not declare yet: it keeps the paper's value, so a run that
-# needs another one is refused rather than run apart from `piano train` (length -> (node, the paper's)).
-LENGTHS_NODES_IGNORE = {"sensor_range": ("the simulator and corner nodes", 30.0),
-                        "heading_cell": ("the intermediate node", 10.0),
-                        "intermediate step_length": ("the intermediate node", 4.0)}
-
-
-def _lengths_of(config: RunConfig) -> dict[str, float]:
-    """The lengths of LENGTHS_NODES_IGNORE the run's agents use (the paper's intermediate agent none)."""
-    lengths = {"sensor_range": config.learner.sensor_range}
-    mode = config.intermediate_agent
-    if mode in ("tabu", "heading"):  # its memory's pose bin is the step / 4; heading's turns read the
-        lengths["intermediate step_length"] = config.step_length  # joint actions' rotations, which it scales
-    if mode == "heading":
-        lengths["heading_cell"] = config.intermediate.heading_cell
-    return lengths
-
-
-def length_refusal(config: RunConfig) -> str | None:
-    """Why the nodes cannot run the run's lengths (one line), or None: a length they do not take yet."""
-    for name, value in _lengths_of(config).items():
-        node, taken = LENGTHS_NODES_IGNORE[name]
-        if value != taken:
-            return (f"the node graph cannot run this configuration yet: {name} {value:g} is not a parameter "
-                    f"of {node}, which keep the paper's {taken:g} (run it with piano train, or give the "
-                    "paper's lengths)")
-    return None
-
-
 def _check_supported(config: RunConfig) -> None:
     """The nodes take the run's options as parameters; a RunConfig they cannot express is refused."""
     from dataclasses import replace
@@ -145,9 +116,6 @@ def _check_supported(config: RunConfig) -> None:
     from learning_agents.params import LearnerParams
     from training_agent.params import TrainingParams
 
-    refused = length_refusal(config)
-    if refused is not None:
-        raise GraphError(refused)
     penalty = -1.0 / config.max_steps
     literal = not config.training.blocked_target_update
     i = config.intermediate

@@ -108,10 +108,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         _apply_config(args, args.parser, args.config)
     scenario = load_scenario(args.scenario)
     config = run_config(args, scenario)
-    from .graph_plan import length_refusal
-
-    if (refused := length_refusal(config)) is not None:  # a user's choice, not a failure of the run
-        raise UserError(refused)
     if args.init is not None and not Path(args.init).exists():
         raise UserError(f"--init: {args.init}: file not found")
     output = args.output or Path("runs") / scenario.name

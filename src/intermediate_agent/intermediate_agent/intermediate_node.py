@@ -18,6 +18,7 @@ from rclpy.node import Node
 
 from piano_contract import codec, health, names, runtime
 from piano_interfaces.msg import Command, Direction, Observation, Proposal
+from piano_sim.lengths import effective_lengths
 from piano_sim.physics import joint_action_table
 from piano_sim.world import ObjectSpec, WorldError, load
 
@@ -39,6 +40,11 @@ class IntermediateNode(Node):
                     "(as piano train --literal).")
         scenario = d(self, "scenario", "", "Scenario whose object (size) defines the joint actions; empty = "
                      "the paper's 40 x 20 rectangle.")
+        step_length = d(self, "step_length", 0.0, "Centre translation of a unanimous push (world units), "
+                        "which scales the joint actions; 0 = the scenario's (docs/worlds.md#lengths).",
+                        float_range=(0.0, 1e6))
+        heading_cell = d(self, "heading_cell", 0.0, "Cell (world units) of mode heading's learned crossings; "
+                         "0 = the scenario's (the paper's object: 10).", float_range=(0.0, 1e6))
         mode = d(self, "mode", "paper", f"Intermediate agent: {', '.join(INTERMEDIATE_AGENTS)} "
                  "(as piano train --intermediate-agent).")
         self.proposal_timeout = d(self, "proposal_timeout", 2.0, "Wall seconds to wait for a corner's "
@@ -53,19 +59,19 @@ class IntermediateNode(Node):
         if mode not in INTERMEDIATE_AGENTS:
             raise runtime.ParameterError(f"parameter mode = {mode!r} refused: must be one of "
                                        f"{', '.join(INTERMEDIATE_AGENTS)}")
-        runtime.refuse_changes(self, ["seed", "force", "literal", "scenario", "mode", "proposal_timeout",
-                                      "envs",
-                                      "tables_in", "tables_out"])
-        spec = ObjectSpec()
+        runtime.refuse_changes(self, ["seed", "force", "literal", "scenario", "step_length", "heading_cell",
+                                      "mode", "proposal_timeout", "envs", "tables_in", "tables_out"])
+        world = None
         if scenario:
             try:
-                spec = load(scenario).object
+                world = load(scenario)
             except WorldError as exc:
                 raise runtime.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
-        params = IntermediateParams()
+        lengths = effective_lengths(world, step_length=step_length, heading_cell=heading_cell)
+        params = replace(IntermediateParams(), heading_cell=lengths.heading_cell)
         if literal:
             params = replace(params, deadlock_rule=False)
-        table = joint_action_table(spec)
+        table = joint_action_table(world.object if world else ObjectSpec(), lengths.step_length)
         self.batch = IntermediateBatch(mode, table, params, self.seed, self.envs)
         self.agent = self.batch.agent
         if self.tables_in:

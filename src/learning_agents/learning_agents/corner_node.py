@@ -16,6 +16,7 @@ import numpy as np
 from rclpy.node import Node
 
 from piano_contract import codec, health, names, runtime
+from piano_contract.encoding import SENSOR_RANGE
 from piano_interfaces.msg import Command, Observation, Proposal
 
 from .batch import CornerBatch, corner_inputs
@@ -34,6 +35,9 @@ class CornerNode(Node):
                         "(counter-clockwise from (+a, +b)).", int_range=(0, 3))
         max_steps = d(self, "max_steps", 5000, "Max steps of an episode: the collision penalty is "
                       "-1 / max_steps (as piano train).", int_range=(1, BIG))
+        sensor_range = d(self, "sensor_range", 0.0, "Range (world units) the five levels divide "
+                         "(docs/worlds.md#lengths); 0 = each observation's range_max, the simulator's.",
+                         float_range=(0.0, 1e6))
         self.envs = d(self, "envs", 1, "Copies of the world in the batch (as the simulator's envs): they all "
                       "learn into this corner's one Q table.", int_range=(1, codec.MAX_COPIES))
         self.tables_in = d(self, "tables_in", "", "Q table (.npy, shape (15552, 4)) to start from; empty = "
@@ -46,9 +50,11 @@ class CornerNode(Node):
         self.command_timeout = d(self, "command_timeout", 1.0, "Wall seconds to wait for the command of an "
                                  "observation once a later one is in, or for the run's last command, before "
                                  "not learning from that step (docs/faults.md).", float_range=(0.01, 3600.0))
-        runtime.refuse_changes(self, ["corner", "max_steps", "envs", "tables_in", "tables_out",
-                                      "checkpoint_every", "command_timeout"])
-        self.learner = CornerLearner(self.corner, LearnerParams(penalty=-1.0 / max_steps))
+        runtime.refuse_changes(self, ["corner", "max_steps", "sensor_range", "envs", "tables_in",
+                                      "tables_out", "checkpoint_every", "command_timeout"])
+        self.sensor_range = sensor_range  # 0: the observation's range_max
+        self.learner = CornerLearner(self.corner, LearnerParams(penalty=-1.0 / max_steps,
+                                                                sensor_range=sensor_range or SENSOR_RANGE))
         if self.tables_in:
             _load_q(self.learner, self.tables_in)
             self.get_logger().info(f"corner {self.corner} starts from the Q table {self.tables_in}")
@@ -134,7 +140,7 @@ class CornerNode(Node):
             return
         obs = self.queue.pop(0)
         p = self.learner.params
-        index, bits = corner_inputs(obs.ranges, p.sensor_range, p.sensor_levels)
+        index, bits = corner_inputs(obs.ranges, self.sensor_range or obs.range_max, p.sensor_levels)
         i = self.corner
         clear, near = self.batch.observe(obs.copy, index[:, i], obs.step, obs.collided, obs.moved)
         self.proposal_pub.publish(self._proposal.encode(obs.stamp, obs.copy, bits[:, i], clear, near))

@@ -28,7 +28,7 @@ from std_srvs.srv import Trigger
 
 from piano_contract import codec, health, names, runtime
 from piano_interfaces.msg import Command, Observation
-from piano_sim.params import SimParams
+from piano_sim.lengths import effective_lengths
 from piano_sim.world import WorldError, load
 
 from . import scan
@@ -97,8 +97,9 @@ class DriverNode(Node):
                  int_range=(0, codec.MAX_COPIES))
         step_period = d(self, "step_period", 0.1, "Observation k is stamped k * step_period (the contract's "
                         "step clock, not wall time).", float_range=(1e-6, 3600.0))
-        step_length = d(self, "step_length", 4.0, "The model's step (world units): the default move "
-                        "threshold is 5% of it.", float_range=(1e-6, 1e6))
+        step_length = d(self, "step_length", 0.0, "The model's step (world units): the default move "
+                        "threshold is 5% of it; 0 = the scenario's (docs/worlds.md#lengths).",
+                        float_range=(0.0, 1e6))
         clock_period = d(self, "clock_period", 0.0, "Step-clock time between two /clock messages, s (0 = one "
                          "per observation).", float_range=(0.0, 3600.0))
         self.rate = d(self, "rate", 10.0, "Control rate, Hz of wall time: pushes are applied, held and "
@@ -123,8 +124,9 @@ class DriverNode(Node):
         self.scale = d(self, "scale", 1.0, "Metres per world unit: the robots' poses and ranges (metres) are "
                        "divided by it into the scenario's units (as the MuJoCo stand-in's scale).",
                        float_range=(1e-9, 1e9))
-        range_max = d(self, "range_max", SimParams().sensor_range, "The contract's range_max: a range beyond "
-                      "it is inf (nothing within range), as the corners quantise.", float_range=(1e-9, 1e9))
+        range_max = d(self, "range_max", 0.0, "The contract's range_max (world units): a range beyond it is "
+                      "inf (nothing within range), as the corners quantise; 0 = the scenario's sensor range.",
+                      float_range=(0.0, 1e9))
         self.auto_reset = d(self, "auto_reset", False, f"At an episode's end call {RESET_SERVICE} "
                             "(std_srvs/Trigger) of a stand-in that puts the object back; else wait for "
                             "~/reset_episode.")
@@ -142,6 +144,8 @@ class DriverNode(Node):
         except WorldError as exc:
             raise _refuse("scenario", scenario, str(exc)) from None
         spec = self.scenario.object
+        lengths = effective_lengths(self.scenario, step_length=step_length, sensor_range=range_max)
+        step_length, range_max = lengths.step_length, lengths.sensor_range
         move, turn = default_thresholds(step_length, spec)
         move = d(self, "move_threshold", move, "Centre translation above which a step moved (world units; "
                  "default 5% of step_length).", float_range=(0.0, 1e9))

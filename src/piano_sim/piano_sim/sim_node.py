@@ -21,7 +21,7 @@ from std_srvs.srv import Trigger
 from piano_contract import codec, health, names, runtime
 from piano_interfaces.msg import Command, Observation
 
-from .params import SimParams
+from .params import scenario_sim_params
 from .vec_env import VecPianoEnv
 from .world import WorldError, load
 
@@ -43,8 +43,12 @@ class SimNode(Node):
                       "eval_episodes) + e.", int_range=(0, BIG))
         step_period = d(self, "step_period", 0.1, "Sim time of one step in seconds: observation k is "
                         "stamped k * step_period.", float_range=(1e-6, 3600.0))
-        step_length = d(self, "step_length", 4.0, "Centre translation of a unanimous push (world units).",
-                        float_range=(1e-6, 1e6))
+        step_length = d(self, "step_length", 0.0, "Centre translation of a unanimous push (world units); "
+                        "0 = the scenario's (its object's scale of the paper's 4, docs/worlds.md#lengths).",
+                        float_range=(0.0, 1e6))
+        sensor_range = d(self, "sensor_range", 0.0, "Range of the corners' rays (world units), the "
+                         "observation's range_max; 0 = the scenario's (the paper's 30 scaled).",
+                         float_range=(0.0, 1e6))
         self.envs = d(self, "envs", 1, "Copies of the world stepped together (the batch); each trains "
                       "`episodes` episodes, copy 0 then evaluates.", int_range=(1, codec.MAX_COPIES))
         clock_period = d(self, "clock_period", 1.0, "Sim time between two /clock messages, s (0 = one per "
@@ -61,9 +65,10 @@ class SimNode(Node):
         except WorldError as exc:
             raise runtime.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
         runtime.refuse_changes(self, ["scenario", "episodes", "eval_episodes", "max_steps", "seed",
-                                      "step_period", "step_length", "envs", "clock_period"])
-        self.vec = VecPianoEnv(self.scenario, SimParams(step_length=step_length, max_steps=max_steps),
-                               self.envs, self.episodes, self.eval_episodes, self.seed)
+                                      "step_period", "step_length", "sensor_range", "envs", "clock_period"])
+        params = scenario_sim_params(self.scenario, max_steps, step_length=step_length,
+                                     sensor_range=sensor_range)
+        self.vec = VecPianoEnv(self.scenario, params, self.envs, self.episodes, self.eval_episodes, self.seed)
         self.period = codec.period_ns(step_period)
         self.clock_every = codec.period_ns(clock_period)
         self.rejects = codec.Rejects(self.get_logger())
