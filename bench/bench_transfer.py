@@ -13,9 +13,15 @@ metrics.csv, stops every process it started (SIGINT, then SIGTERM, then SIGKILL,
 also on failure, and prints the table (and writes it to OUT/transfer.md and OUT/transfer.json).
 `--online N` instead trains N episodes through the driver (learning on) from the given tables.
 
-The physical parameters (PHYSICS, docs/mujoco.md "Driving it with piano_driver") make a unanimous push
-move the centre about step_length (4 units) per step: scale 0.04 m per unit (a 1.6 x 0.8 m object),
-1 kg, friction 0.5, damping 200 N s/m, 21 N per corner for 0.4 s of physics.
+A world `NAME@metres` is the shipped world NAME in metres: the bench writes its copy (metres_copy: map
+resolution, origin and every coordinate and length x 0.04, the object 1.6 x 0.8 m; a nav2 map_server map
+and a scenario YAML) to OUT/worlds/NAME@metres/ and runs it like any world, with `scale` 1 in both nodes
+(the scenario is already in metres; its lengths follow the object: a step of 0.16 m).
+
+The physical parameters (MUJOCO, DRIVER; docs/mujoco.md "Driving it with piano_driver") make a unanimous
+push move the centre about step_length (4 units, 0.16 m) per step: scale 0.04 m per unit for the shipped
+worlds (a 1.6 x 0.8 m object) and 1 for a world in metres (the same object, the same MuJoCo world), 1 kg,
+friction 0.5, damping 200 N s/m, 21 N per corner for 0.4 s of physics.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+
 ROOT = Path(__file__).resolve().parents[1]
 PIANO = str(ROOT / "piano")
 INSTALL = ROOT / "install"
@@ -47,6 +55,77 @@ MUJOCO = {"scale": SCALE, "damping": 200.0, "friction": 0.5, "real_time_factor":
 # the driver: 50 Hz control, pushes for 2 periods (40 ms wall = 0.4 s physics), 2 settle periods
 DRIVER = {"scale": SCALE, "push_force": 21.0, "rate": 50.0, "push_periods": 2, "settle_periods": 2,
           "auto_reset": True, "sensor_timeout": 0.5}
+
+
+METRES = "@metres"  # a world spec NAME@metres: the shipped world NAME scaled to metres (metres_copy)
+
+
+@dataclass(frozen=True)
+class World:
+    """A world of the bench: its name (names the output folders), what the commands and the MuJoCo node
+    load (a shipped world's name or a scenario YAML), and both nodes' `scale` (metres per world unit)."""
+
+    name: str
+    scenario: str
+    scale: float
+
+
+def _scaled(value: float, scale: float) -> float:
+    """value x scale, rounded to 12 significant digits: the numbers a user would write (460 -> 18.4)."""
+    return float(f"{value * scale:.12g}")
+
+
+def metres_copy(world: str, directory: Path, scale: float = SCALE) -> Path:
+    """The shipped world (or scenario YAML) `world` scaled to metres, as a nav2 map_server map (the same
+    image, resolution and origin x scale) and a scenario YAML (start, goal, its half size and the object
+    x scale: a 1.6 x 0.8 m object for the paper's 40 x 20; the mass and the angles kept; lengths set by the
+    file x scale, the others follow the object). Written to `directory`; returns the scenario's path."""
+    from piano_sim.world import resolve_scenario
+
+    source = resolve_scenario(world)
+    data = yaml.safe_load(source.read_text())
+    map_source = source.parent / data["map"]
+    map_data = yaml.safe_load(map_source.read_text())
+    image = map_source.parent / map_data["image"]
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / image.name).write_bytes(image.read_bytes())
+    ox, oy, yaw = map_data["origin"]
+    map_data.update(image=image.name, resolution=_scaled(map_data["resolution"], scale),
+                    origin=[_scaled(ox, scale), _scaled(oy, scale), yaw])
+    map_name = f"{source.stem}_map.yaml"
+    (directory / map_name).write_text(yaml.safe_dump(map_data, sort_keys=False))
+    name = data.get("name") or source.stem
+    scenario = {"name": f"{name}{METRES}",
+                "description": f"The world {name} scaled x {scale:g} to metres by bench/bench_transfer.py "
+                               f"(metres_copy). In the original's units: {data.get('description', '')}"
+                               .strip(),
+                "map": map_name}
+    start = data["start"]
+    scenario["start"] = {"x": _scaled(start["x"], scale), "y": _scaled(start["y"], scale),
+                         "theta": float(start.get("theta", 0.0))}
+    goal = data["goal"]
+    scenario["goal"] = {"x": _scaled(goal["x"], scale), "y": _scaled(goal["y"], scale)}
+    if "half_size" in goal:
+        scenario["goal"]["half_size"] = _scaled(goal["half_size"], scale)
+    obj = data.get("object") or {}
+    scenario["object"] = {"length": _scaled(obj.get("length", 40.0), scale),
+                          "width": _scaled(obj.get("width", 20.0), scale)}
+    if "mass" in obj:
+        scenario["object"]["mass"] = float(obj["mass"])
+    if data.get("lengths"):
+        scenario["lengths"] = {key: _scaled(value, scale) for key, value in data["lengths"].items()}
+    path = directory / f"{source.stem}.yaml"
+    path.write_text(yaml.safe_dump(scenario, sort_keys=False, width=110))
+    return path
+
+
+def resolve_world(spec: str, out: Path) -> World:
+    """A world of --worlds: NAME (a shipped world or a scenario YAML in the paper's units, both nodes'
+    scale 0.04) or NAME@metres (metres_copy of it written under OUT/worlds/, scale 1)."""
+    if spec.endswith(METRES):
+        path = metres_copy(spec[: -len(METRES)], out / "worlds" / spec)
+        return World(spec, str(path), 1.0)
+    return World(spec, spec, SCALE)
 
 
 def ros_args(params: dict) -> list[str]:
@@ -219,8 +298,10 @@ def metrics(out: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def row(world: str, agent: str, where: str, summary: dict, wall: float, phase: str = "eval") -> dict:
-    """One line of the table from a run's metrics.csv rows (summary["metrics"]) or its summary."""
+def row(world: str, agent: str, where: str, summary: dict, wall: float, phase: str = "eval",
+        digits: int = 0) -> dict:
+    """One line of the table from a run's metrics.csv rows (summary["metrics"]) or its summary; path lengths
+    shown with `digits` decimals (0 for the paper's units, 2 for metres), kept with one more."""
     metrics = summary.get("metrics")
     if metrics is not None:
         episodes = [m for m in metrics if m["phase"] == phase]
@@ -233,24 +314,27 @@ def row(world: str, agent: str, where: str, summary: dict, wall: float, phase: s
         lengths = [x for x in summary["eval_path_length"] if x == x]
         steps, collisions = summary["eval_steps"], []
     return {"world": world, "agents": agent, "where": where, "eval_episodes": len(steps),
-            "reached": reached, "path_lengths": [round(x, 1) for x in lengths], "steps": steps,
-            "collisions": collisions, "wall_s": round(wall, 1)}
+            "reached": reached, "path_lengths": [round(x, digits + 1) for x in lengths], "steps": steps,
+            "collisions": collisions, "wall_s": round(wall, 1), "digits": digits}
 
 
 def table(rows: list[dict]) -> str:
     lines = ["| world | agents | where | reached | path length (reached episodes) | mean | steps per episode "
              "| wall s |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        mean = f"{sum(r['path_lengths']) / len(r['path_lengths']):.0f}" if r["path_lengths"] else "-"
+        d = r.get("digits", 0)
+        mean = f"{sum(r['path_lengths']) / len(r['path_lengths']):.{d}f}" if r["path_lengths"] else "-"
         lines.append(f"| {r['world']} | {r['agents']} | {r['where']} | {r['reached']}/{r['eval_episodes']} | "
-                     f"{', '.join(f'{x:.0f}' for x in r['path_lengths']) or '-'} | {mean} | "
+                     f"{', '.join(f'{x:.{d}f}' for x in r['path_lengths']) or '-'} | {mean} | "
                      f"{', '.join(map(str, r['steps']))} | {r['wall_s']:.0f} |")
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--worlds", nargs="+", default=["open", "room"])
+    ap.add_argument("--worlds", nargs="+", default=["open", "room"],
+                    help=f"shipped worlds or scenario YAMLs in the paper's units; NAME{METRES}: NAME scaled "
+                         "to metres (written to OUT/worlds/)")
     ap.add_argument("--agents", nargs="+", default=["planner", "paper"], choices=["planner", "paper"])
     ap.add_argument("--train-episodes", type=int, default=100)
     ap.add_argument("--eval-episodes", type=int, default=10)
@@ -268,41 +352,44 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = args.output.resolve()
     rows = []
-    for world in args.worlds:
+    for spec in args.worlds:
+        world = resolve_world(spec, out)
+        digits = 2 if world.scale == 1.0 else 0  # path lengths in metres, or in the paper's units
         for agent in args.agents:
-            name = f"{world}-{agent}"
+            name = f"{world.name}-{agent}"
             max_steps = args.max_steps[0] if agent == "planner" else args.max_steps[1]
             if args.online and args.from_scratch:
                 tables = None
             elif args.tables:
                 tables = args.tables / name / "tables.npz"
             else:
-                tables = train(world, agent, args.train_episodes, args.seed, out / name / "train")
+                tables = train(world.scenario, agent, args.train_episodes, args.seed, out / name / "train")
             if not args.skip_own and not args.online:
-                own = own_sim(world, agent, tables, args.eval_episodes, max_steps, args.seed,
+                own = own_sim(world.scenario, agent, tables, args.eval_episodes, max_steps, args.seed,
                               out / name / "own")
-                rows.append(row(world, agent, "piano_sim", own, own["bench_wall_s"]))
+                rows.append(row(world.name, agent, "piano_sim", own, own["bench_wall_s"], digits=digits))
                 print(table(rows[-1:]).splitlines()[-1], flush=True)
             tag = f"online{args.online}" + ("-scratch" if tables is None else "") if args.online else "mujoco"
             try:
-                got = chain(world, agent, tables, out / name / tag, args.online,
+                got = chain(world.scenario, agent, tables, out / name / tag, args.online,
                             args.online_eval if args.online else args.eval_episodes, max_steps, args.seed,
-                            args.timeout)
+                            args.timeout, mujoco={"scale": world.scale}, driver={"scale": world.scale})
             except RuntimeError as exc:
                 print(f"{name}: {exc}", file=sys.stderr, flush=True)
-                rows.append({"world": world, "agents": agent, "where": f"MuJoCo ({tag}): FAILED {exc}",
+                rows.append({"world": world.name, "agents": agent, "where": f"MuJoCo ({tag}): FAILED {exc}",
                              "eval_episodes": args.eval_episodes, "reached": "-", "path_lengths": [],
                              "steps": [], "wall_s": 0.0})
                 continue
             if args.online:
                 start = "initial tables" if tables is None else "the frozen tables"
-                rows.append(row(world, agent, f"MuJoCo via driver, training from {start}", got,
-                                got["bench_wall_s"], "train"))
+                rows.append(row(world.name, agent, f"MuJoCo via driver, training from {start}", got,
+                                got["bench_wall_s"], "train", digits))
                 if args.online_eval:
-                    rows.append(row(world, agent, "MuJoCo via driver, evaluation after it", got,
-                                    got["bench_wall_s"], "eval"))
+                    rows.append(row(world.name, agent, "MuJoCo via driver, evaluation after it", got,
+                                    got["bench_wall_s"], "eval", digits))
             else:
-                rows.append(row(world, agent, "MuJoCo via driver", got, got["bench_wall_s"]))
+                rows.append(row(world.name, agent, "MuJoCo via driver", got, got["bench_wall_s"],
+                                digits=digits))
             print(table(rows[-1:]).splitlines()[-1], flush=True)
     text = table(rows)
     print(text)

@@ -27,18 +27,30 @@ import bench_transfer  # noqa: E402
 pytest.importorskip("mujoco")
 
 
-def test_physics_parameters_move_a_unanimous_push_one_step_length():
+@pytest.mark.parametrize("spec", ["open", "open@metres"])
+def test_physics_parameters_move_a_unanimous_push_one_step_length(spec, tmp_path):
     """The chosen physics (bench_transfer.MUJOCO, DRIVER): a unanimous push held for push_periods at the
-    driver's rate, times real_time_factor, moves the centre about step_length (4 units), and the object is
-    at rest before the observation (settle periods)."""
+    driver's rate, times real_time_factor, moves the centre about step_length (4 units, 0.16 m), and the
+    object is at rest before the observation (settle periods). The same on the world in metres with
+    scale 1 (bench_transfer.resolve_world): the same MuJoCo world, so the same force and damping."""
     from piano_driver.pushes import corner_forces
     from piano_mujoco.sim import MujocoSim
-    from piano_mujoco.world import WorldOptions
+    from piano_mujoco.world import WorldOptions, mjcf
+    from piano_sim.lengths import scenario_lengths
     from piano_sim.world import load
 
     m, d = bench_transfer.MUJOCO, bench_transfer.DRIVER
-    options = WorldOptions(scale=m["scale"], damping=m["damping"], friction=m["friction"])
-    sim = MujocoSim(load("open"), options)
+    world = bench_transfer.resolve_world(spec, tmp_path)
+    assert m["scale"] == d["scale"] == 0.04  # the shipped worlds' scale; a world in metres: 1
+    assert world.scale == (1.0 if spec.endswith("@metres") else 0.04)
+    scenario = load(world.scenario)
+    step = scenario_lengths(scenario).values.step_length
+    assert step * world.scale == pytest.approx(0.16)  # metres, both ways
+    options = WorldOptions(scale=world.scale, damping=m["damping"], friction=m["friction"])
+    units = WorldOptions(scale=m["scale"], damping=m["damping"], friction=m["friction"])
+    # the same MuJoCo world as the paper's units at 0.04 m per unit, but for the model's name
+    assert mjcf(scenario, options).splitlines()[1:] == mjcf(load("open"), units).splitlines()[1:]
+    sim = MujocoSim(scenario, options)
     push_s = d["push_periods"] / d["rate"] * m["real_time_factor"]
     settle_s = d["settle_periods"] / d["rate"] * m["real_time_factor"]
     x0, y0, _ = sim.pose()
@@ -49,8 +61,8 @@ def test_physics_parameters_move_a_unanimous_push_one_step_length():
         sim.set_push(i, 0.0, 0.0)
     sim.step(round(settle_s / sim.timestep))
     x, y, _ = sim.pose()
-    moved = math.hypot(x - x0, y - y0) / m["scale"]
-    assert moved == pytest.approx(4.0, rel=0.05)
+    moved = math.hypot(x - x0, y - y0) / world.scale  # world units
+    assert moved == pytest.approx(step, rel=0.05)
     assert max(abs(v) for v in sim.twist()) < 1e-3
 
 
