@@ -2,6 +2,7 @@
 
     . scripts/setup.sh
     python bench/bench_transfer.py --worlds open room --agents planner paper -o runs/transfer
+    python bench/bench_transfer.py --worlds room@metres room -o runs/transfer-metres   # room in metres
 
 Per world and agent pair: train the tables with `piano train` (or take `--tables DIR/<world>-<agent>/
 tables.npz` given), evaluate them frozen in the project's own simulator (`piano train --init tables.npz
