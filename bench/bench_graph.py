@@ -15,6 +15,7 @@ from /proc/<pid>/status of every process of the run, sampled every 0.2 s until i
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import subprocess
@@ -102,6 +103,7 @@ def run_mode(mode: str, envs: int, args: argparse.Namespace, out: Path) -> dict:
         "mode": mode,
         "envs": envs,
         "steps_per_s": summary["steps_per_s"],
+        "training_steps_per_s": training_rate(out / "metrics.csv"),
         "total_steps": summary["total_steps"],
         "run_s": summary["wall_time_s"],
         "process_s": round(wall, 2),
@@ -110,6 +112,19 @@ def run_mode(mode: str, envs: int, args: argparse.Namespace, out: Path) -> dict:
         "cpu_s": cpu,
         "successes": summary["successes"],
     }
+
+
+def training_rate(metrics: Path) -> float:
+    """Env-steps/s of the training phase: every copy's training steps over the time until the last copy
+    ended its training (each copy's episodes follow one another; wall_time_s is an episode's own), before
+    the evaluation on copy 0 alone."""
+    with open(metrics, newline="") as f:
+        rows = [row for row in csv.DictReader(f) if row["phase"] == "train"]
+    steps = sum(int(row["steps"]) for row in rows)
+    per_copy: dict[str, float] = {}
+    for row in rows:
+        per_copy[row["copy"]] = per_copy.get(row["copy"], 0.0) + float(row["wall_time_s"])
+    return steps / max(per_copy.values()) if per_copy else 0.0
 
 
 def profile_composed(args: argparse.Namespace, out: Path, top: int = 25) -> str:
@@ -168,10 +183,14 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
         f"{args.max_steps} steps; a batch of N copies: {args.batch_episodes} episode(s) per copy, max "
         f"{args.batch_max_steps} steps; {args.eval_episodes} evaluation episode(s), seed {args.seed}), so "
         "the same steps. Env-steps/s = steps of every copy / the run's wall time from /piano/start to the "
-        "last observation (graph start-up apart). Peak memory = VmHWM of each process (sampled every 0.2 s).",
+        "last observation (graph start-up apart); training = the training phase alone (metrics.csv: every "
+        "copy's training steps / the time until the last copy's training ended), without the evaluation on "
+        "copy 0 alone that ends a batch run. The target is judged on the whole run. Peak memory = VmHWM of "
+        "each process (sampled every 0.2 s).",
         "",
-        "| mode | envs | env-steps/s | target | steps | run (s) | start-up (s) | whole process (s) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| mode | envs | env-steps/s | target | training env-steps/s | steps | run (s) | start-up (s) | "
+        "whole process (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         target = TARGETS.get((r["mode"], r["envs"]))
@@ -183,7 +202,7 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
         startup = "" if r["startup_s"] is None else f"{r['startup_s']:.1f}"
         lines.append(
             f"| {r['mode']} | {r['envs']} | **{r['steps_per_s']:,.0f}** | {verdict or '-'} | "
-            f"{r['total_steps']:,} | "
+            f"{r['training_steps_per_s']:,.0f} | {r['total_steps']:,} | "
             f"{r['run_s']:.1f} | {startup or '-'} | {r['process_s']:.1f} |"
         )
     lines += [
@@ -259,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
             results.append(result)
             print(
                 f"{mode:>10} envs {envs:>3}: {result['steps_per_s']:>9,.0f} env-steps/s "
+                f"(training {result['training_steps_per_s']:,.0f}) "
                 f"({result['total_steps']} steps in {result['run_s']:.1f} s, start-up {result['startup_s']}, "
                 f"process {result['process_s']} s); peak MiB "
                 + ", ".join(f"{k} {v / 1024:.0f}" for k, v in sorted(result["peak_kib"].items())),

@@ -172,7 +172,7 @@ class IntermediateNode(Node):
             direction = self.directions.pop(ns)
             proposals = self.proposals.pop(ns, [None] * 4)
             self.heard.pop(ns, None)
-            if not all(np.array_equal(x.copy, o.copy) for x in [direction, *proposals] if x is not None):
+            if not all(codec.same_copies(x.copy, o.copy) for x in [direction, *proposals] if x is not None):
                 self.rejects.reject(names.DIRECTION_TOPIC,
                                     f"the answers to the observation at {ns * 1e-9:.9f} s "
                                     "do not hold its copies")

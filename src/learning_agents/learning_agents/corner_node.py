@@ -106,7 +106,7 @@ class CornerNode(Node):
                 self.decided = command.stamp
                 self._skip_decided()
             return  # of an observation this corner did not propose on (it joined late, or gave up)
-        if not np.array_equal(command.copy, obs.copy):
+        if not codec.same_copies(command.copy, obs.copy):
             return self.rejects.reject(names.COMMAND_TOPIC, f"copies {command.copy.tolist()[:8]} are not "
                                        f"the observation's {obs.copy.tolist()[:8]}")
         i = self.corner

@@ -475,6 +475,14 @@ def decode_command(msg: Command | bytes) -> CommandBatch:
                         near.view(np.bool_).reshape(n, N_CORNERS), force)
 
 
+def same_copies(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two batches hold the same copies: an answer and the observation it answers. Arrays of one
+    type (the decoders' int64) by their bytes: np.array_equal costs several numpy calls."""
+    if a.dtype == b.dtype:
+        return a.tobytes() == b.tobytes()
+    return bool(np.array_equal(a, b))
+
+
 def joint_actions(push: np.ndarray) -> np.ndarray:
     """(N, 4) corner actions -> (N,) joint action indices sum a_i 4^i (piano_sim.physics)."""
     push = np.asarray(push, dtype=np.int64)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -124,7 +123,7 @@ class SimNode(Node):
                       f"({self.current_stamp * 1e-9:.9f} s)") if awaiting else "no command expected now"
             self.rejects.reject(names.COMMAND_TOPIC, reason)
             return
-        if not np.array_equal(command.copy, self.last.copy):
+        if not codec.same_copies(command.copy, self.last.copy):
             self.rejects.reject(names.COMMAND_TOPIC, f"copies {command.copy.tolist()[:8]} are not the "
                                 f"observation's {self.last.copy.tolist()[:8]}")
             return

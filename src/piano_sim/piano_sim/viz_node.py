@@ -119,11 +119,12 @@ class VizNode(Node):
         # The executor runs these callbacks only when take_period is 0 (or it is an EventsExecutor,
         # which ignores callback groups); else the take timer calls them.
         group = TakenByTimer() if take_period > 0 else None
+        # raw: the codec reads the serialized bytes (no rclpy message object is built), as the agents do
         self._inputs = [
             self.create_subscription(Observation, names.OBSERVATION_TOPIC, self._on_observation, qos,
-                                     callback_group=group),
+                                     callback_group=group, raw=True),
             self.create_subscription(Direction, names.DIRECTION_TOPIC, self._on_direction, qos,
-                                     callback_group=group)]
+                                     callback_group=group, raw=True)]
         if take_period > 0:
             self.create_timer(take_period, self.take, clock=health.steady_clock())
 
@@ -159,7 +160,7 @@ class VizNode(Node):
         row = int(np.searchsorted(copies, self.drawn_copy))  # ascending (the codec checks it)
         return row if row < len(copies) and copies[row] == self.drawn_copy else None
 
-    def _on_observation(self, msg: Observation) -> None:
+    def _on_observation(self, msg: bytes) -> None:
         try:
             batch = codec.decode_observation(msg)
         except codec.CodecError as exc:
@@ -224,7 +225,7 @@ class VizNode(Node):
         if direction is not None:
             self._publish_direction(stamp, direction)
 
-    def _on_direction(self, msg: Direction) -> None:
+    def _on_direction(self, msg: bytes) -> None:
         try:
             batch = codec.decode_direction(msg)
         except codec.CodecError as exc:
