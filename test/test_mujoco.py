@@ -579,8 +579,9 @@ def test_node_publish_clock_stamps_with_the_physics_time_at_the_real_time_factor
         rate = (h.sut.sim.time - t0) / (time.monotonic() - w0)
         assert 1.6 < rate < 2.2, rate
         stamp = h.odom[-1].header.stamp
-        assert any(c.clock == stamp for c in clocks)  # odometry stamped with a /clock time
         assert stamp.sec + stamp.nanosec * 1e-9 == pytest.approx(h.sut.sim.time, abs=0.2)
+        # odometry stamped with a /clock time (that /clock may be delivered just after the odometry)
+        assert h.spin_until(lambda: any(c.clock == stamp for c in clocks), timeout=2.0)
     finally:
         h.close()
 
