@@ -5,9 +5,11 @@ world. Here they become numpy arrays one row per copy (`ObservationBatch`, `Prop
 writers keep one message object and refill it (array fields are set from bytes, without rclpy's
 per-element conversion), or `encode` the batch straight to the message's serialized bytes (cdr.py),
 which a node publishes as they are. Decoders take either a message object or its serialized bytes
-(from a `raw=True` subscription: the nodes' hot path, no Python message object at all); they check
-what comes in and raise CodecError with a one-line reason; a node drops such a message, counts it
-(Rejects) and warns, throttled.
+(from a `raw=True` subscription: the nodes' hot path, no Python message object at all) and read
+them through a cdr.Reader (one layout per message shape); they check what comes in and raise
+CodecError with a one-line reason; a node drops such a message, counts it (Rejects) and warns,
+throttled. Each decoder hands the batch it decoded last to a caller with the same bytes (the other
+nodes of a composed graph): a batch is an input, which no node changes.
 Also here: the QoS profiles, stamps <-> integer nanoseconds, yaw <-> quaternion, the map.
 """
 
