@@ -115,6 +115,7 @@ def metres_copy(world: str, directory: Path, scale: float = SCALE) -> Path:
         scenario["object"]["mass"] = float(obj["mass"])
     if data.get("lengths"):
         scenario["lengths"] = {key: _scaled(value, scale) for key, value in data["lengths"].items()}
+    scenario["units"] = "m"  # the pictures' axes and piano check say metres
     path = directory / f"{source.stem}.yaml"
     path.write_text(yaml.safe_dump(scenario, sort_keys=False, width=110))
     return path

@@ -353,3 +353,24 @@ def test_a_command_line_length_that_cannot_work_is_refused_naming_the_option(tmp
         cli.main(["train", str(path), "--cell-size", "-1"])
     assert info.value.code == cli.EXIT_USAGE
     assert "argument --cell-size: must be a positive length, got -1" in capsys.readouterr().err
+
+
+def test_a_scenario_in_metres_says_so_on_its_pictures_and_in_piano_check(tmp_path, capsys):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from piano_training.pictures import _draw_world
+
+    metres = load(write_world(tmp_path / "metres", 0.04, extra="units: m\n"))
+    assert metres.units == "m" and load(write_world(tmp_path / "paper")).units == "units"
+    fig, ax = plt.subplots()
+    _draw_world(ax, metres)
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("x (m)", "y (m)")
+    plt.close(fig)
+    assert "size: 9.6 x 8 m (240 x 200 cells" in format_report(check_scenario(metres))
+    bad = write_world(tmp_path / "bad", extra="units: [m]\n")
+    assert cli.main(["check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "units" in err and str(bad) in err

@@ -60,7 +60,7 @@ def test_piano_check_prints_the_metres_lengths(tmp_path, capsys):
     world = bench_transfer.resolve_world("room@metres", tmp_path)
     assert cli.main(["check", world.scenario]) == 0
     out = capsys.readouterr().out
-    assert "size: 16 x 20.8 world units (400 x 520 cells, resolution 0.04, origin (0, 0))" in out
+    assert "size: 16 x 20.8 m (400 x 520 cells, resolution 0.04, origin (0, 0))" in out
     assert "lengths (world units; scaled = the paper's value for 40 x 20 x 0.04):" in out
     assert "    step_length: 0.16 (scaled; the tabu memory's pose bin: step / 4 = 0.04)" in out
     assert "    sensor_range: 1.2 (scaled; 6 levels, rising at 0.24, 0.48, 0.72, 0.96, 1.2)" in out

@@ -75,5 +75,5 @@ def summary_line(summary: dict, output: Path) -> str:
     return (f"{summary['scenario']}: {summary['successes']}/{summary['episodes']} training episodes reached "
             f"the goal (first: {first if first is not None else 'never'}); evaluation reached "
             f"{summary['eval_reached']}/{summary['eval_episodes']}"
-            f"{f', path {lengths[0]:.0f}' if lengths else ''}; {summary['steps_per_s']} steps/s; "
+            f"{f', path {lengths[0]:.2f}' if lengths else ''}; {summary['steps_per_s']} steps/s; "
             f"wrote {output}/")

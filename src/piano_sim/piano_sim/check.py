@@ -46,6 +46,7 @@ class CheckReport:
     route_problem: str | None
     unknown_cells: int = 0  # cells the map marks unknown (-1): obstacles for the object
     lengths: EffectiveLengths | None = None  # the model's lengths (piano_sim.lengths), as every run uses them
+    units: str = "units"  # the scenario's name of a world unit
 
     @property
     def needs_rotation(self) -> bool | None:
@@ -173,7 +174,7 @@ def check_scenario(scenario: Scenario | str | Path) -> CheckReport:
         start_valid=start_problem is None, start_problem=start_problem,
         goal_valid=goal_problem is None, goal_problem=goal_problem,
         narrowest_passage=narrowest, route_problem=route_problem, unknown_cells=world.unknown_cells,
-        lengths=scenario_lengths(scenario))
+        lengths=scenario_lengths(scenario), units=scenario.units)
 
 
 def format_report(report: CheckReport) -> str:
@@ -184,7 +185,8 @@ def format_report(report: CheckReport) -> str:
     lines = [
         f"scenario {report.name}: {report.scenario}",
         f"  map: {report.map_file}",
-        f"  size: {report.width:g} x {report.height:g} world units ({report.cols} x {report.rows} cells, "
+        f"  size: {report.width:g} x {report.height:g} "
+        f"{'world units' if report.units == 'units' else report.units} ({report.cols} x {report.rows} cells, "
         f"resolution {report.resolution:g}, origin ({report.origin[0]:g}, {report.origin[1]:g}))",
         f"  free fraction: {report.free_fraction:.3f}",
         f"  unknown cells: {report.unknown_cells} (counted as obstacles)",

@@ -67,6 +67,7 @@ class Scenario:
     # the lengths the file sets (world units; goal_half_size when goal.half_size is given), as (name, value)
     # pairs; piano_sim.lengths.scenario_lengths resolves the others from the object
     lengths_given: tuple[tuple[str, float], ...] = ()
+    units: str = "units"  # what a world unit is called on axes and in reports ("m" for a map in metres)
 
 
 LENGTH_FIELDS = {**{name: f"lengths.{name}" for name in SCENARIO_KEYS}, "goal_half_size": "goal.half_size"}
@@ -290,13 +291,17 @@ def load_scenario(path: str | Path) -> Scenario:
     goal = Goal(_number(path, goal_data, "x", prefix="goal."),
                 _number(path, goal_data, "y", prefix="goal."),
                 lengths.values.goal_half_size)
-    known = {"map", "start", "goal", "object", "lengths", "name", "description"}
+    known = {"map", "start", "goal", "object", "lengths", "units", "name", "description"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise WorldError(path, unknown[0], f"unknown field (known: {', '.join(sorted(known))})")
+    units = data.get("units", "units")
+    if not isinstance(units, str) or not units.strip() or len(units) > 16:
+        raise WorldError(path, "units", f"expected a short name of the world unit (such as m), got {units!r}")
     name = data.get("name") or path.stem
     return Scenario(name=str(name), path=str(path), map_path=str(map_path), map=occupancy_map,
-                    start=start, goal=goal, object=spec, lengths_given=tuple(given.items()))
+                    start=start, goal=goal, object=spec, lengths_given=tuple(given.items()),
+                    units=units.strip())
 
 
 def _object(path: Path, data: dict[str, Any]) -> ObjectSpec:

@@ -38,8 +38,8 @@ def _draw_world(ax, scenario: Scenario) -> None:
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
     ax.set_aspect("equal")
-    ax.set_xlabel("x (units)")
-    ax.set_ylabel("y (units)")
+    ax.set_xlabel(f"x ({scenario.units})")
+    ax.set_ylabel(f"y ({scenario.units})")
 
 
 def _switch_back(path: np.ndarray, window: int = 12) -> int | None:
