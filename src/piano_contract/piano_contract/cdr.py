@@ -209,11 +209,11 @@ class Shape:
     """One shape of a message type (every sequence and string of a given length): where each field lies,
     as a numpy structured dtype over the message's bytes, and how to tell that other bytes have it."""
 
-    __slots__ = ("size", "order", "dtype", "native", "counts", "strings", "_lengths", "_expected", "problem",
+    __slots__ = ("size", "dtype", "native", "counts", "strings", "_lengths", "_expected", "problem",
                  "_groups")
 
     def __init__(self, data, order: str, entries: list[Entry], check, groups) -> None:
-        self.size, self.order = len(data), order
+        self.size = len(data)
         # A record reads a copy of the bytes 4 bytes in (Python allocates buffers on 16-byte boundaries),
         # so that the data after the encapsulation header, from which CDR counts alignment, starts on an
         # 8-byte boundary: every field is then an aligned numpy view.
@@ -291,7 +291,6 @@ class Reader:
                  ) -> None:
         self.slots, self._check, self._group_paths = slots, check, groups or {}
         self._shapes: dict[tuple[int, int], list[Shape]] = {}
-        self._count = 0
 
     def read(self, data) -> Record:
         """The record of a serialized message; CdrError when the bytes do not fit the layout."""
@@ -304,11 +303,9 @@ class Reader:
     def _learn(self, key, data) -> Shape:
         order, entries = walk(data, self.slots)
         shape = Shape(data, order, entries, self._check, self._group_paths)
-        if self._count >= self.MAX_SHAPES:
+        if sum(map(len, self._shapes.values())) >= self.MAX_SHAPES:
             self._shapes.clear()
-            self._count = 0
         self._shapes.setdefault(key, []).append(shape)
-        self._count += 1
         return shape
 
     @staticmethod
