@@ -221,3 +221,45 @@ def test_boundary_samples_are_dense_and_on_the_boundary():
     # at a finer resolution the spacing follows the cells
     fine = collision.boundary_samples(SPEC, 0.25)
     assert np.hypot(*np.diff(np.vstack([fine, fine[:1]]), axis=0).T).max() <= 0.125 + 1e-12
+
+
+def test_boundary_chunks_hold_their_points():
+    pts = collision.boundary_samples(SPEC, 1.0)
+    chunks = collision.boundary_chunks(pts)
+    assert len(chunks) == math.ceil(len(pts) / collision.CHUNK)
+    for k, (cx, cy, radius) in enumerate(chunks):
+        run = pts[k * collision.CHUNK:(k + 1) * collision.CHUNK]
+        assert np.hypot(run[:, 0] - cx, run[:, 1] - cy).max() <= radius + 1e-12
+    assert chunks[:, 2].max() < 0.5 * (A + B)  # small discs: far smaller than the rectangle's
+
+
+@pytest.mark.parametrize("resolution, origin", [(1.0, (0.0, 0.0)), (0.37, (-3.1, 2.2))])
+def test_chunked_check_is_the_point_check(resolution, origin):
+    """The chunked boundary check (the sweep's) gives exactly the point-by-point answer: random walls,
+    poses near them, inside them and off the map; some chunks are skipped, both answers occur."""
+    rng = np.random.default_rng(7)
+    cells = int(120 / resolution)
+    occ = np.zeros((cells, cells), dtype=bool)
+    for _ in range(25):  # random blocks and one-cell lines
+        r, c = rng.integers(0, cells, 2)
+        h, w = (1, rng.integers(1, 30)) if rng.random() < 0.5 else rng.integers(1, 12, 2)
+        occ[r:r + h, c:c + w] = True
+    world = OccupancyMap(occ, resolution, *origin)
+    clearance = collision.clearance_map(world)
+    pts = collision.boundary_samples(SPEC, resolution)
+    chunks = collision.boundary_chunks(pts)
+    answers = {True: 0, False: 0}
+    skipped = 0
+    for _ in range(3000):
+        x = origin[0] + rng.uniform(-10, 130)
+        y = origin[1] + rng.uniform(-10, 130)
+        theta = rng.uniform(-math.pi, math.pi)
+        point = collision.points_blocked(occ, resolution, *origin, pts, x, y, theta)
+        chunked = collision.chunks_blocked(occ, clearance, resolution, *origin, pts, chunks, x, y, theta)
+        assert chunked == point, (x, y, theta)
+        answers[point] += 1
+        c, s = math.cos(theta), math.sin(theta)
+        skipped += sum(collision.clearance_at(clearance, resolution, *origin, x + c * cx - s * cy,
+                                              y + s * cx + c * cy) > r for cx, cy, r in chunks)
+    assert min(answers.values()) > 100
+    assert skipped > 3000 * len(chunks) // 4

@@ -11,9 +11,10 @@ rectangle through its boundary. A pose checked on its own (the start) checks the
 Everything outside the map counts as an obstacle.
 
 Speed: a clearance map (distance from each cell to the nearest obstacle) lets a check skip all
-points when a disc around the centre that holds the whole rectangle is provably free, and lets
-a corner skip its rays when nothing lies within sensor range. The skips are conservative, so
-results are exactly those of the full check.
+points when a disc around the centre that holds the whole rectangle is provably free, skip a run of
+CHUNK consecutive boundary points when a disc that holds them is free (near a wall, most of the
+boundary is not), and lets a corner skip its rays when nothing lies within sensor range. The skips
+are conservative, so results are exactly those of the full check.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from scipy import ndimage
 from .geometry import ObjectSpec, OccupancyMap
 
 SAMPLE_SPACING = 0.5  # in cells: boundary sample spacing and largest sub-step displacement
+CHUNK = 8  # boundary points per disc of the chunked check (4 cells of boundary at the default spacing)
+SKIP_MARGIN = 1e-9  # world units: a disc is skipped only when clearly free, whatever the rounding
 
 
 def boundary_samples(spec: ObjectSpec, resolution: float, spacing: float = SAMPLE_SPACING) -> np.ndarray:
@@ -40,6 +43,17 @@ def boundary_samples(spec: ObjectSpec, resolution: float, spacing: float = SAMPL
         t = np.arange(n)[:, None] / n
         points.append(p + t * (q - p))
     return np.ascontiguousarray(np.concatenate(points))
+
+
+def boundary_chunks(points: np.ndarray, size: int = CHUNK) -> np.ndarray:
+    """(k, 3) discs, one per run of `size` consecutive points (the last run may be shorter): body-frame
+    centre x, y and radius, the largest distance of the run's points from the centre."""
+    chunks = []
+    for first in range(0, len(points), size):
+        run = points[first:first + size]
+        centre = (run.min(axis=0) + run.max(axis=0)) / 2
+        chunks.append((*centre, float(np.hypot(*(run - centre).T).max())))
+    return np.ascontiguousarray(chunks, dtype=np.float64)
 
 
 def area_samples(spec: ObjectSpec, resolution: float, spacing: float = SAMPLE_SPACING) -> np.ndarray:
@@ -87,13 +101,38 @@ def points_blocked(occupied, resolution, origin_x, origin_y, body_points, x, y, 
 
 
 @numba.njit(cache=True, nogil=True)
-def sweep_blocked(occupied, clearance, resolution, origin_x, origin_y, body_points, reach,
+def chunks_blocked(occupied, clearance, resolution, origin_x, origin_y, body_points, chunks, x, y, theta):
+    """points_blocked of body_points by runs of CHUNK: a run whose disc (chunks) lies in free space, by the
+    clearance at its centre, holds no blocked point and is not checked point by point."""
+    rows, cols = occupied.shape
+    c = math.cos(theta)
+    s = math.sin(theta)
+    inv = 1.0 / resolution
+    count = body_points.shape[0]
+    for k in range(chunks.shape[0]):
+        cx = x + c * chunks[k, 0] - s * chunks[k, 1]
+        cy = y + s * chunks[k, 0] + c * chunks[k, 1]
+        if clearance_at(clearance, resolution, origin_x, origin_y, cx, cy) > chunks[k, 2] + SKIP_MARGIN:
+            continue
+        for p in range(k * CHUNK, min(count, (k + 1) * CHUNK)):
+            bx = body_points[p, 0]
+            by = body_points[p, 1]
+            ix = int(math.floor((x + c * bx - s * by - origin_x) * inv))
+            iy = int(math.floor((y + s * bx + c * by - origin_y) * inv))
+            if ix < 0 or iy < 0 or ix >= cols or iy >= rows or occupied[iy, ix]:
+                return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def sweep_blocked(occupied, clearance, resolution, origin_x, origin_y, body_points, chunks, reach,
                   x, y, theta, dx, dy, dtheta, spacing):
     """True if the rectangle hits anything while moving linearly by (dx, dy, dtheta).
 
     reach is the largest distance of a body point from the centre: a point moves at most
     |d| + |dtheta| * reach, which fixes the number of sub-steps. A sub-step whose centre has
-    clearance beyond reach holds the whole rectangle in free space and needs no point check.
+    clearance beyond reach holds the whole rectangle in free space and needs no point check; the
+    others check the points by chunks (boundary_chunks of body_points).
     """
     distance = math.sqrt(dx * dx + dy * dy)
     if clearance_at(clearance, resolution, origin_x, origin_y, x, y) > reach + distance:
@@ -106,7 +145,8 @@ def sweep_blocked(occupied, clearance, resolution, origin_x, origin_y, body_poin
         cy = y + f * dy
         if clearance_at(clearance, resolution, origin_x, origin_y, cx, cy) > reach:
             continue
-        if points_blocked(occupied, resolution, origin_x, origin_y, body_points, cx, cy, theta + f * dtheta):
+        if chunks_blocked(occupied, clearance, resolution, origin_x, origin_y, body_points, chunks, cx, cy,
+                          theta + f * dtheta):
             return True
     return False
 
@@ -196,5 +236,5 @@ def motion_is_free(world: OccupancyMap, spec: ObjectSpec, x: float, y: float, th
     samples = boundary_samples(spec, world.resolution)
     reach = float(np.hypot(samples[:, 0], samples[:, 1]).max())
     return not sweep_blocked(world.occupied, clearance_map(world), world.resolution, world.origin_x,
-                             world.origin_y, samples,
-                             reach, x, y, theta, dx, dy, dtheta, SAMPLE_SPACING)
+                             world.origin_y, samples, boundary_chunks(samples), reach, x, y, theta, dx, dy,
+                             dtheta, SAMPLE_SPACING)

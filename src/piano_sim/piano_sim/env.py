@@ -61,6 +61,7 @@ class PianoEnv:
         self._grid = (world.occupied, collision.clearance_map(world), world.resolution, world.origin_x,
                       world.origin_y)
         self._boundary = collision.boundary_samples(scenario.object, world.resolution)
+        self._chunks = collision.boundary_chunks(self._boundary)
         self._reach = float(np.hypot(self._boundary[:, 0], self._boundary[:, 1]).max())
         self.corners = np.ascontiguousarray(corner_positions(scenario.object), dtype=np.float64)
         self.ray_angles = np.ascontiguousarray(PUSH_ANGLES[:, None] + RAY_OFFSETS[None, :])
@@ -84,8 +85,9 @@ class PianoEnv:
         bx, by, dtheta, moves = self._motions[joint_action]
         c, s = math.cos(self.theta), math.sin(self.theta)
         dx, dy = c * bx - s * by, s * bx + c * by
-        collided = moves and collision.sweep_blocked(*self._grid, self._boundary, self._reach, self.x, self.y,
-                                                     self.theta, dx, dy, dtheta, collision.SAMPLE_SPACING)
+        collided = moves and collision.sweep_blocked(*self._grid, self._boundary, self._chunks, self._reach,
+                                                     self.x, self.y, self.theta, dx, dy, dtheta,
+                                                     collision.SAMPLE_SPACING)
         moved = moves and not collided
         distance = 0.0
         if moved:

@@ -55,8 +55,8 @@ class Batch:
 
 @numba.njit(cache=True, nogil=True)
 def step_copy(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
-              ray_angles, sensor_range, tx, ty, rotation, moves, goal, max_steps, c, j, state, stats, flags,
-              ranges):
+              ray_angles, sensor_range, chunks, tx, ty, rotation, moves, goal, max_steps, c, j, state, stats,
+              flags, ranges):
     """PianoEnv.step of copy c with joint action j: the same arithmetic in the same order (test_vec_env).
     state (copies, 3) x, y, theta and stats (copies, 3) steps, collisions, path length, updated in place;
     flags (5,) out: collided, moved, reached, terminated, truncated; ranges (4, 5) out: the observation's
@@ -66,7 +66,7 @@ def step_copy(occupied, clearance, resolution, origin_x, origin_y, boundary, rea
     dx = co * tx[j] - si * ty[j]
     dy = si * tx[j] + co * ty[j]
     collided = moves[j] and collision.sweep_blocked(occupied, clearance, resolution, origin_x, origin_y,
-                                                    boundary, reach, x, y, theta, dx, dy, rotation[j],
+                                                    boundary, chunks, reach, x, y, theta, dx, dy, rotation[j],
                                                     spacing)
     moved = moves[j] and not collided
     distance = 0.0
@@ -89,23 +89,23 @@ def step_copy(occupied, clearance, resolution, origin_x, origin_y, boundary, rea
 
 @numba.njit(cache=True, nogil=True)
 def step_copies(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
-                ray_angles, sensor_range, tx, ty, rotation, moves, goal, max_steps, copies, joints, state,
-                stats, flags, ranges):
+                ray_angles, sensor_range, chunks, tx, ty, rotation, moves, goal, max_steps, copies, joints,
+                state, stats, flags, ranges):
     """step_copy of every copy in `copies` with its joint action; flags (n, 5), ranges (n, 4, 5) out."""
     for n in range(copies.shape[0]):
         step_copy(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
-                  ray_angles, sensor_range, tx, ty, rotation, moves, goal, max_steps, copies[n], joints[n],
-                  state, stats, flags[n], ranges[n])
+                  ray_angles, sensor_range, chunks, tx, ty, rotation, moves, goal, max_steps, copies[n],
+                  joints[n], state, stats, flags[n], ranges[n])
 
 
 
 
 def kernel_args(env: PianoEnv) -> tuple[tuple, tuple]:
-    """step_copy's arguments for env's world: (world: grid, object, sensors; motion: the joint actions'
-    moves, the goal, max_steps)."""
+    """step_copy's arguments for env's world: (world: grid, object, sensors, the boundary's chunks; motion:
+    the joint actions' moves, the goal, max_steps)."""
     table, goal, params = env.table, env.scenario.goal, env.params
     world = (*env._grid, env._boundary, env._reach, collision.SAMPLE_SPACING,  # noqa: SLF001
-             env.corners, env.ray_angles, float(params.sensor_range))
+             env.corners, env.ray_angles, float(params.sensor_range), env._chunks)  # noqa: SLF001
     motion = (np.ascontiguousarray(table.translation[:, 0], dtype=np.float64),
               np.ascontiguousarray(table.translation[:, 1], dtype=np.float64),
               np.ascontiguousarray(table.rotation, dtype=np.float64),

@@ -80,6 +80,7 @@ class _Checker:
         self.oy = float(world.origin_y)
         self.area = collision.area_samples(spec, world.resolution)
         self.boundary = collision.boundary_samples(spec, world.resolution)
+        self.chunks = collision.boundary_chunks(self.boundary)
         self.reach = float(np.hypot(self.boundary[:, 0], self.boundary[:, 1]).max())
         self.spacing = collision.SAMPLE_SPACING
 
@@ -98,7 +99,7 @@ class _Checker:
         if not self.pose_free(x + dx, y + dy, theta + dtheta):
             return False
         return not self._c.sweep_blocked(self.occupied, self.clearance, self.res, self.ox, self.oy,
-                                         self.boundary, self.reach, x, y, theta, dx, dy, dtheta,
+                                         self.boundary, self.chunks, self.reach, x, y, theta, dx, dy, dtheta,
                                          self.spacing)
 
 
