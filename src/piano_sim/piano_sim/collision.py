@@ -84,13 +84,11 @@ def clearance_at(clearance, resolution, origin_x, origin_y, x, y):
 
 
 @numba.njit(cache=True, nogil=True)
-def points_blocked(occupied, resolution, origin_x, origin_y, body_points, x, y, theta):
-    """True if any body point, placed at pose (x, y, theta), lies in an occupied or outside cell."""
+def _run_blocked(occupied, origin_x, origin_y, body_points, first, last, x, y, c, s, inv):
+    """True if a body point first..last-1 at (x, y) rotated by (c, s) = (cos, sin) lies in an occupied or
+    outside cell (inv = 1 / resolution)."""
     rows, cols = occupied.shape
-    c = math.cos(theta)
-    s = math.sin(theta)
-    inv = 1.0 / resolution
-    for k in range(body_points.shape[0]):
+    for k in range(first, last):
         bx = body_points[k, 0]
         by = body_points[k, 1]
         ix = int(math.floor((x + c * bx - s * by - origin_x) * inv))
@@ -101,10 +99,16 @@ def points_blocked(occupied, resolution, origin_x, origin_y, body_points, x, y, 
 
 
 @numba.njit(cache=True, nogil=True)
+def points_blocked(occupied, resolution, origin_x, origin_y, body_points, x, y, theta):
+    """True if any body point, placed at pose (x, y, theta), lies in an occupied or outside cell."""
+    return _run_blocked(occupied, origin_x, origin_y, body_points, 0, body_points.shape[0], x, y,
+                        math.cos(theta), math.sin(theta), 1.0 / resolution)
+
+
+@numba.njit(cache=True, nogil=True)
 def chunks_blocked(occupied, clearance, resolution, origin_x, origin_y, body_points, chunks, x, y, theta):
     """points_blocked of body_points by runs of CHUNK: a run whose disc (chunks) lies in free space, by the
     clearance at its centre, holds no blocked point and is not checked point by point."""
-    rows, cols = occupied.shape
     c = math.cos(theta)
     s = math.sin(theta)
     inv = 1.0 / resolution
@@ -114,13 +118,9 @@ def chunks_blocked(occupied, clearance, resolution, origin_x, origin_y, body_poi
         cy = y + s * chunks[k, 0] + c * chunks[k, 1]
         if clearance_at(clearance, resolution, origin_x, origin_y, cx, cy) > chunks[k, 2] + SKIP_MARGIN:
             continue
-        for p in range(k * CHUNK, min(count, (k + 1) * CHUNK)):
-            bx = body_points[p, 0]
-            by = body_points[p, 1]
-            ix = int(math.floor((x + c * bx - s * by - origin_x) * inv))
-            iy = int(math.floor((y + s * bx + c * by - origin_y) * inv))
-            if ix < 0 or iy < 0 or ix >= cols or iy >= rows or occupied[iy, ix]:
-                return True
+        last = min(count, (k + 1) * CHUNK)
+        if _run_blocked(occupied, origin_x, origin_y, body_points, k * CHUNK, last, x, y, c, s, inv):
+            return True
     return False
 
 
