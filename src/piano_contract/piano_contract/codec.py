@@ -317,6 +317,14 @@ def decode_observation(msg: Observation | bytes) -> ObservationBatch:
         range_max=range_max)
 
 
+def decode_observation_of(msg: Observation | bytes, envs: int) -> ObservationBatch:
+    """decode_observation, refusing copies outside a batch of `envs` (the receiving node's)."""
+    obs = decode_observation(msg)
+    if obs.copy[-1] >= envs:
+        raise CodecError(f"copy {int(obs.copy[-1])} is outside the batch of envs = {envs}")
+    return obs
+
+
 # -- proposal --------------------------------------------------------------------------------------
 @dataclass(slots=True)
 class ProposalBatch:

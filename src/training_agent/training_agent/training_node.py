@@ -96,12 +96,9 @@ class TrainingNode(Node):
     def _on_observation(self, msg: bytes) -> None:
         topic = names.OBSERVATION_TOPIC
         try:
-            obs = codec.decode_observation(msg)
+            obs = codec.decode_observation_of(msg, self.envs)
         except codec.CodecError as exc:
             return self.rejects.reject(topic, str(exc))
-        if obs.copy[-1] >= self.envs:
-            return self.rejects.reject(topic, f"copy {int(obs.copy[-1])} is outside the batch of envs = "
-                                       f"{self.envs}")
         if obs.stamp <= self.last_stamp:
             return self.rejects.reject(topic, f"stamp {obs.stamp * 1e-9:.9f} s is not after the last "
                                        "observation's")
