@@ -254,11 +254,22 @@ class SignalSafeExecutor:
         self._executor = executor
         self._spinning = False
         self._pending: BaseException | None = None
+        from rclpy.task import Future
+
+        self._never = Future()  # spin_for's: a future nothing completes
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
+        self._spin(self._executor.spin_once, timeout_sec=timeout_sec)
+
+    def spin_for(self, seconds: float) -> None:
+        """Every callback that comes in `seconds`, without returning to Python between them (the step's
+        messages are many callbacks a step: spin_once's return to Python for each costs)."""
+        self._spin(self._executor.spin_until_future_complete, self._never, timeout_sec=seconds)
+
+    def _spin(self, spin, *args, **kwargs) -> None:
         SignalSafeExecutor.current, self._spinning = self, True
         try:
-            self._executor.spin_once(timeout_sec=timeout_sec)
+            spin(*args, **kwargs)
         finally:
             self._spinning = False
         if self._pending is not None:
@@ -504,7 +515,7 @@ class _BringupNode:
         follower = self.follower
         last_check = time.monotonic()
         while not (follower.done and follower.complete):
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_for(0.05)
             if self.error is not None:
                 raise GraphError(str(self.error))
             now = time.monotonic()
