@@ -149,10 +149,10 @@ class CornerNode(Node):
         if obs.done:
             self.save()
             return
-        ended = obs.final & (obs.copy == 0) & obs.learning
-        if not (self.checkpoint_every and ended.any()):
+        # Copy 0, when the batch holds it, is its first row (copies ascend).
+        if not (self.checkpoint_every and obs.copy[0] == 0 and obs.learning[0] and obs.final[0]):
             return
-        episode = int(obs.episode[ended][0])
+        episode = int(obs.episode[0])
         if (episode + 1) % self.checkpoint_every == 0:
             self.save(checkpoint=episode)
 

@@ -208,10 +208,23 @@ def _refuse_not_finite(record: cdr.Record, names: tuple[str, ...]) -> None:
             raise CodecError(f"{name} holds NaN or infinite values")
 
 
+_last_copies: tuple[bytes, np.ndarray] = (b"", np.zeros(0, dtype=np.int64))
+
+
 def _copies(record: cdr.Record) -> np.ndarray:
-    copy = record["copy"].astype(np.int64)
+    """The copy field as int64, checked strictly ascending; the same copies as the last message's (every
+    step message of a step holds them) are that message's checked array, shared (read-only by convention, as
+    batches are: a read-only flag would give numba's kernels another signature to compile)."""
+    global _last_copies
+    raw = record["copy"]
+    key = raw.tobytes()
+    last = _last_copies
+    if key == last[0]:
+        return last[1]
+    copy = raw.astype(np.int64)
     if len(copy) > 1 and not (copy[1:] > copy[:-1]).all():  # slices: np.diff costs more at these sizes
         raise CodecError("copy must be strictly ascending")
+    _last_copies = (key, copy)  # one assignment: a reader in another thread sees a matching pair
     return copy
 
 
@@ -238,14 +251,18 @@ class ObservationBatch:
     collisions: np.ndarray  # (N,) int64
     ranges: np.ndarray  # (N, 4, 5) float32
     range_max: float = SENSOR_RANGE
+    _final: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.copy)
 
     @property
     def final(self) -> np.ndarray:
-        """(N,) bool: copies whose episode ended here (no push answers them; the simulator resets them)."""
-        return self.terminated | self.truncated
+        """(N,) bool: copies whose episode ended here (no push answers them; the simulator resets them).
+        Computed once: every agent asks, and a batch is an input nobody changes."""
+        if self._final is None:
+            self._final = self.terminated | self.truncated
+        return self._final
 
 
 class ObservationWriter:
