@@ -41,11 +41,14 @@ Speed: the rules run as compiled kernels on plain arrays (training_agent.shortes
 Dijkstra on the cell grid, the indicated move with its seeded tie-break and angle, the update), with
 exactly the results of the reference kept here (numpy edge costs, scipy's dijkstra:
 `reference_distance`) and of the Python rules before them (the tie drawn from the same generator the
-same way); a compiled step loop calls the same kernels (piano_training.fused_planner).
+same way); a compiled step loop calls the same kernels (piano_training.fused_planner). A replan repairs
+the last field where little changed, finding what changed from the cells the kernels logged as they
+changed them (shortest's change log) rather than by comparing every cell with the plan.
 """
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +58,42 @@ from .params import TrainingParams
 from .td import NEIGHBOURS, Grid
 
 STEP_LENGTHS = np.hypot(NEIGHBOURS[:, 0], NEIGHBOURS[:, 1])
+TABLES = ("visited", "block_visited", "goal", "failures", "known")
+
+# Each agent's tables and their change log (shortest.change_log), by the id of the failures table while
+# it lives: an agent given another agent's tables (training_agent.batch.share_tables) shares its log.
+_LOGS: dict[int, tuple[tuple[weakref.ref, ...], np.ndarray]] = {}
+
+
+def _register(tables: dict[str, np.ndarray], log: np.ndarray) -> None:
+    key = id(tables["failures"])
+    entry = None
+
+    def drop(_ref, key=key) -> None:
+        if _LOGS.get(key) is entry:
+            del _LOGS[key]
+
+    entry = (tuple(weakref.ref(tables[name], drop if name == "failures" else None) for name in TABLES), log)
+    _LOGS[key] = entry
+
+
+def _log_of(tables: dict[str, np.ndarray]) -> np.ndarray | None:
+    """The change log of this set of tables, if an agent made them all together."""
+    entry = _LOGS.get(id(tables["failures"]))
+    if entry is None or any(ref() is not tables[name] for ref, name in zip(entry[0], TABLES, strict=True)):
+        return None
+    return entry[1]
+
+
+def _table(name: str) -> property:
+    def get(self) -> np.ndarray:
+        return self._tables[name]
+
+    def put(self, value: np.ndarray) -> None:
+        self._tables[name] = value
+        self._tables_replaced()
+
+    return property(get, put, doc=f"the {name} table (replacing it takes the new tables' change log)")
 
 
 @dataclass(frozen=True)
@@ -82,7 +121,11 @@ class PlannerTrainingAgent:
     """Mode `planner`: learned transition graph + shortest paths (see the module docstring).
 
     The tables (visited, block_visited, goal, failures, known) may be replaced by another agent's arrays
-    (training_agent.batch shares them between copies of the world); the kernels read them at each call."""
+    (training_agent.batch shares them between copies of the world); the kernels read them at each call,
+    and log the cells they change (shortest's change log, shared with the tables). Whoever writes the
+    tables outside the kernels calls tables_changed (load_tables and replan do)."""
+
+    visited, block_visited, goal, failures, known = (_table(name) for name in TABLES)
 
     name = "planner"
 
@@ -97,13 +140,15 @@ class PlannerTrainingAgent:
         self.learning = True
         shape = (grid.rows, grid.cols)
         n = grid.rows * grid.cols
-        self.visited = np.zeros(shape, dtype=bool)
         b = planner.explore_block
         self._block_of = (np.arange(grid.rows)[:, None] // b, np.arange(grid.cols)[None, :] // b)
-        self.block_visited = np.zeros((-(-grid.rows // b), -(-grid.cols // b)), dtype=bool)
-        self.goal = np.zeros(shape, dtype=bool)
-        self.failures = np.zeros((*shape, 8), dtype=np.float64)
-        self.known = np.zeros((*shape, 8), dtype=bool)  # the move to that neighbour has worked
+        self._tables = {"visited": np.zeros(shape, dtype=bool),
+                        "block_visited": np.zeros((-(-grid.rows // b), -(-grid.cols // b)), dtype=bool),
+                        "goal": np.zeros(shape, dtype=bool),
+                        "failures": np.zeros((*shape, 8), dtype=np.float64),
+                        "known": np.zeros((*shape, 8), dtype=bool)}  # known: the move has worked
+        self._log = sp.change_log(n)  # the cells whose inputs the kernels changed (shortest.py)
+        _register(self._tables, self._log)
         self._failures = self.failures  # what the costs read: the table, or this episode's copy (eval)
         # The kernels' private state (shortest.py): views into one float buffer and one int buffer.
         self._work = np.zeros(sp.FLOAT_SLOTS * n)
@@ -113,12 +158,28 @@ class PlannerTrainingAgent:
         self._entry_penalty = self._work[16 * n:17 * n].reshape(shape)  # unvisited cells' failed entries
         self.distance = self._work[17 * n:18 * n].reshape(shape)  # to the targets (goal or unvisited cells)
         self._state = sp.int_buffer(n)
-        self._state[[sp.STALE, sp.BLOCK, sp.STALL_STEPS, sp.REPLAN_AFTER]] = (
-            1, b, planner.stall_steps, planner.replan_after)
+        self._state[[sp.STALE, sp.BLOCK, sp.STALL_STEPS, sp.REPLAN_AFTER, sp.TRACKED]] = (
+            1, b, planner.stall_steps, planner.replan_after, 1)
         self._params = np.zeros(sp.LENGTHS + 8)
         self._params[[sp.ORIGIN_X, sp.ORIGIN_Y, sp.CELL, sp.SCALE, sp.REFUSE_LIMIT]] = (
             grid.origin_x, grid.origin_y, grid.cell_size, planner.failure_scale, planner.refuse_limit)
         self._params[sp.LENGTHS:] = STEP_LENGTHS * self.grid.cell_size
+
+    # -- the tables' change log -----------------------------------------------------------------
+    def _tables_replaced(self) -> None:
+        """A table was replaced: plan from scratch, and share the change log of the new tables when an
+        agent made them together (else no log has every change: every repair compares every cell)."""
+        log = _log_of(self._tables)
+        self._state[sp.FULL] = 1
+        self._state[sp.TRACKED] = log is not None
+        if log is None:
+            log = sp.change_log(self.grid.rows * self.grid.cols)
+        self._log = log
+
+    def tables_changed(self) -> None:
+        """The tables were written outside the kernels: the next repair of every agent sharing them
+        compares every cell with its plan."""
+        sp.log_change(self._log, sp.EVERYTHING)
 
     # -- the rules' scalars, kept in the kernels' int buffer ------------------------------------
     @property
@@ -203,9 +264,11 @@ class PlannerTrainingAgent:
 
     # -- the training agent's interface --------------------------------------------------
     def replan(self) -> None:
-        """Distance of every cell to the targets: goal cells once known, else exploration targets."""
+        """Distance of every cell to the targets: goal cells once known, else exploration targets (from
+        the tables as they are: they may have been written since the last plan)."""
+        self.tables_changed()
         sp.replan(self.learning, self.visited, self.block_visited, self.goal, self._failures, self._work,
-                  self._state, self._params, bool(self.goal.any()))
+                  self._state, self._params, bool(self.goal.any()), self._log)
 
     def begin_episode(self) -> None:
         self._state[[sp.HAS_TARGET, sp.STALLED]] = 0
@@ -221,7 +284,7 @@ class PlannerTrainingAgent:
 
     def direction(self, x: float, y: float) -> float:
         return sp.indicate(x, y, self.learning, self.visited, self.block_visited, self.goal, self._failures,
-                           self._work, self._state, self._params, self.rng)
+                           self._work, self._state, self._params, self.rng, self._log)
 
     def update(self, x: float, y: float, next_x: float, next_y: float, *,
                reached: bool, collided: bool, moved: bool) -> None:
@@ -229,7 +292,7 @@ class PlannerTrainingAgent:
             return  # frozen, and no working memory
         sp.update(x, y, next_x, next_y, reached, collided, moved, self.learning, self.visited,
                   self.block_visited, self.goal, self.failures, self._failures, self.known, self._state,
-                  self._params)
+                  self._params, self._log)
 
     def end_episode(self, reached: bool) -> None:
         pass
@@ -250,5 +313,6 @@ class PlannerTrainingAgent:
         rows, cols = np.nonzero(self.visited)
         self.block_visited[:] = False
         self.block_visited[rows // self.planner.explore_block, cols // self.planner.explore_block] = True
+        self.tables_changed()
         self._stale = True
 

@@ -18,8 +18,18 @@ Python rules), bit for bit:
 
 The agent's state lives in arrays: the tables (visited, block_visited, goal, failures, known: possibly
 shared with other copies of the world, so nothing derived from them is cached across calls), a private
-float buffer (plan-time failures, unknown-move factors, entry penalties, distances, edge costs) and a
-private int64 buffer (the scalars of the rules, then the heap), laid out as below.
+float buffer (plan-time failures, unknown-move factors, entry penalties, distances, edge costs), a
+private int64 buffer (the scalars of the rules, then the heap), laid out as below, and a change log.
+
+The change log (change_log; one per set of tables, shared by the copies that share them) lists the cells
+whose inputs the kernels changed: a failure count of one of its moves (in the tables or in a frozen
+episode's working copy), its visit (and so its block's), its goal flag. A repair reads the entries
+written since its copy's last plan and compares only those cells with the plan, instead of every cell's
+8 failure counts; entries of other copies, or of cells that changed back, compare equal and are no
+change. It falls back on the full comparison when the log does not hold every change since that plan:
+the ring overran (more entries than it holds), an EVERYTHING entry (tables written outside the kernels:
+PlannerTrainingAgent.tables_changed), or the copy's state not marked TRACKED (its tables are not the
+log's: the default of a new int_buffer). Either way the same cells are found changed.
 """
 
 from __future__ import annotations
@@ -38,6 +48,9 @@ BLOCK, STALL_STEPS, REPLAN_AFTER, REPLANS = 7, 8, 9, 10
 # in, how many targets it had, a full plan asked for, and how many plans were repairs.
 VALID, PLAN_LEARNING, PLAN_GOAL_KNOWN, TARGET_COUNT, FULL, REPAIRS = 11, 12, 13, 14, 15, 16
 CHECK, MISMATCHES = 17, 18  # tests: compare every repaired field with a full plan's, count the differences
+# The change log: the log holds every change to this copy's tables (else every repair compares every
+# cell), the log's entry count at the last plan, and how many repairs read their changes off the log.
+TRACKED, LOG_READ, LOGGED_REPAIRS = 19, 20, 21
 HEAP = 24
 # After the scalars, n cells each: heap, heap positions, the targets, the visited and goal tables at the
 # plan, marks, a list of cells; then the block table at the plan (at most n blocks).
@@ -54,6 +67,25 @@ DR = np.ascontiguousarray(NEIGHBOURS[:, 1], dtype=np.int64)
 
 def int_buffer(n: int) -> np.ndarray:
     return np.zeros(HEAP + (PLAN_BLOCKS + 1) * n, dtype=np.int64)
+
+
+# The change log: log[0] counts the entries ever written; the last len(log) - 1 of them are kept in a
+# ring at log[1 + j % (len(log) - 1)]: a flat cell index, or EVERYTHING (any cell may have changed).
+EVERYTHING = -1
+
+
+def change_log(n: int) -> np.ndarray:
+    """A change log for tables of n cells: room for the entries of many steps of many copies (a repair
+    that finds its entries overrun compares every cell)."""
+    return np.zeros(1 + 2 * n + 256, dtype=np.int64)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def log_change(log, i):
+    """The inputs of cell i (flat index; EVERYTHING: of any cell) changed."""
+    j = log[0]
+    log[1 + j % (log.shape[0] - 1)] = i
+    log[0] = j + 1
 
 
 # -- shortest paths ----------------------------------------------------------------------------
@@ -269,8 +301,40 @@ def _mark(mark, cells, size, i, bit):
 _INPUTS, _MOVES, _ROSE, _FELL, _LOST, _QUEUED = 1, 2, 4, 8, 16, 32
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _compare_cell(mark, cells, size, i, rows, cols, flat_failures, plan_failures, flat_visited, plan_visited,
+                  flat_goal, plan_goal, goal_known):
+    """Mark what changed at cell i since the plan: its moves' failures (its moves' costs, their targets'
+    refused entries), its visit (its entry penalty), its goal flag (its target status)."""
+    base = i * 8
+    for k in range(8):
+        if flat_failures[base + k] != plan_failures[base + k]:
+            size = _mark(mark, cells, size, i, _MOVES)
+            r2, c2 = i // cols + DR[k], i % cols + DC[k]
+            if 0 <= r2 < rows and 0 <= c2 < cols:
+                size = _mark(mark, cells, size, r2 * cols + c2, _INPUTS)
+    if flat_visited[i] != plan_visited[i] or (goal_known and flat_goal[i] != plan_goal[i]):
+        size = _mark(mark, cells, size, i, _INPUTS)
+    return size
+
+
 @numba.njit(cache=True, nogil=True)
-def _repair(learning, visited, block_visited, goal, failures, work, state, params, goal_known):
+def _logged_complete(state, log, n):
+    """Whether the log's entries since the plan hold every change since (see the module docstring)."""
+    if state[TRACKED] == 0:
+        return False
+    total, read, ring = log[0], state[LOG_READ], log.shape[0] - 1
+    if read > total or total - read > ring:
+        return False
+    for j in range(read, total):
+        i = log[1 + j % ring]
+        if i < 0 or i >= n:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _repair(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log):
     """The field of the new inputs from the last plan's, changing only what changed (the same fixpoint
     the full plan computes: see the module docstring). Returns False, having changed nothing that a full
     plan does not recompute, when too much changed for a repair to pay."""
@@ -294,28 +358,39 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
     b, limit = state[BLOCK], params[REFUSE_LIMIT]
     budget = n // 4
     size = 0
+    flat_blocks = block_visited.ravel()
+    bcols = block_visited.shape[1]
     # 1. What changed since the plan: failures (the move's cost, the target's refused entries), visits
-    # (entry penalties), goal cells or visited blocks (targets).
-    for i in range(n):
-        base = i * 8
-        for k in range(8):
-            if flat_failures[base + k] != plan_failures[base + k]:
-                size = _mark(mark, cells, size, i, _MOVES)
-                r2, c2 = i // cols + DR[k], i % cols + DC[k]
-                if 0 <= r2 < rows and 0 <= c2 < cols:
-                    size = _mark(mark, cells, size, r2 * cols + c2, _INPUTS)
-        if flat_visited[i] != plan_visited[i] or (goal_known and flat_goal[i] != plan_goal[i]):
-            size = _mark(mark, cells, size, i, _INPUTS)
-        if size > budget:
-            break
-    if not goal_known and size <= budget:
-        flat_blocks = block_visited.ravel()
-        bcols = block_visited.shape[1]
-        for j in range(flat_blocks.shape[0]):
-            if flat_blocks[j] != plan_blocks[j]:
-                for r in range((j // bcols) * b, min(rows, (j // bcols + 1) * b)):
-                    for c in range((j % bcols) * b, min(cols, (j % bcols + 1) * b)):
-                        size = _mark(mark, cells, size, r * cols + c, _INPUTS)
+    # (entry penalties), goal cells or visited blocks (targets). The cells the log lists, when it holds
+    # every change since the plan; else every cell.
+    logged = _logged_complete(state, log, n)
+    if logged:
+        ring = log.shape[0] - 1
+        for j in range(state[LOG_READ], log[0]):
+            i = log[1 + j % ring]
+            size = _compare_cell(mark, cells, size, i, rows, cols, flat_failures, plan_failures, flat_visited,
+                                 plan_visited, flat_goal, plan_goal, goal_known)
+            q = (i // cols) // b * bcols + (i % cols) // b  # a block's visit comes with a cell's
+            if flat_blocks[q] != plan_blocks[q]:
+                plan_blocks[q] = flat_blocks[q]
+                if not goal_known:
+                    for r in range((q // bcols) * b, min(rows, (q // bcols + 1) * b)):
+                        for c in range((q % bcols) * b, min(cols, (q % bcols + 1) * b)):
+                            size = _mark(mark, cells, size, r * cols + c, _INPUTS)
+            if size > budget:
+                break
+    else:
+        for i in range(n):
+            size = _compare_cell(mark, cells, size, i, rows, cols, flat_failures, plan_failures, flat_visited,
+                                 plan_visited, flat_goal, plan_goal, goal_known)
+            if size > budget:
+                break
+        if not goal_known and size <= budget:
+            for j in range(flat_blocks.shape[0]):
+                if flat_blocks[j] != plan_blocks[j]:
+                    for r in range((j // bcols) * b, min(rows, (j // bcols + 1) * b)):
+                        for c in range((j % bcols) * b, min(cols, (j % bcols + 1) * b)):
+                            size = _mark(mark, cells, size, r * cols + c, _INPUTS)
     if size > budget:
         for j in range(size):
             mark[cells[j]] = 0
@@ -349,9 +424,9 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
             targets[i] = target
             mark[i] |= _FELL if target else _ROSE
         plan_visited[i], plan_goal[i] = flat_visited[i], flat_goal[i]
-    flat_blocks = block_visited.ravel()
-    for q in range(flat_blocks.shape[0]):
-        plan_blocks[q] = flat_blocks[q]
+    if not logged:  # (read off the log, the changed blocks are already the plan's)
+        for q in range(flat_blocks.shape[0]):
+            plan_blocks[q] = flat_blocks[q]
     state[TARGET_COUNT] = count
     # 3. New costs of the moves out of the marked cells: a dearer move may cost a cell its distance, a
     # cheaper one may lower it.
@@ -461,19 +536,22 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
         mark[cells[j]] = 0
     _wave(grid, dist, heap, pos, hsize)
     state[REPAIRS] += 1
+    state[LOGGED_REPAIRS] += logged
     return True
 
 
 @numba.njit(cache=True, nogil=True)
-def replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known):
+def replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log):
     """PlannerTrainingAgent.replan: entry penalties, targets (goal cells once known, else the exploration
     targets), edge costs, and the distance field; the plan's failures and counters as the rules keep them.
-    A repair of the last plan's field where it holds and little changed, else a full plan."""
+    A repair of the last plan's field where it holds and little changed, else a full plan. log: the
+    tables' change log (the plan reads it up to its end)."""
     rows, cols = visited.shape
     n = rows * cols
     full = (state[VALID] == 0 or state[FULL] != 0 or state[PLAN_LEARNING] != learning
             or state[PLAN_GOAL_KNOWN] != goal_known)
-    if full or not _repair(learning, visited, block_visited, goal, failures, work, state, params, goal_known):
+    if full or not _repair(learning, visited, block_visited, goal, failures, work, state, params, goal_known,
+                           log):
         _full_plan(learning, visited, block_visited, goal, failures, work, state, params, goal_known)
         if state[TARGET_COUNT] == 0:
             state[VALID] = 0
@@ -488,6 +566,7 @@ def replan(learning, visited, block_visited, goal, failures, work, state, params
             if dist[i] != work[17 * n + i]:
                 state[MISMATCHES] += 1
                 break
+    state[LOG_READ] = log[0]
     state[STALE] = 0
     state[REPLANS] += 1
     if state[VALID] != 0:
@@ -537,9 +616,10 @@ def best_moves(block_visited, failures, work, state, params, row, col, local):
 
 
 @numba.njit(cache=True, nogil=True)
-def direction(x, y, learning, visited, block_visited, goal, failures, work, state, params):
+def direction(x, y, learning, visited, block_visited, goal, failures, work, state, params, log):
     """PlannerTrainingAgent.direction up to the seeded tie-break: visit, plan when the rules say so, and
-    the best moves. Returns (row, col, best_k, ties mask); failures is the working copy the costs read."""
+    the best moves. Returns (row, col, best_k, ties mask); failures is the working copy the costs read,
+    log the tables' change log."""
     rows, cols = visited.shape
     n = rows * cols
     row, col = cell_of(params[ORIGIN_X], params[ORIGIN_Y], params[CELL], rows, cols, x, y)
@@ -547,16 +627,17 @@ def direction(x, y, learning, visited, block_visited, goal, failures, work, stat
     if learning and not visited[row, col]:
         visited[row, col] = True
         block_visited[row // b, col // b] = True
+        log_change(log, row * cols + col)
     goal_known = any_true(goal)
     exploring = not goal_known
     local = exploring and has_open_unvisited_neighbour(block_visited, failures, b, params[SCALE], row, col)
     here = 17 * n + row * cols + col
     if not local and (state[STALE] != 0 or (exploring and work[here] == 0.0)):
-        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known)
+        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log)
     best_k, best_value, ties = best_moves(block_visited, failures, work, state, params, row, col, local)
     if not local and best_value > work[here] + 1e-6:
         # The planned way got dearer since the plan: plan again, or two cells can point at each other.
-        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known)
+        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log)
         best_k, best_value, ties = best_moves(block_visited, failures, work, state, params, row, col, local)
     return row, col, best_k, ties
 
@@ -574,7 +655,7 @@ def aim(state, params, row, col, k, x, y):
 
 
 @numba.njit(cache=True, nogil=True)
-def _count_failure(goal, working, state, row, col, collided, moved):
+def _count_failure(goal, working, state, row, col, collided, moved, log):
     """A failed step from the cell of the last indication (PlannerTrainingAgent._count_failure)."""
     if state[HAS_TARGET] == 0 or state[TARGET_ROW] != row or state[TARGET_COL] != col:
         return
@@ -586,6 +667,7 @@ def _count_failure(goal, working, state, row, col, collided, moved):
             return
     state[STALLED] = 0
     working[row, col, state[TARGET_K] % 8] += 1.0
+    log_change(log, row * working.shape[1] + col)
     state[SINCE_PLAN] += 1
     if state[SINCE_PLAN] >= state[REPLAN_AFTER]:
         state[STALE] = 1
@@ -593,8 +675,9 @@ def _count_failure(goal, working, state, row, col, collided, moved):
 
 @numba.njit(cache=True, nogil=True)
 def update(x, y, next_x, next_y, reached, collided, moved, learning, visited, block_visited, goal, failures,
-           working, known, state, params):
-    """PlannerTrainingAgent.update (the caller skips it when frozen without working memory)."""
+           working, known, state, params, log):
+    """PlannerTrainingAgent.update (the caller skips it when frozen without working memory); the cells it
+    changes go into log, the tables' change log."""
     rows, cols = visited.shape
     ox, oy, size = params[ORIGIN_X], params[ORIGIN_Y], params[CELL]
     r, c = cell_of(ox, oy, size, rows, cols, x, y)
@@ -602,30 +685,36 @@ def update(x, y, next_x, next_y, reached, collided, moved, learning, visited, bl
     same = r == r2 and c == c2
     if not learning:  # frozen: only this episode's copy of the failures changes
         if same:
-            _count_failure(goal, working, state, r, c, collided, moved)
+            _count_failure(goal, working, state, r, c, collided, moved, log)
         return
     if reached and not goal[r2, c2]:
         goal[r2, c2] = True
+        log_change(log, r2 * cols + c2)
         state[STALE] = 1
     if not same:
         for k in range(8):
             if DR[k] == r2 - r and DC[k] == c2 - c:
                 known[r, c, k] = True
-                failures[r, c, k] *= 0.5  # it works: forgive half its failures
+                before = failures[r, c, k]
+                failures[r, c, k] = before * 0.5  # it works: forgive half its failures
+                if failures[r, c, k] != before:
+                    log_change(log, r * cols + c)
                 break
         if not visited[r2, c2]:
             b = state[BLOCK]
             visited[r2, c2] = True
             block_visited[r2 // b, c2 // b] = True
+            log_change(log, r2 * cols + c2)
         return
-    _count_failure(goal, working, state, r, c, collided, moved)
+    _count_failure(goal, working, state, r, c, collided, moved, log)
 
 
 @numba.njit(cache=True, nogil=True)
-def indicate(x, y, learning, visited, block_visited, goal, failures, work, state, params, rng):
+def indicate(x, y, learning, visited, block_visited, goal, failures, work, state, params, rng, log):
     """PlannerTrainingAgent.direction: the direction (rad) to the centre of the next cell of a shortest
     path; ties among the best moves drawn from rng, in increasing k, as numpy draws them."""
-    row, col, k, ties = direction(x, y, learning, visited, block_visited, goal, failures, work, state, params)
+    row, col, k, ties = direction(x, y, learning, visited, block_visited, goal, failures, work, state, params,
+                                  log)
     if ties & (ties - 1):  # more than one
         count = 0
         for j in range(8):
