@@ -180,3 +180,41 @@ def test_the_piano_command_hands_baseline_rl_its_arguments(capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("piano baseline-rl: nowhere:") and len(err.splitlines()) == 1
     assert "baseline-rl" in build_parser().format_help()
+
+
+def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path, capsys, monkeypatch):
+    """Killed right after its first checkpoint, the same command resumes there: the episodes recorded
+    before are kept, the step count goes on to the budget, the summary says where it resumed, and the
+    checkpoint is gone once the outputs are written. A checkpoint of another run is refused."""
+    _sb3()
+    from piano_gym import baseline_rl
+
+    out = tmp_path / "open-ppo"
+    argv = ["open", "--algo", "ppo", "--envs", "2", "--steps", "2048", "--max-steps", "100", "--seed", "3",
+            "--checkpoint-every", "600", "-o", str(out)]
+    save = baseline_rl.Checkpoint.save
+
+    def save_then_die(self, *args):
+        save(self, *args)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(baseline_rl.Checkpoint, "save", save_then_die)
+    assert main(argv) == 130
+    progress = json.loads((out / "checkpoint" / "progress.json").read_text())
+    assert progress["env_steps"] == 1024  # the first rollout start past 600 (rollouts of 2 x 256)
+    assert len(progress["episodes"]) == 1024 // 100 // 2 * 2 and not (out / "summary.json").exists()
+    monkeypatch.setattr(baseline_rl.Checkpoint, "save", save)
+    other = [*argv]
+    other[other.index("--seed") + 1] = "4"
+    assert main(other) == 2
+    assert "the checkpoint is of seed = 3, this run has 4" in capsys.readouterr().err
+    assert main(argv) == 0
+    assert f"resuming {out} from its checkpoint at 1024 env steps" in capsys.readouterr().err
+    fields, rows, summary = _read(out)
+    train = [r for r in rows if r["phase"] == "train"]
+    kept = [{k: str(v) if not isinstance(v, float) else f"{v:.6f}" for k, v in e.items()}
+            for e in progress["episodes"]]
+    assert [{k: r[k] for k in EPISODE_FIELDS} for r in train[:len(kept)]] == kept
+    assert [int(r["episode"]) for r in train] == list(range(len(train))) and len(train) > len(kept)
+    assert summary["resumed_at_env_steps"] == [1024] and summary["env_steps"] == 2048
+    assert not (out / "checkpoint").exists() and (out / "model.zip").exists()

@@ -19,6 +19,13 @@ The copies (--envs) are one PianoMoverVectorEnv in this process, behind an SB3 V
 - model.zip: the trained model (SB3's save; `PPO.load` / `DQN.load`);
 - learning_curve.png: success per episode with its moving average, and the distance left to the goal.
 
+A long run keeps a checkpoint every --checkpoint-every env steps in --output/checkpoint/ (the model, DQN's
+replay buffer, the episodes so far), at the start of a rollout (after the learner's update on the last
+one). Run the same command again after an interruption and it resumes from there: the model, its step
+count and schedules, the episodes already recorded; the episodes in progress then start again from the
+start, so a resumed run is not the same run as an uninterrupted one (summary.json lists the env steps
+it resumed at). The checkpoint is removed once the run's outputs are written.
+
 The arguments are parsed and checked (world loaded) before stable_baselines3 or torch is imported: a
 bad input is one line and exit status 2 without the extra installed. Needs the deep-RL extra
 (requirements-rl.txt) to train.
@@ -31,6 +38,7 @@ import csv
 import json
 import math
 import platform
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -79,6 +87,7 @@ class Settings:
     ompl_length: float | None
     threads: int
     output: Path
+    checkpoint_every: int = 0  # env steps; 0 = none
 
 
 # -- arguments ---------------------------------------------------------------------------------
@@ -127,6 +136,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=_whole(1), default=1, help="torch threads (default 1)")
     parser.add_argument("--output", "-o", type=Path, default=None,
                         help="output folder (default runs/baseline_rl/<world>-<algo>-s<seed>)")
+    parser.add_argument("--checkpoint-every", type=_whole(0), default=500_000,
+                        help="env steps between checkpoints in OUTPUT/checkpoint, from which the same "
+                             "command resumes an interrupted run (default 500000; 0: none)")
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -153,7 +165,7 @@ def settings_from(args: argparse.Namespace) -> Settings:
     if output.exists() and not output.is_dir():
         raise BaselineError(f"--output: {output} exists and is not a folder")
     return Settings(str(args.world), args.algo, args.seed, args.steps, args.reward, envs, args.max_steps,
-                    ompl, args.threads, output)
+                    ompl, args.threads, output, args.checkpoint_every)
 
 
 def world_name(world: str, scenario: Any) -> str:
@@ -230,9 +242,22 @@ def train(settings: Settings) -> dict[str, Any]:
     params = hyperparameters(settings)
     kwargs = {k: v for k, v in params.items() if k != "policy"}
     learner = PPO if settings.algo == "ppo" else DQN
-    model = learner(params["policy"], vec, seed=settings.seed, device="cpu", verbose=0, **kwargs)
-    vec.start_time = start = time.perf_counter()
-    model.learn(total_timesteps=settings.steps)
+    checkpoint = Checkpoint(settings)
+    progress = checkpoint.load()
+    if progress is None:
+        model = learner(params["policy"], vec, seed=settings.seed, device="cpu", verbose=0, **kwargs)
+        resumed, spent = [], 0.0
+    else:
+        model = checkpoint.load_model(learner, vec)
+        vec.episodes, vec.env_steps = progress["episodes"], int(model.num_timesteps)
+        resumed = [*progress["resumed_at_env_steps"], int(model.num_timesteps)]
+        spent = float(progress["wall_time_s"])
+        print(f"{PROG}: resuming {settings.output} from its checkpoint at {model.num_timesteps} env steps",
+              file=sys.stderr)
+    vec.start_time = start = time.perf_counter() - spent
+    callback = checkpoint.callback(vec, resumed, start) if settings.checkpoint_every else None
+    model.learn(total_timesteps=settings.steps - int(model.num_timesteps), callback=callback,
+                reset_num_timesteps=progress is None)
     wall = time.perf_counter() - start
     env_steps = int(model.num_timesteps)
 
@@ -271,10 +296,87 @@ def train(settings: Settings) -> dict[str, Any]:
                      "python": platform.python_version()},
         "machine": {"cpus": _cpus(), "platform": platform.machine()},
         "settings": {**asdict(settings), "output": str(settings.output)},
+        "resumed_at_env_steps": resumed,
     }
     (settings.output / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     draw_curve(settings.output / "learning_curve.png", episodes, summary)
+    checkpoint.remove()
     return summary
+
+
+class Checkpoint:
+    """A run's checkpoint folder, OUTPUT/checkpoint: model.zip, replay_buffer.pkl (DQN) and progress.json
+    (what the run is, its episodes so far, its wall time, the env steps it resumed at before)."""
+
+    IDENTITY = ("world", "algo", "seed", "steps", "reward", "envs", "max_steps")
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.folder = settings.output / "checkpoint"
+        self.progress = self.folder / "progress.json"
+
+    def identity(self) -> dict[str, Any]:
+        return {key: getattr(self.settings, key) for key in self.IDENTITY}
+
+    def load(self) -> dict[str, Any] | None:
+        """The checkpoint's progress, None when there is none; BaselineError for one of another run."""
+        if not self.progress.exists():
+            return None
+        try:
+            progress = json.loads(self.progress.read_text())
+            run = progress["run"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise BaselineError(f"{self.progress}: not a checkpoint of this command ({exc}); remove "
+                                f"{self.folder} to start afresh") from None
+        for key, value in self.identity().items():
+            if run.get(key) != value:
+                raise BaselineError(f"{self.progress}: the checkpoint is of {key} = {run.get(key)!r}, this "
+                                    f"run has {value!r}; remove {self.folder} to start afresh")
+        return progress
+
+    def load_model(self, learner: Any, vec: Any) -> Any:
+        model = learner.load(self.folder / "model.zip", env=vec, device="cpu")
+        buffer = self.folder / "replay_buffer.pkl"
+        if buffer.exists():
+            model.load_replay_buffer(buffer)
+        return model
+
+    def save(self, model: Any, vec: Any, resumed: list[int], start: float) -> None:
+        """Written beside, then moved into place: an interruption leaves the last whole checkpoint."""
+        partial = self.folder.with_name("checkpoint.partial")
+        shutil.rmtree(partial, ignore_errors=True)
+        partial.mkdir(parents=True)
+        model.save(partial / "model.zip")
+        if hasattr(model, "save_replay_buffer"):
+            model.save_replay_buffer(partial / "replay_buffer.pkl")
+        progress = {"run": self.identity(), "env_steps": int(model.num_timesteps), "episodes": vec.episodes,
+                    "wall_time_s": time.perf_counter() - start, "resumed_at_env_steps": resumed}
+        (partial / "progress.json").write_text(json.dumps(progress) + "\n")
+        shutil.rmtree(self.folder, ignore_errors=True)
+        partial.rename(self.folder)
+
+    def remove(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+    def callback(self, vec: Any, resumed: list[int], start: float) -> Any:
+        """An SB3 callback that saves at the first rollout start every checkpoint_every env steps."""
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        checkpoint, every = self, self.settings.checkpoint_every
+
+        class SaveCheckpoint(BaseCallback):
+            def _init_callback(self) -> None:
+                self.next = (self.model.num_timesteps // every + 1) * every
+
+            def _on_rollout_start(self) -> None:
+                if self.model.num_timesteps >= self.next:
+                    checkpoint.save(self.model, vec, resumed, start)
+                    self.next = (self.model.num_timesteps // every + 1) * every
+
+            def _on_step(self) -> bool:
+                return True
+
+        return SaveCheckpoint()
 
 
 REWARD_MEANING = {
