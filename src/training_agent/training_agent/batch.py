@@ -14,36 +14,58 @@ import math
 
 import numba
 import numpy as np
+from numba.typed import List
 
 from .params import TrainingParams
 from .registry import make_training_agent
 from .td import _ANGLES, _STEPS, Grid, _best_neighbours, _td_update
 
+STEP_ROWS = np.array([dr for dr, _ in _STEPS], dtype=np.int64)
+STEP_COLS = np.array([dc for _, dc in _STEPS], dtype=np.int64)
+ANGLES = np.array(_ANGLES)
+
+
+@numba.njit(cache=True, nogil=True)
+def indicate_copy(padded, v, dr, dc, origin_x, origin_y, cell_size, rows, cols, alpha, gamma, goal_reward,
+                  blocked_penalty, blocked_target_update, blocked_target_reward, c, first, x, y, reached,
+                  collided, final, learning, prev_x, prev_y, agent_learning, has_target, target, rng, best):
+    """Copy c's paper agent on one observation (`first`: its episode's step 0): begin or TD update (as
+    TDTrainingAgent.update with its target inside the grid), then, unless its episode ended, the best
+    neighbours, the tie drawn from the copy's own generator as TDTrainingAgent.direction draws it
+    (numba's Generator.integers is numpy's stream), and the target; returns the direction (NaN when it
+    ended)."""
+    if first:
+        agent_learning[c] = learning
+        has_target[c] = False
+    elif agent_learning[c]:
+        _td_update(v, origin_x, origin_y, cell_size, prev_x[c], prev_y[c], x, y, reached, collided, alpha,
+                   gamma, goal_reward, blocked_penalty, blocked_target_update, blocked_target_reward,
+                   has_target[c], target[c, 0], target[c, 1])
+    prev_x[c], prev_y[c] = x, y
+    if final:
+        return math.nan
+    row, col, count = _best_neighbours(padded, dr, dc, origin_x, origin_y, cell_size, rows, cols, x, y, best)
+    if count == 0:
+        return math.nan
+    j = best[0] if count == 1 else best[rng.integers(0, count)]
+    target[c, 0], target[c, 1] = row + STEP_ROWS[j], col + STEP_COLS[j]
+    has_target[c] = True
+    return ANGLES[j]
+
 
 @numba.njit(cache=True, nogil=True)
 def td_steps(padded, v, dr, dc, origin_x, origin_y, cell_size, rows, cols, alpha, gamma, goal_reward,
              blocked_penalty, blocked_target_update, blocked_target_reward, copies, step, x, y, reached,
-             collided, final, learning, prev_x, prev_y, agent_learning, has_target, target, cell_out,
-             count_out, best_out):
-    """TrainingBatch.step of the paper's agent for every copy, in copy order: begin or TD update (as
-    TDTrainingAgent.update with its target inside the grid), then the cell and the best neighbours of the
-    copies whose episode goes on (count_out 0 for the others). The tie-break is left to the caller."""
+             collided, final, learning, prev_x, prev_y, agent_learning, has_target, target, rngs, best,
+             out):
+    """TrainingBatch.step of the paper's agent for every copy, in copy order (indicate_copy): the
+    directions into out (N,); rngs holds each copy's generator (a numba typed List)."""
     for n in range(copies.shape[0]):
         c = copies[n]
-        if step[n] == 0:
-            agent_learning[c] = learning[n]
-            has_target[c] = False
-        elif agent_learning[c]:
-            _td_update(v, origin_x, origin_y, cell_size, prev_x[c], prev_y[c], x[n], y[n], reached[n],
-                       collided[n], alpha, gamma, goal_reward, blocked_penalty, blocked_target_update,
-                       blocked_target_reward, has_target[c], target[c, 0], target[c, 1])
-        count_out[n] = 0
-        if not final[n]:
-            row, col, count = _best_neighbours(padded, dr, dc, origin_x, origin_y, cell_size, rows, cols,
-                                               x[n], y[n],
-                                               best_out[n])
-            cell_out[n, 0], cell_out[n, 1], count_out[n] = row, col, count
-        prev_x[c], prev_y[c] = x[n], y[n]
+        out[n] = indicate_copy(padded, v, dr, dc, origin_x, origin_y, cell_size, rows, cols, alpha, gamma,
+                               goal_reward, blocked_penalty, blocked_target_update, blocked_target_reward, c,
+                               step[n] == 0, x[n], y[n], reached[n], collided[n], final[n], learning[n],
+                               prev_x, prev_y, agent_learning, has_target, target, rngs[c], best)
 
 
 def share_tables(agents: list) -> None:
@@ -87,6 +109,10 @@ class TrainingBatch:
             self._kernel_args = (first._padded, first.v, first._dr, first._dc, *first._frame, p.alpha,  # noqa: SLF001
                                  p.gamma, p.goal_reward, p.blocked_penalty, p.blocked_target_update,
                                  p.blocked_target_reward)
+            self._rngs = List()  # each copy's own generator (the agents'), drawn from in the kernel
+            for agent in self.agents:
+                self._rngs.append(agent.rng)
+            self._best = np.empty(8, dtype=np.int64)
 
     @property
     def agent(self):
@@ -116,27 +142,16 @@ class TrainingBatch:
         return out
 
     def _step_compiled(self, copy, step, x, y, reached, collided, final, learning) -> np.ndarray:
-        n = len(copy)
-        cells, counts = np.empty((n, 2), dtype=np.int64), np.empty(n, dtype=np.int64)
-        best = np.empty((n, 8), dtype=np.int64)
+        out = np.empty(len(copy))
         b = np.bool_
         td_steps(*self._kernel_args, np.asarray(copy, dtype=np.int64), np.asarray(step, dtype=np.int64),
-                 np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), np.asarray(reached,
-                                                                                              dtype=b),
-                 np.asarray(collided, dtype=b), np.asarray(final, dtype=b), np.asarray(learning, dtype=b),
-                 self.prev_x, self.prev_y, self._learning, self._has_target, self._target, cells, counts,
-                 best)
-        out = np.full(n, math.nan)
-        for k in np.flatnonzero(counts).tolist():
-            c, count = int(copy[k]), int(counts[k])
-            # As TDTrainingAgent.direction: a tie drawn from the copy's own generator.
-            j = int(best[k, 0]) if count == 1 else int(best[k, int(self.agents[c].rng.integers(count))])
-            dr, dc = _STEPS[j]
-            self._target[c] = (cells[k, 0] + dr, cells[k, 1] + dc)
-            self._has_target[c] = True
-            out[k] = _ANGLES[j]
-        for c in np.asarray(copy)[np.asarray(step) == 0].tolist():
-            self.agents[c].learning = bool(self._learning[c])
+                 np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64),
+                 np.asarray(reached, dtype=b), np.asarray(collided, dtype=b), np.asarray(final, dtype=b),
+                 np.asarray(learning, dtype=b), self.prev_x, self.prev_y, self._learning, self._has_target,
+                 self._target, self._rngs, self._best, out)
+        if (np.asarray(step) == 0).any():
+            for c in np.asarray(copy)[np.asarray(step) == 0].tolist():
+                self.agents[c].learning = bool(self._learning[c])
         return out
 
     def _notice_goal(self, c: int, agent) -> None:
