@@ -13,6 +13,7 @@ import math
 
 import numba
 import numpy as np
+from numba.typed import List
 
 from .params import IntermediateParams
 from .registry import make_intermediate_agent
@@ -38,23 +39,35 @@ def observe_copies(copies, step, moved, learning, deadlock, still, tried, last_j
 
 
 @numba.njit(cache=True, nogil=True)
-def choose_copies(proposals, rows, actions, ux, uy, translates, moves, copies, direction, theta, final, still,
-                  tried, cos_narrow, cos_wide, widen_after, any_after, deadlock, best, counts, levels):
-    """IntermediateAgent.choose of every copy whose episode goes on: the best joint actions of copy n into
-    best[n, :counts[n]] (counts 0 for the others). The tie-break is left to the caller."""
+def choose_copy(rows, actions, ux, uy, translates, moves, c, proposals, direction, theta, still, tried,
+                cos_narrow, cos_wide, widen_after, any_after, deadlock, levels, last_joint, rng, best):
+    """IntermediateAgent.choose of copy c, whose episode goes on (proposals (4 corners, 4 actions)): the
+    joint action, a tie drawn from the copy's own generator as choose() draws it (numba's
+    Generator.integers is numpy's stream), remembered as the copy's last; 0 when none is allowed."""
+    start = 0
+    if deadlock:
+        start = 0 if still[c] < widen_after else (1 if still[c] < any_after else 2)
+    relative = direction - theta
+    count, levels[c] = _choose_kernel((proposals, proposals, proposals, proposals), rows, actions, ux, uy,
+                                      translates, moves, tried[c], math.cos(relative), math.sin(relative),
+                                      cos_narrow, cos_wide, start, deadlock, best)
+    if count == 0:
+        return 0
+    joint = best[0] if count == 1 else best[rng.integers(0, count)]
+    last_joint[c] = joint
+    return joint
+
+
+@numba.njit(cache=True, nogil=True)
+def choose_copies(proposals, rows, actions, ux, uy, translates, moves, copies, direction, theta, final,
+                  still, tried, cos_narrow, cos_wide, widen_after, any_after, deadlock, levels, last_joint,
+                  rngs, best, joints):
+    """choose_copy of every copy whose episode goes on, into joints (N,); 0 for the others."""
     for n in range(copies.shape[0]):
-        counts[n] = 0
-        if final[n]:
-            continue
-        c = copies[n]
-        start = 0
-        if deadlock:
-            start = 0 if still[c] < widen_after else (1 if still[c] < any_after else 2)
-        relative = direction[n] - theta[n]
-        p = proposals[n]
-        counts[n], levels[c] = _choose_kernel((p, p, p, p), rows, actions, ux, uy, translates, moves,
-                                              tried[c], math.cos(relative), math.sin(relative), cos_narrow,
-                                              cos_wide, start, deadlock, best[n])
+        joints[n] = 0 if final[n] else choose_copy(rows, actions, ux, uy, translates, moves, copies[n],
+                                                   proposals[n], direction[n], theta[n], still, tried,
+                                                   cos_narrow, cos_wide, widen_after, any_after, deadlock,
+                                                   levels, last_joint, rngs[copies[n]], best)
 
 
 class IntermediateBatch:
@@ -84,6 +97,10 @@ class IntermediateBatch:
             self._rule = (math.cos(p.sector) - 1e-9, math.cos(p.wide_sector) - 1e-9, p.widen_after,
                           p.any_after,
                           p.deadlock_rule)
+            self._rngs = List()  # each copy's own generator (the agents'), drawn from in the kernel
+            for agent in self.agents:
+                self._rngs.append(agent.rng)
+            self._best = np.empty(len(self.corner_actions), dtype=np.int64)
 
     @property
     def agent(self):
@@ -122,20 +139,11 @@ class IntermediateBatch:
         return joints
 
     def _choose_compiled(self, copy, proposals, direction, theta, final) -> np.ndarray:
-        n = len(copy)
-        copies = np.asarray(copy, dtype=np.int64)
-        best = np.empty((n, len(self.corner_actions)), dtype=np.int64)
-        counts = np.empty(n, dtype=np.int64)
-        choose_copies(np.ascontiguousarray(proposals, dtype=np.float64), *self._geometry, copies,
-                      np.asarray(direction, dtype=np.float64), np.asarray(theta, dtype=np.float64),
-                      np.asarray(final, dtype=np.bool_), self.still, self.tried, *self._rule,
-                      best, counts, self.levels)
-        joints = best[:, 0].copy()
-        joints[counts == 0] = 0
-        for k in np.flatnonzero(counts > 1).tolist():  # ties: the copy's own generator, as choose() draws
-            joints[k] = best[k, int(self.agents[int(copies[k])].rng.integers(int(counts[k])))]
-        going = counts > 0
-        self.last_joint[copies[going]] = joints[going]
+        joints = np.empty(len(copy), dtype=np.int64)
+        choose_copies(np.ascontiguousarray(proposals, dtype=np.float64), *self._geometry,
+                      np.asarray(copy, dtype=np.int64), np.asarray(direction, dtype=np.float64),
+                      np.asarray(theta, dtype=np.float64), np.asarray(final, dtype=np.bool_), self.still,
+                      self.tried, *self._rule, self.levels, self.last_joint, self._rngs, self._best, joints)
         return joints
 
     def pushes(self, joints: np.ndarray) -> np.ndarray:

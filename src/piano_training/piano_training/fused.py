@@ -28,7 +28,8 @@ import numba
 import numpy as np
 from numba.typed import List
 
-from intermediate_agent.selector import _ROWS, IntermediateAgent, _choose_kernel
+from intermediate_agent.batch import choose_copy
+from intermediate_agent.selector import _ROWS, IntermediateAgent
 from learning_agents.batch import _tentative
 from learning_agents.qlearning import _update, corner_states
 from piano_sim.vec_env import step_copy
@@ -168,21 +169,14 @@ def _indicate(td, c, state, stats, flags, learning, prev_x, prev_y, t_learning, 
 @numba.njit(cache=True, nogil=True)
 def _choose(geometry, rule, c, state, flags, direction, rows, still, tried, last_joint, i_levels, i_rngs,
             best):
-    """Copy c's intermediate agent's joint action (choose_copies, then its tie-break); 0 when the episode
-    has ended."""
+    """Copy c's intermediate agent's joint action (IntermediateBatch's choose_copy); 0 when the episode has
+    ended."""
     if flags[c, 3] or flags[c, 4]:
         return 0
     cos_narrow, cos_wide, widen_after, any_after, deadlock = rule
-    start = 0
-    if deadlock:
-        start = 0 if still[c] < widen_after else (1 if still[c] < any_after else 2)
-    relative = direction - state[c, 2]
-    count, i_levels[c] = _choose_kernel((rows, rows, rows, rows), geometry[0], geometry[1], geometry[2],
-                                        geometry[3], geometry[4], geometry[5], tried[c], math.cos(relative),
-                                        math.sin(relative), cos_narrow, cos_wide, start, deadlock, best)
-    joint = best[0] if count == 1 else best[i_rngs[c].integers(0, count)]
-    last_joint[c] = joint
-    return joint
+    return choose_copy(geometry[0], geometry[1], geometry[2], geometry[3], geometry[4], geometry[5], c, rows,
+                       direction, state[c, 2], still, tried, cos_narrow, cos_wide, widen_after, any_after,
+                       deadlock, i_levels, last_joint, i_rngs[c], best)
 
 
 def compiled_twice(py_func, name: str):
