@@ -28,24 +28,28 @@ from .qlearning import CornerLearner, _update
 
 
 @numba.njit(cache=True, nogil=True)
-def levels_and_bits(ranges32, scale, levels_count, index_out, bits_out):
-    """Per copy and corner: the index of the five levels (base levels_count, ray 0 least significant,
-    the peers' bit not added) and the corner's own bit. ranges32 (N, corners, rays) float32."""
+def _levels_of(ranges32, n, i, scale, levels_count):
+    """Copy row n, corner i: the index of its five levels (base levels_count, ray 0 least significant, the
+    peers' bit not added) and its own bit (a level below the top)."""
     top = levels_count - 1
-    n, corners, rays = ranges32.shape
-    for c in range(n):
-        for i in range(corners):
-            index = 0
-            place = 1
-            lowest = top
-            for k in range(rays):
-                level = np.floor(np.float64(ranges32[c, i, k]) * scale)
-                value = top if level > top else np.int64(level)  # floor(inf) = inf -> top level
-                lowest = min(lowest, value)
-                index += value * place
-                place *= levels_count
-            index_out[c, i] = index
-            bits_out[c, i] = 1 if lowest < top else 0
+    index = 0
+    place = 1
+    lowest = top
+    for k in range(ranges32.shape[2]):
+        level = np.floor(np.float64(ranges32[n, i, k]) * scale)
+        value = top if level > top else np.int64(level)  # floor(inf) = inf -> top level
+        lowest = min(lowest, value)
+        index += value * place
+        place *= levels_count
+    return index, 1 if lowest < top else 0
+
+
+@numba.njit(cache=True, nogil=True)
+def levels_and_bits(ranges32, scale, levels_count, index_out, bits_out):
+    """Per copy and corner: _levels_of into index_out, bits_out (N, corners). ranges32 (N, corners, rays)."""
+    for c in range(ranges32.shape[0]):
+        for i in range(ranges32.shape[1]):
+            index_out[c, i], bits_out[c, i] = _levels_of(ranges32, c, i, scale, levels_count)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -64,26 +68,44 @@ def _tentative(q, state, action, next_state, collided, moved, alpha, gamma, pena
 
 
 @numba.njit(cache=True, nogil=True)
-def propose_rows(q, levels_index, bit_digit, pending, prev_state, prev_action, collided, moved, alpha, gamma,
-                 penalty, clear_out, near_out):
-    """Rows of both candidate states of every copy, with its own pending update applied (see the module)."""
-    for c in range(levels_index.shape[0]):
+def observe_corner(q, ranges32, corner, scale, levels_count, bit_digit, copies, step, collided, moved, armed,
+                   prev_state, prev_action, alpha, gamma, penalty, levels_out, bits_out, pending_out,
+                   prev_state_out, prev_action_out, clear_out, near_out):
+    """One corner on an observation of every copy in `copies`: its levels and bit (_levels_of), and the
+    rows of both candidate states with the copy's pending update applied (see the module); what the
+    command needs is kept in the *_out arrays (the pending update's state, action and whether there is
+    one)."""
+    for n in range(copies.shape[0]):
+        c = copies[n]
+        index, bit = _levels_of(ranges32, n, corner, scale, levels_count)
+        levels_out[n], bits_out[n] = index, bit
+        pending = armed[c] and step[n] > 0
+        s, a = prev_state[c], prev_action[c]
+        pending_out[n], prev_state_out[n], prev_action_out[n] = pending, s, a
         for h in range(2):
-            state = levels_index[c] + h * bit_digit
+            state = index + h * bit_digit
             out = clear_out if h == 0 else near_out
             for o in range(q.shape[1]):
-                out[c, o] = q[state, o]
-            if pending[c] and prev_state[c] == state:
-                out[c, prev_action[c]] = _tentative(q, prev_state[c], prev_action[c], state, collided[c],
-                                                    moved[c], alpha, gamma, penalty)
+                out[n, o] = q[state, o]
+            if pending and s == state:
+                out[n, a] = _tentative(q, s, a, state, collided[n], moved[n], alpha, gamma, penalty)
 
 
 @numba.njit(cache=True, nogil=True)
-def commit_updates(q, pending, prev_state, prev_action, states, collided, moved, alpha, gamma, penalty):
-    """The pending updates of every copy, in copy order, into the one table."""
-    for c in range(pending.shape[0]):
-        if pending[c]:
-            _update(q, prev_state[c], prev_action[c], states[c], collided[c], moved[c], alpha, gamma, penalty)
+def command_corner(q, bit_digit, copies, levels, pending, prev_state_in, prev_action_in, collided, moved,
+                   push, peer_bit, learning, final, alpha, gamma, penalty, prev_state, prev_action, armed):
+    """The command of the observed copies: each copy's state (its levels and the OR of its peers' bits), its
+    pending update made in copy order into the one table, and this step remembered (learned from next
+    time unless the episode ended or does not learn)."""
+    for n in range(copies.shape[0]):
+        state = levels[n] + (bit_digit if peer_bit[n] else 0)
+        if pending[n]:
+            _update(q, prev_state_in[n], prev_action_in[n], state, collided[n], moved[n], alpha, gamma,
+                    penalty)
+        c = copies[n]
+        prev_state[c] = state
+        prev_action[c] = push[n]
+        armed[c] = learning[n] and not final[n]
 
 
 class CornerBatch:
@@ -102,23 +124,28 @@ class CornerBatch:
         self.prev_state = np.zeros(copies, dtype=np.int64)
         self.prev_action = np.zeros(copies, dtype=np.int64)
         self.armed = np.zeros(copies, dtype=bool)  # the previous step of the copy is to be learned from
-        self._observed: tuple | None = None  # (copy, levels index, pending, collided, moved)
+        self._observed: tuple | None = None  # what observe() saw, for command()
         _warm_up()
 
-    def observe(self, copy: np.ndarray, levels_index: np.ndarray, step: np.ndarray, collided: np.ndarray,
-                moved: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """This observation's proposal rows (q_clear, q_near), each (N, 4)."""
+    def observe(self, copy: np.ndarray, ranges: np.ndarray, sensor_range: float, step: np.ndarray,
+                collided: np.ndarray, moved: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """An observation's ranges (N, 4, 5) (this corner reads its own five) -> its bits (N,) uint8 and
+        its proposal rows (q_clear, q_near), each (N, 4)."""
         n = len(copy)
-        pending = self.armed[copy] & (np.asarray(step) > 0)
-        levels_index = np.ascontiguousarray(levels_index, dtype=np.int64)
-        collided = np.ascontiguousarray(collided, dtype=np.bool_)
-        moved = np.ascontiguousarray(moved, dtype=np.bool_)
-        prev_state, prev_action = self.prev_state[copy], self.prev_action[copy]
+        p = self.learner.params
+        levels, bits = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.uint8)
+        pending = np.empty(n, dtype=np.bool_)
+        prev_state, prev_action = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
         clear, near = np.empty((n, 4)), np.empty((n, 4))
-        propose_rows(self.learner.q, levels_index, self.bit_digit, pending, prev_state, prev_action, collided,
-                     moved, *self._args, clear, near)
-        self._observed = (np.asarray(copy), levels_index, pending, prev_state, prev_action, collided, moved)
-        return clear, near
+        copy = np.asarray(copy, dtype=np.int64)
+        collided, moved = np.asarray(collided, dtype=np.bool_), np.asarray(moved, dtype=np.bool_)
+        observe_corner(self.learner.q, np.asarray(ranges, dtype=np.float32), self.learner.corner,
+                       (p.sensor_levels - 1) / sensor_range, p.sensor_levels, self.bit_digit, copy,
+                       np.asarray(step, dtype=np.int64), collided, moved, self.armed, self.prev_state,
+                       self.prev_action, *self._args, levels, bits, pending, prev_state, prev_action, clear,
+                       near)
+        self._observed = (copy, levels, pending, prev_state, prev_action, collided, moved)
+        return bits, clear, near
 
     def command(self, push: np.ndarray, peer_bit: np.ndarray, learning: np.ndarray,
                 final: np.ndarray) -> None:
@@ -126,13 +153,13 @@ class CornerBatch:
         observation's learning and final flags. Makes the pending updates and remembers this step."""
         if self._observed is None:
             raise RuntimeError("command() before observe()")
-        copy, levels_index, pending, prev_state, prev_action, collided, moved = self._observed
+        copy, levels, pending, prev_state, prev_action, collided, moved = self._observed
         self._observed = None
-        states = levels_index + np.asarray(peer_bit, dtype=np.int64) * self.bit_digit
-        commit_updates(self.learner.q, pending, prev_state, prev_action, states, collided, moved, *self._args)
-        self.prev_state[copy] = states
-        self.prev_action[copy] = push
-        self.armed[copy] = np.asarray(learning, dtype=bool) & ~np.asarray(final, dtype=bool)
+        b = np.bool_
+        command_corner(self.learner.q, self.bit_digit, copy, levels, pending, prev_state, prev_action,
+                       collided, moved, np.asarray(push, dtype=np.int64), np.asarray(peer_bit, dtype=b),
+                       np.asarray(learning, dtype=b), np.asarray(final, dtype=b), *self._args,
+                       self.prev_state, self.prev_action, self.armed)
 
     def forget(self) -> None:
         """No learning across a gap (a lost command): the next observation of every copy starts afresh."""
@@ -159,9 +186,14 @@ def peer_bits(own_bits: np.ndarray) -> np.ndarray:
 
 def _warm_up() -> None:
     """Compile (or load from numba's cache) the kernels now: a node's first answer must not wait for it."""
-    q = np.zeros((2, 4))
+    batch = CornerBatch.__new__(CornerBatch)  # a throwaway corner of one copy, its calls the real ones
+    learner = CornerLearner(0)
+    batch.learner, batch.copies, batch.bit_digit = learner, 1, 1
+    batch._args = (0.1, 0.9, 0.0)
+    batch.prev_state, batch.prev_action = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
+    batch.armed = np.zeros(1, dtype=bool)
     one, false = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_)
-    propose_rows(q, one, 1, false, one, one, false, false, 0.1, 0.9, 0.0, np.empty((1, 4)), np.empty((1, 4)))
-    commit_updates(q, false, one, one, one, false, false, 0.1, 0.9, 0.0)
+    batch.observe(one, np.zeros((1, 4, 5), dtype=np.float32), 1.0, one, false, false)
+    batch.command(one, false, false, false)
     levels_and_bits(np.zeros((1, 1, 1), dtype=np.float32), 1.0, 2, np.empty((1, 1), dtype=np.int64),
                     np.empty((1, 1), dtype=np.uint8))

@@ -19,7 +19,7 @@ from piano_contract import codec, health, names, runtime
 from piano_contract.encoding import SENSOR_RANGE
 from piano_interfaces.msg import Command, Observation, Proposal
 
-from .batch import CornerBatch, corner_inputs
+from .batch import CornerBatch
 from .params import LearnerParams
 from .qlearning import CornerLearner
 
@@ -136,11 +136,9 @@ class CornerNode(Node):
         if self.proposed is not None or not self.queue:
             return
         obs = self.queue.pop(0)
-        p = self.learner.params
-        index, bits = corner_inputs(obs.ranges, self.sensor_range or obs.range_max, p.sensor_levels)
-        i = self.corner
-        clear, near = self.batch.observe(obs.copy, index[:, i], obs.step, obs.collided, obs.moved)
-        self.proposal_pub.publish(self._proposal.encode(obs.stamp, obs.copy, bits[:, i], clear, near))
+        bits, clear, near = self.batch.observe(obs.copy, obs.ranges, self.sensor_range or obs.range_max,
+                                               obs.step, obs.collided, obs.moved)
+        self.proposal_pub.publish(self._proposal.encode(obs.stamp, obs.copy, bits, clear, near))
         self.proposed, self.last_stamp = obs, obs.stamp
         self.waiting_since = time.monotonic_ns()
 

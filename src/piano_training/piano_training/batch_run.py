@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from intermediate_agent.batch import IntermediateBatch
-from learning_agents.batch import CornerBatch, corner_inputs, peer_bits
+from learning_agents.batch import CornerBatch, peer_bits
 from learning_agents.qlearning import CornerLearner
 from piano_sim.vec_env import VecPianoEnv
 from piano_sim.world import Scenario
@@ -118,9 +118,10 @@ class BatchRun:
         while True:
             follower.on_observation(obs, k)
             final = obs.final
-            index, bits = corner_inputs(obs.ranges, p.sensor_range, p.sensor_levels)
-            proposals = [corner.observe(obs.copy, index[:, i], obs.step, obs.collided, obs.moved)
-                         for i, corner in enumerate(self.corners)]
+            observed = [corner.observe(obs.copy, obs.ranges, p.sensor_range, obs.step, obs.collided,
+                                       obs.moved) for corner in self.corners]
+            bits = np.stack([own for own, _, _ in observed], axis=1)
+            proposals = [(clear, near) for _, clear, near in observed]
             directions = self.training.step(obs.copy, obs.step, obs.x, obs.y, obs.reached, obs.collided,
                                             obs.moved, final, obs.learning)
             self.intermediate.observe(obs.copy, obs.step, obs.moved, obs.x, obs.y, obs.theta, final,
