@@ -168,6 +168,10 @@ def profile_composed(args: argparse.Namespace, out: Path, top: int = 25) -> str:
     return text.getvalue()
 
 
+def _verdict(rate: float, target: float) -> str:
+    return "meets" if rate >= target else "below"
+
+
 def section(results: list[dict], args: argparse.Namespace, where: str, notes: str) -> str:
     lines = [
         SECTION,
@@ -185,8 +189,9 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
         "the same steps. Env-steps/s = steps of every copy / the run's wall time from /piano/start to the "
         "last observation (graph start-up apart); training = the training phase alone (metrics.csv: every "
         "copy's training steps / the time until the last copy's training ended), without the evaluation on "
-        "copy 0 alone that ends a batch run. The target is judged on the whole run. Peak memory = VmHWM of "
-        "each process (sampled every 0.2 s).",
+        "copy 0 alone that ends a batch run. The target is judged on the whole run and, for a batch, on the "
+        "training phase too: the evaluation runs one copy (the issue's design), at the one-copy speed. Peak "
+        "memory = VmHWM of each process (sampled every 0.2 s).",
         "",
         "| mode | envs | env-steps/s | target | training env-steps/s | steps | run (s) | start-up (s) | "
         "whole process (s) |",
@@ -194,11 +199,9 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
     ]
     for r in results:
         target = TARGETS.get((r["mode"], r["envs"]))
-        verdict = (
-            ""
-            if target is None
-            else (f"{target:,.0f}: " + ("meets" if r["steps_per_s"] >= target else "below"))
-        )
+        verdict = "" if target is None else f"{target:,.0f}: " + _verdict(r["steps_per_s"], target)
+        if target is not None and r["envs"] > 1:
+            verdict += ", training " + _verdict(r["training_steps_per_s"], target)
         startup = "" if r["startup_s"] is None else f"{r['startup_s']:.1f}"
         lines.append(
             f"| {r['mode']} | {r['envs']} | **{r['steps_per_s']:,.0f}** | {verdict or '-'} | "
@@ -255,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--modes", default="in-process,separate,composed")
     parser.add_argument("--envs", default="1,64", help="batch sizes to time, comma separated")
-    parser.add_argument("--batch-episodes", type=int, default=1, help="episodes per copy when envs > 1")
+    parser.add_argument("--batch-episodes", type=int, default=4, help="episodes per copy when envs > 1")
     parser.add_argument("--batch-max-steps", type=int, default=500, help="max steps when envs > 1")
     parser.add_argument(
         "--profile", action="store_true", help="also cProfile the composed mode in this process"
