@@ -6,7 +6,7 @@ batch, in BatchRun's order:
      in that state with the copy's pending Q update applied (learning_agents.batch); the training agent's
      TD update and indication (training_agent.batch.indicate_copy); the intermediate agent's observation and
      choice (intermediate_agent.batch); ties drawn from each copy's own generators, as numpy draws them;
-  2. the corners' pending updates, corner by corner in copy order (learning_agents.batch.commit_updates);
+  2. the corners' pending updates, corner by corner in copy order (learning_agents.batch.command_corner);
   3. the simulator steps every copy whose episode goes on (piano_sim.vec_env.step_copy), in parallel
      over the copies when the batch is large (the copies share nothing there).
 The loop returns to Python when an episode of some copy ends, so the schedule (resets, evaluation) and
@@ -101,7 +101,7 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alp
 @numba.njit(cache=True, nogil=True)
 def _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, flags, learning,
            prev_state, prev_action, armed):
-    """The corners learn, corner by corner in copy order (commit_updates), and remember this step."""
+    """The corners learn, corner by corner in copy order (as CornerBatch.command), and remember this step."""
     for i in range(len(tables)):
         for n in range(active.shape[0]):
             c = active[n]
