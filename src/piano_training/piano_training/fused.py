@@ -28,14 +28,15 @@ import numba
 import numpy as np
 from numba.typed import List
 
-from intermediate_agent.batch import choose_copy
-from intermediate_agent.selector import _ROWS, IntermediateAgent
+from intermediate_agent.selector import _ROWS, IntermediateAgent, _choose_kernel
 from learning_agents.batch import _tentative
 from learning_agents.qlearning import _update, corner_states
 from piano_sim.vec_env import step_copy
-from training_agent.batch import indicate_copy
-from training_agent.td import TDTrainingAgent
+from training_agent.td import _ANGLES, _STEPS, TDTrainingAgent, _best_neighbours, _td_update
 
+ANGLES = np.array(_ANGLES)
+STEP_ROWS = np.array([dr for dr, _ in _STEPS], dtype=np.int64)
+STEP_COLS = np.array([dc for _, dc in _STEPS], dtype=np.int64)
 PARALLEL_FROM = 8  # copies from which the simulator's step runs on numba's threads, when asked for
 
 
@@ -54,7 +55,7 @@ THREADS = asked_threads()
 
 
 def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alpha, gamma, penalty,
-                 td, geometry, rule, active, state, stats, flags, ranges,
+                 td, angles, step_rows, step_cols, geometry, rule, active, state, stats, flags, ranges,
                  learning, prev_state, prev_action, armed, prev_x, prev_y, t_learning, has_target, target,
                  t_rngs, still, tried, last_joint, i_levels, i_rngs, poses, actions, ended, limit):
     """Steps of every copy in `active` (sorted) until an episode ends (ended[c] set) or `limit` steps;
@@ -78,8 +79,9 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alp
                      ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
             _observe(active[n], stats, flags, still, tried, last_joint, rule[4])
         for n in range(m):  # the training agent, copy by copy: each learns into V before the next reads it
-            directions[n] = _indicate(td, active[n], state, stats, flags, learning, prev_x, prev_y,
-                                      t_learning, has_target, target, t_rngs, best[n])
+            directions[n] = _indicate(td, angles, step_rows, step_cols, active[n], state, stats, flags,
+                                      learning, prev_x, prev_y, t_learning, has_target, target, t_rngs,
+                                      best[n])
         for n in numba.prange(m):  # the intermediate agent's choice
             joints[n] = _choose(geometry, rule, active[n], state, flags, directions[n], rows[n], still,
                                 tried, last_joint, i_levels, i_rngs, best[n])
@@ -156,27 +158,46 @@ def _observe(c, stats, flags, still, tried, last_joint, deadlock):
 
 
 @numba.njit(cache=True, nogil=True)
-def _indicate(td, c, state, stats, flags, learning, prev_x, prev_y, t_learning, has_target, target, t_rngs,
-              best):
-    """Copy c's training agent (TrainingBatch's indicate_copy): the direction, NaN when the episode has
-    ended."""
-    return indicate_copy(td[0], td[1], td[2], td[3], td[4], td[5], td[6], td[7], td[8], td[9], td[10], td[11],
-                         td[12], td[13], td[14], c, stats[c, 0] == 0, state[c, 0], state[c, 1], flags[c, 2],
-                         flags[c, 0], flags[c, 3] or flags[c, 4], learning[c], prev_x, prev_y, t_learning,
-                         has_target, target, t_rngs[c], best)
+def _indicate(td, angles, step_rows, step_cols, c, state, stats, flags, learning, prev_x, prev_y, t_learning,
+              has_target, target, t_rngs, best):
+    """Copy c's training agent (training_agent.batch.indicate_copy, written out here: calling that shared
+    function from this loop measured 10% slower, 215-221k against 240-243k steps/s on mouse; test_fused
+    checks the two against each other): the direction, NaN when the episode has ended."""
+    x, y = state[c, 0], state[c, 1]
+    if stats[c, 0] == 0:
+        t_learning[c] = learning[c]
+        has_target[c] = False
+    elif t_learning[c]:
+        _td_update(td[1], td[4], td[5], td[6], prev_x[c], prev_y[c], x, y, flags[c, 2], flags[c, 0], td[9],
+                   td[10], td[11], td[12], td[13], td[14], has_target[c], target[c, 0], target[c, 1])
+    prev_x[c], prev_y[c] = x, y
+    if flags[c, 3] or flags[c, 4]:
+        return math.nan
+    row, col, count = _best_neighbours(td[0], td[2], td[3], td[4], td[5], td[6], td[7], td[8], x, y, best)
+    j = best[0] if count == 1 else best[t_rngs[c].integers(0, count)]
+    target[c, 0], target[c, 1] = row + step_rows[j], col + step_cols[j]
+    has_target[c] = True
+    return angles[j]
 
 
 @numba.njit(cache=True, nogil=True)
 def _choose(geometry, rule, c, state, flags, direction, rows, still, tried, last_joint, i_levels, i_rngs,
             best):
-    """Copy c's intermediate agent's joint action (IntermediateBatch's choose_copy); 0 when the episode has
-    ended."""
+    """Copy c's intermediate agent's joint action (intermediate_agent.batch.choose_copy, written out here
+    for the same reason as _indicate); 0 when the episode has ended."""
     if flags[c, 3] or flags[c, 4]:
         return 0
     cos_narrow, cos_wide, widen_after, any_after, deadlock = rule
-    return choose_copy(geometry[0], geometry[1], geometry[2], geometry[3], geometry[4], geometry[5], c, rows,
-                       direction, state[c, 2], still, tried, cos_narrow, cos_wide, widen_after, any_after,
-                       deadlock, i_levels, last_joint, i_rngs[c], best)
+    start = 0
+    if deadlock:
+        start = 0 if still[c] < widen_after else (1 if still[c] < any_after else 2)
+    relative = direction - state[c, 2]
+    count, i_levels[c] = _choose_kernel((rows, rows, rows, rows), geometry[0], geometry[1], geometry[2],
+                                        geometry[3], geometry[4], geometry[5], tried[c], math.cos(relative),
+                                        math.sin(relative), cos_narrow, cos_wide, start, deadlock, best)
+    joint = best[0] if count == 1 else best[i_rngs[c].integers(0, count)]
+    last_joint[c] = joint
+    return joint
 
 
 def compiled_twice(py_func, name: str):
@@ -224,6 +245,7 @@ class FusedLoop:
                         (first._padded, first.v, first._dr, first._dc, *first._frame, tp.alpha, tp.gamma,  # noqa: SLF001
                          tp.goal_reward, tp.blocked_penalty, tp.blocked_target_update,
                          tp.blocked_target_reward),
+                        ANGLES, STEP_ROWS, STEP_COLS,
                         (_ROWS, agent._actions, agent._ux, agent._uy, agent.translates, agent.moves),  # noqa: SLF001
                         (math.cos(ip.sector) - 1e-9, math.cos(ip.wide_sector) - 1e-9, int(ip.widen_after),
                          int(ip.any_after), bool(ip.deadlock_rule)))
