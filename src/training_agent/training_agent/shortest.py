@@ -318,6 +318,16 @@ def _compare_cell(mark, cells, size, i, rows, cols, flat_failures, plan_failures
     return size
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mark_block(mark, cells, size, q, b, bcols, rows, cols):
+    """Mark the inputs of every cell of block q (b x b cells, bcols blocks a row) as changed: a block's
+    visit changes its cells' target status."""
+    for r in range((q // bcols) * b, min(rows, (q // bcols + 1) * b)):
+        for c in range((q % bcols) * b, min(cols, (q % bcols + 1) * b)):
+            size = _mark(mark, cells, size, r * cols + c, _INPUTS)
+    return size
+
+
 @numba.njit(cache=True, nogil=True)
 def _logged_complete(state, log, n):
     """Whether the log's entries since the plan hold every change since (see the module docstring)."""
@@ -374,9 +384,7 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
             if flat_blocks[q] != plan_blocks[q]:
                 plan_blocks[q] = flat_blocks[q]
                 if not goal_known:
-                    for r in range((q // bcols) * b, min(rows, (q // bcols + 1) * b)):
-                        for c in range((q % bcols) * b, min(cols, (q % bcols + 1) * b)):
-                            size = _mark(mark, cells, size, r * cols + c, _INPUTS)
+                    size = _mark_block(mark, cells, size, q, b, bcols, rows, cols)
             if size > budget:
                 break
     else:
@@ -388,9 +396,7 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
         if not goal_known and size <= budget:
             for j in range(flat_blocks.shape[0]):
                 if flat_blocks[j] != plan_blocks[j]:
-                    for r in range((j // bcols) * b, min(rows, (j // bcols + 1) * b)):
-                        for c in range((j % bcols) * b, min(cols, (j % bcols + 1) * b)):
-                            size = _mark(mark, cells, size, r * cols + c, _INPUTS)
+                    size = _mark_block(mark, cells, size, j, b, bcols, rows, cols)
     if size > budget:
         for j in range(size):
             mark[cells[j]] = 0
