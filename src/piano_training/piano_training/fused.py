@@ -32,11 +32,9 @@ from intermediate_agent.selector import _ROWS, IntermediateAgent, _choose_kernel
 from learning_agents.batch import _tentative
 from learning_agents.qlearning import _update, corner_states
 from piano_sim.vec_env import step_copy
-from training_agent.td import _ANGLES, _STEPS, TDTrainingAgent, _best_neighbours, _td_update
+from training_agent.batch import ANGLES, STEP_COLS, STEP_ROWS
+from training_agent.td import TDTrainingAgent, _best_neighbours, _td_update
 
-ANGLES = np.array(_ANGLES)
-STEP_ROWS = np.array([dr for dr, _ in _STEPS], dtype=np.int64)
-STEP_COLS = np.array([dc for _, dc in _STEPS], dtype=np.int64)
 PARALLEL_FROM = 8  # copies from which the simulator's step runs on numba's threads, when asked for
 
 

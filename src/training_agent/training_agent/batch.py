@@ -149,8 +149,9 @@ class TrainingBatch:
                  np.asarray(reached, dtype=b), np.asarray(collided, dtype=b), np.asarray(final, dtype=b),
                  np.asarray(learning, dtype=b), self.prev_x, self.prev_y, self._learning, self._has_target,
                  self._target, self._rngs, self._best, out)
-        if (np.asarray(step) == 0).any():
-            for c in np.asarray(copy)[np.asarray(step) == 0].tolist():
+        first = np.asarray(step) == 0
+        if first.any():  # an episode began: the agents' own flag follows the kernel's
+            for c in np.asarray(copy)[first].tolist():
                 self.agents[c].learning = bool(self._learning[c])
         return out
 
