@@ -180,12 +180,11 @@ def _step(executor, node, timeout: float) -> float:
         if time.monotonic() > deadline:
             raise SystemExit("bench_step_floor: the graph did not match")
     time.sleep(1.0)  # let every reader match at the middleware level too
-    from rclpy.task import Future
+    from piano_contract import runtime
 
-    never = Future()
     node.kick()
-    while node.result is None:  # in slices, as the graph's bringup and nodes spin (runtime.spin)
-        executor.spin_until_future_complete(never, timeout_sec=0.05)
+    while node.result is None:  # in slices, as the graph's bringup and nodes spin
+        runtime.spin_slice(executor, 0.05)
         if time.monotonic() > deadline + 120:
             raise SystemExit("bench_step_floor: the steps did not finish")
     return node.result

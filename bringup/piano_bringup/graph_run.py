@@ -254,22 +254,21 @@ class SignalSafeExecutor:
         self._executor = executor
         self._spinning = False
         self._pending: BaseException | None = None
-        from rclpy.task import Future
-
-        self._never = Future()  # spin_for's: a future nothing completes
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
-        self._spin(self._executor.spin_once, timeout_sec=timeout_sec)
+        self._spin(lambda: self._executor.spin_once(timeout_sec=timeout_sec))
 
     def spin_for(self, seconds: float) -> None:
-        """Every callback that comes in `seconds`, without returning to Python between them (the step's
-        messages are many callbacks a step: spin_once's return to Python for each costs)."""
-        self._spin(self._executor.spin_until_future_complete, self._never, timeout_sec=seconds)
+        """Every callback that comes in `seconds`, without returning to Python between them
+        (runtime.spin_slice)."""
+        from piano_contract import runtime
 
-    def _spin(self, spin, *args, **kwargs) -> None:
+        self._spin(runtime.spin_slice, self._executor, seconds)
+
+    def _spin(self, spin, *args) -> None:
         SignalSafeExecutor.current, self._spinning = self, True
         try:
-            spin(*args, **kwargs)
+            spin(*args)
         finally:
             self._spinning = False
         if self._pending is not None:

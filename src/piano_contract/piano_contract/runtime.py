@@ -151,19 +151,24 @@ class StopSignals:
         self._saved.clear()
 
 
-def spin(executor, context=None, stop: StopSignals | None = None) -> None:
-    """Spin until the context shuts down (or `stop` is requested), in slices of 0.2 s that run every
-    callback coming in without returning to Python between them (spin_until_future_complete of a future
-    nothing completes): a step brings a node several messages, and spin_once's return for each cost the
-    composed graph 10-30% of its speed (docs/BENCHMARKS.md). Not spin(): on this machine's Jazzy wheels
-    EventsExecutor.spin() busy-waits (~50% of a core when idle) and ignores SIGINT/SIGTERM, while a slice
-    sleeps when idle and returns within its timeout."""
-    import rclpy
+def spin_slice(executor, seconds: float) -> None:
+    """Run every callback that comes within `seconds` without returning to Python between them: a step
+    brings a node several messages, and spin_once's return for each cost the composed graph 10-30% of its
+    speed (docs/BENCHMARKS.md). spin_until_future_complete of a future nothing completes, a new one each
+    slice (rclpy's Python executors add a done callback to the future at every call)."""
     from rclpy.task import Future
 
-    never = Future()
+    executor.spin_until_future_complete(Future(), timeout_sec=seconds)
+
+
+def spin(executor, context=None, stop: StopSignals | None = None) -> None:
+    """Spin until the context shuts down (or `stop` is requested), in slices of 0.2 s (spin_slice). Not
+    spin(): on this machine's Jazzy wheels EventsExecutor.spin() busy-waits (~50% of a core when idle)
+    and ignores SIGINT/SIGTERM, while a slice sleeps when idle and returns within its timeout."""
+    import rclpy
+
     while rclpy.ok(context=context) and not (stop is not None and stop.requested):
-        executor.spin_until_future_complete(never, timeout_sec=0.2)
+        spin_slice(executor, 0.2)
 
 
 SHUTDOWN_DEADLINE = 2.0  # s from the end of the spin (tables saved) to the process's exit, at most
