@@ -185,7 +185,8 @@ def test_the_piano_command_hands_baseline_rl_its_arguments(capsys):
 def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path, capsys, monkeypatch):
     """Killed right after its first checkpoint, the same command resumes there: the episodes recorded
     before are kept, the step count goes on to the budget, the summary says where it resumed, and the
-    checkpoint is gone once the outputs are written. A checkpoint of another run is refused."""
+    checkpoint is gone once the outputs are written. A new checkpoint left whole beside a removed old one (an
+    interruption inside save) is the one resumed from. A checkpoint of another run is refused."""
     _sb3()
     from piano_gym import baseline_rl
 
@@ -208,8 +209,11 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path, capsys, monkey
     other[other.index("--seed") + 1] = "4"
     assert main(other) == 2
     assert "the checkpoint is of seed = 3, this run has 4" in capsys.readouterr().err
+    # interrupted between save()'s two moves: the old checkpoint removed, the new one whole beside it
+    (out / "checkpoint").rename(out / "checkpoint.partial")
     assert main(argv) == 0
     assert f"resuming {out} from its checkpoint at 1024 env steps" in capsys.readouterr().err
+    assert not (out / "checkpoint.partial").exists()
     fields, rows, summary = _read(out)
     train = [r for r in rows if r["phase"] == "train"]
     kept = [{k: str(v) if not isinstance(v, float) else f"{v:.6f}" for k, v in e.items()}

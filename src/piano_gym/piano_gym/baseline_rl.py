@@ -313,13 +313,19 @@ class Checkpoint:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self.folder = settings.output / "checkpoint"
+        self.partial = settings.output / "checkpoint.partial"  # a new checkpoint being written
         self.progress = self.folder / "progress.json"
 
     def identity(self) -> dict[str, Any]:
         return {key: getattr(self.settings, key) for key in self.IDENTITY}
 
     def load(self) -> dict[str, Any] | None:
-        """The checkpoint's progress, None when there is none; BaselineError for one of another run."""
+        """The checkpoint's progress, None when there is none; BaselineError for one of another run. A new
+        checkpoint whose last file was written (progress.json) while the old one was already gone, an
+        interruption between the two moves of save(), is the checkpoint."""
+        if not self.progress.exists() and (self.partial / "progress.json").exists():
+            shutil.rmtree(self.folder, ignore_errors=True)
+            self.partial.rename(self.folder)
         if not self.progress.exists():
             return None
         try:
@@ -342,8 +348,9 @@ class Checkpoint:
         return model
 
     def save(self, model: Any, vec: Any, resumed: list[int], start: float) -> None:
-        """Written beside, then moved into place: an interruption leaves the last whole checkpoint."""
-        partial = self.folder.with_name("checkpoint.partial")
+        """Written beside, progress.json last, then moved into place: an interruption leaves the last whole
+        checkpoint (load() takes the new one if it was whole and the old one gone)."""
+        partial = self.partial
         shutil.rmtree(partial, ignore_errors=True)
         partial.mkdir(parents=True)
         model.save(partial / "model.zip")
@@ -351,12 +358,15 @@ class Checkpoint:
             model.save_replay_buffer(partial / "replay_buffer.pkl")
         progress = {"run": self.identity(), "env_steps": int(model.num_timesteps), "episodes": vec.episodes,
                     "wall_time_s": time.perf_counter() - start, "resumed_at_env_steps": resumed}
-        (partial / "progress.json").write_text(json.dumps(progress) + "\n")
+        written = partial / "progress.json.tmp"
+        written.write_text(json.dumps(progress) + "\n")
+        written.replace(partial / "progress.json")  # the partial checkpoint is whole once this is there
         shutil.rmtree(self.folder, ignore_errors=True)
         partial.rename(self.folder)
 
     def remove(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)
+        shutil.rmtree(self.partial, ignore_errors=True)
 
     def callback(self, vec: Any, resumed: list[int], start: float) -> Any:
         """An SB3 callback that saves at the first rollout start every checkpoint_every env steps."""
