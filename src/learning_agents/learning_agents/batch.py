@@ -113,7 +113,7 @@ class CornerBatch:
     and action of the previous step. Call `observe` on each observation, then `command` with its
     command; the corner node and the in-process trainer both do exactly that."""
 
-    def __init__(self, learner: CornerLearner, copies: int):
+    def __init__(self, learner: CornerLearner, copies: int, *, warm_up: bool = True):
         if copies < 1:
             raise ValueError(f"copies must be at least 1, got {copies}")
         self.learner = learner
@@ -125,7 +125,8 @@ class CornerBatch:
         self.prev_action = np.zeros(copies, dtype=np.int64)
         self.armed = np.zeros(copies, dtype=bool)  # the previous step of the copy is to be learned from
         self._observed: tuple | None = None  # what observe() saw, for command()
-        _warm_up()
+        if warm_up:
+            _warm_up()
 
     def observe(self, copy: np.ndarray, ranges: np.ndarray, sensor_range: float, step: np.ndarray,
                 collided: np.ndarray, moved: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -185,13 +186,9 @@ def peer_bits(own_bits: np.ndarray) -> np.ndarray:
 
 
 def _warm_up() -> None:
-    """Compile (or load from numba's cache) the kernels now: a node's first answer must not wait for it."""
-    batch = CornerBatch.__new__(CornerBatch)  # a throwaway corner of one copy, its calls the real ones
-    learner = CornerLearner(0)
-    batch.learner, batch.copies, batch.bit_digit = learner, 1, 1
-    batch._args = (0.1, 0.9, 0.0)
-    batch.prev_state, batch.prev_action = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
-    batch.armed = np.zeros(1, dtype=bool)
+    """Compile (or load from numba's cache) the kernels now: a node's first answer must not wait for it.
+    A throwaway corner of one copy makes the calls a corner makes."""
+    batch = CornerBatch(CornerLearner(0), 1, warm_up=False)
     one, false = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_)
     batch.observe(one, np.zeros((1, 4, 5), dtype=np.float32), 1.0, one, false, false)
     batch.command(one, false, false, false)
