@@ -33,10 +33,13 @@ from . import cdr, names
 from .encoding import RAYS_PER_CORNER, SENSOR_RANGE
 
 # -- QoS ---------------------------------------------------------------------------------------
-# Depth 100, not 10: the lockstep nodes never have more than one message in flight, but the recorder
-# and the viz node are not held in lockstep; on a busy machine (load 10 on 2 cores) a reliable writer
-# keeping only 10 samples lost records for a starved recorder (docs/recording.md).
-STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+# Depth 1000, not 10 or 100: the lockstep nodes never have more than one message in flight, but the
+# recorder and the viz node are not held in lockstep; on a busy machine (load 10 on 2 cores) a reliable
+# writer keeping only 10 samples lost records for a starved recorder (docs/recording.md), and once the
+# graph ran 500+ steps/s, 100 samples (0.2 s) lost 7-15 observations of a recorded run in which a corner
+# was killed and respawned (test_faults, 1 run in 3). A writer keeps up to 1000 samples: at 64 copies
+# about 8 MB for the observation topic.
+STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
