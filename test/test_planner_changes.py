@@ -166,7 +166,7 @@ def kernel_replan(agent: PlannerTrainingAgent) -> tuple[int, int]:
     s = agent._state
     before = int(s[sp.REPAIRS]), int(s[sp.LOGGED_REPAIRS])
     sp.replan(agent.learning, agent.visited, agent.block_visited, agent.goal, agent._failures, agent._work,
-              s, agent._params, bool(agent.goal.any()), agent._log)
+              s, agent._params, bool(agent.goal.any()), agent._log, *agent._shared)
     return int(s[sp.REPAIRS]) - before[0], int(s[sp.LOGGED_REPAIRS]) - before[1]
 
 

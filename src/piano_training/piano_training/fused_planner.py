@@ -15,10 +15,10 @@ order:
      HeadingTables.targets, computed when its episode starts: the crossings do not change while frozen,
      and BatchRun evaluates when every copy has trained);
   4. the corners' updates, copy by copy; the simulator's step, in parallel.
-The kernels work on the agents' own arrays (the planner's work and state buffers, working failures and
-change logs, the heading agent's state vectors, tried mask and tabu memory) and draw from their own
-generators, so the agents are left as the step-by-step loops leave them, and the results are the same
-(test_fused_planner.py). An episode's start (the agents' begin_episode) runs in Python.
+The kernels work on the agents' own arrays (the planner's work and state buffers, working failures,
+change logs and shared plan, the heading agent's state vectors, tried mask and tabu memory) and draw from
+their own generators, so the agents are left as the step-by-step loops leave them, and the results are
+the same (test_fused_planner.py). An episode's start (the agents' begin_episode) runs in Python.
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ def _indicate(planner, c, state, stats, flags, learning, prev_x, prev_y):
     """Copy c's planner (TrainingBatch.step): learn from the last step, then the direction; NaN when the
     episode has ended."""
     visited, block_visited, goal, failures, known, params, eval_memory, notice, goal_known, work, pstate, \
-        working, rngs, logs = planner
+        working, rngs, logs, shared_work, shared_state = planner
     x, y = state[c, 0], state[c, 1]
     if stats[c, 0] > 0 and (learning[c] or eval_memory):
         sp.update(prev_x[c], prev_y[c], x, y, flags[c, 2], flags[c, 0], flags[c, 1], learning[c], visited,
@@ -102,7 +102,7 @@ def _indicate(planner, c, state, stats, flags, learning, prev_x, prev_y):
         goal_known[c] = True
         pstate[c][sp.STALE] = 1
     return sp.indicate(x, y, learning[c], visited, block_visited, goal, working[c], work[c], pstate[c],
-                       params, rngs[c], logs[c])
+                       params, rngs[c], logs[c], shared_work[c], shared_state[c])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -188,6 +188,8 @@ class FusedPlannerLoop:
         self._p_working = _typed(t._failures for t in self.trainings)  # noqa: SLF001
         self._p_rngs = _typed(t.rng for t in self.trainings)
         self._p_logs = _typed(t._log for t in self.trainings)  # noqa: SLF001 - the tables' change logs
+        self._p_shared = (_typed(t._shared[0] for t in self.trainings),  # noqa: SLF001 - the shared plan
+                          _typed(t._shared[1] for t in self.trainings))  # noqa: SLF001
         self._notice = notice
         # The world's cells for the heading agent's tables (its poses stay inside the map).
         ox, oy, width, height = extent if extent is not None else _map_extent(first)
@@ -239,7 +241,7 @@ class FusedPlannerLoop:
         t = self.trainings[0]
         return (t.visited, t.block_visited, t.goal, t.failures, t.known, t._params,  # noqa: SLF001
                 bool(t.planner.eval_memory), self._notice, self.goal_known, self._p_work, self._p_state,
-                self._p_working, self._p_rngs, self._p_logs)
+                self._p_working, self._p_rngs, self._p_logs, *self._p_shared)
 
     def _heading(self) -> tuple:
         a = self.intermediates[0]
@@ -310,7 +312,8 @@ def _loop_of(run) -> FusedPlannerLoop:
         return ("planner", *(id(learner.q) for learner in agents.learners), id(training), id(intermediate),
                 id(training.rng), id(intermediate.rng),
                 *(id(getattr(training, name)) for name in ("visited", "block_visited", "goal", "failures",
-                                                           "known", "_work", "_state", "_log")),
+                                                           "known", "_work", "_state", "_log",
+                                                           "_shared")),
                 *(id(getattr(intermediate, name)) for name in ("store", "_hs", "_hf", "tried", "_keys",
                                                                "_masks", "_slots")))
 

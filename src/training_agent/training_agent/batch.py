@@ -17,6 +17,7 @@ import numpy as np
 from numba.typed import List
 
 from .params import TrainingParams
+from .planner import share_plan
 from .registry import make_training_agent
 from .td import _ANGLES, _STEPS, Grid, _best_neighbours, _td_update
 
@@ -94,6 +95,8 @@ class TrainingBatch:
         for c, agent in enumerate(self.agents[1:], start=1):
             agent.rng = np.random.default_rng([seed, 1, c])  # copy 0 keeps the single agent's stream
         share_tables(self.agents)
+        if mode == "planner" and copies > 1:
+            share_plan(self.agents)  # the learning copies' plans are one (shortest's shared plan)
         self._goal_known = [False] * copies  # planner: replan once another copy found the goal
         self.prev_x = np.zeros(copies)
         self.prev_y = np.zeros(copies)

@@ -43,7 +43,9 @@ exactly the results of the reference kept here (numpy edge costs, scipy's dijkst
 `reference_distance`) and of the Python rules before them (the tie drawn from the same generator the
 same way); a compiled step loop calls the same kernels (piano_training.fused_planner). A replan repairs
 the last field where little changed, finding what changed from the cells the kernels logged as they
-changed them (shortest's change log) rather than by comparing every cell with the plan.
+changed them (shortest's change log) rather than by comparing every cell with the plan. Copies learning
+into the same tables (training_agent.batch) share one learning plan (share_plan): a replan brings it up to
+date and copies its field, instead of each copy repairing its own from all the copies' changes.
 """
 
 from __future__ import annotations
@@ -83,6 +85,10 @@ def _log_of(tables: dict[str, np.ndarray]) -> np.ndarray | None:
     if entry is None or any(ref() is not tables[name] for ref, name in zip(entry[0], TABLES, strict=True)):
         return None
     return entry[1]
+
+
+# No shared plan (share_plan): the kernels' empty buffers.
+_NO_SHARED_PLAN = (np.zeros(0), np.zeros(0, dtype=np.int64))
 
 
 def _table(name: str) -> property:
@@ -164,12 +170,14 @@ class PlannerTrainingAgent:
         self._params[[sp.ORIGIN_X, sp.ORIGIN_Y, sp.CELL, sp.SCALE, sp.REFUSE_LIMIT]] = (
             grid.origin_x, grid.origin_y, grid.cell_size, planner.failure_scale, planner.refuse_limit)
         self._params[sp.LENGTHS:] = STEP_LENGTHS * self.grid.cell_size
+        self._shared = _NO_SHARED_PLAN  # (work, state) of the plan shared with other copies (share_plan)
 
     # -- the tables' change log -----------------------------------------------------------------
     def _tables_replaced(self) -> None:
         """A table was replaced: plan from scratch, and share the change log of the new tables when an
         agent made them together (else no log has every change: every repair compares every cell)."""
         log = _log_of(self._tables)
+        self._shared = _NO_SHARED_PLAN  # (a plan of the old tables)
         self._state[sp.FULL] = 1
         self._state[sp.TRACKED] = log is not None
         if log is None:
@@ -268,7 +276,7 @@ class PlannerTrainingAgent:
         the tables as they are: they may have been written since the last plan)."""
         self.tables_changed()
         sp.replan(self.learning, self.visited, self.block_visited, self.goal, self._failures, self._work,
-                  self._state, self._params, bool(self.goal.any()), self._log)
+                  self._state, self._params, bool(self.goal.any()), self._log, *self._shared)
 
     def begin_episode(self) -> None:
         self._state[[sp.HAS_TARGET, sp.STALLED]] = 0
@@ -284,7 +292,7 @@ class PlannerTrainingAgent:
 
     def direction(self, x: float, y: float) -> float:
         return sp.indicate(x, y, self.learning, self.visited, self.block_visited, self.goal, self._failures,
-                           self._work, self._state, self._params, self.rng, self._log)
+                           self._work, self._state, self._params, self.rng, self._log, *self._shared)
 
     def update(self, x: float, y: float, next_x: float, next_y: float, *,
                reached: bool, collided: bool, moved: bool) -> None:
@@ -316,3 +324,19 @@ class PlannerTrainingAgent:
         self.tables_changed()
         self._stale = True
 
+
+def share_plan(agents: list[PlannerTrainingAgent]) -> None:
+    """One plan for the copies learning into agents[0]'s tables (batch.share_tables): a learning copy's
+    replan takes its field from it instead of repairing its own from every copy's changes (shortest's
+    shared plan)."""
+    first = agents[0]
+    if any(agent._log is not first._log or not agent._state[sp.TRACKED]
+           or any(agent._tables[name] is not first._tables[name] for name in TABLES) for agent in agents):
+        raise ValueError("share_plan: the agents must share their tables and their change log")
+    n = first.grid.rows * first.grid.cols
+    state = sp.int_buffer(n)
+    state[[sp.BLOCK, sp.TRACKED]] = first._state[sp.BLOCK], 1
+    shared = (np.zeros(sp.FLOAT_SLOTS * n), state)
+    for agent in agents:
+        agent._shared = shared
+        agent._state[sp.FAILURES_READ] = -1  # (its plan's failures may be of its own plans)

@@ -30,6 +30,14 @@ change. It falls back on the full comparison when the log does not hold every ch
 the ring overran (more entries than it holds), an EVERYTHING entry (tables written outside the kernels:
 PlannerTrainingAgent.tables_changed), or the copy's state not marked TRACKED (its tables are not the
 log's: the default of a new int_buffer). Either way the same cells are found changed.
+
+The shared plan (planner.share_plan): copies learning into the same tables would each repair their own
+field from every copy's changes, so the work per step grew with the copies. But a learning plan reads only
+the tables (the unknown-move factors count when frozen, goal_known is the goal table's), so all learning
+copies' plans of the same moment are the same. A learning copy's replan instead brings one shared plan
+(its own buffers, of the same layout) up to the log's end and takes what its rules read: the distances and
+entry penalties (copied whole), and the plan's failures (the tables', copied at the cells the log lists
+since the copy's last plan). A frozen copy plans on its own as before; its first own plan is a full one.
 """
 
 from __future__ import annotations
@@ -51,6 +59,9 @@ CHECK, MISMATCHES = 17, 18  # tests: compare every repaired field with a full pl
 # The change log: the log holds every change to this copy's tables (else every repair compares every
 # cell), the log's entry count at the last plan, and how many repairs read their changes off the log.
 TRACKED, LOG_READ, LOGGED_REPAIRS = 19, 20, 21
+# A copy that takes the shared plan's field: how many plans it took, the log's entry count when its plan's
+# failures were last the tables' (-1: not known, they are copied whole).
+SHARED, FAILURES_READ = 22, 23
 HEAP = 24
 # After the scalars, n cells each: heap, heap positions, the targets, the visited and goal tables at the
 # plan, marks, a list of cells; then the block table at the plan (at most n blocks).
@@ -329,11 +340,11 @@ def _mark_block(mark, cells, size, q, b, bcols, rows, cols):
 
 
 @numba.njit(cache=True, nogil=True)
-def _logged_complete(state, log, n):
-    """Whether the log's entries since the plan hold every change since (see the module docstring)."""
+def _logged_complete(state, log, n, read):
+    """Whether the log's entries since entry `read` hold every change since (see the module docstring)."""
     if state[TRACKED] == 0:
         return False
-    total, read, ring = log[0], state[LOG_READ], log.shape[0] - 1
+    total, ring = log[0], log.shape[0] - 1
     if read > total or total - read > ring:
         return False
     for j in range(read, total):
@@ -373,7 +384,7 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
     # 1. What changed since the plan: failures (the move's cost, the target's refused entries), visits
     # (entry penalties), goal cells or visited blocks (targets). The cells the log lists, when it holds
     # every change since the plan; else every cell.
-    logged = _logged_complete(state, log, n)
+    logged = _logged_complete(state, log, n, state[LOG_READ])
     if logged:
         ring = log.shape[0] - 1
         for j in range(state[LOG_READ], log[0]):
@@ -547,11 +558,9 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
 
 
 @numba.njit(cache=True, nogil=True)
-def replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log):
-    """PlannerTrainingAgent.replan: entry penalties, targets (goal cells once known, else the exploration
-    targets), edge costs, and the distance field; the plan's failures and counters as the rules keep them.
-    A repair of the last plan's field where it holds and little changed, else a full plan. log: the
-    tables' change log (the plan reads it up to its end)."""
+def _plan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log):
+    """A repair of the state's last field where it holds and little changed, else a full plan; read up to
+    the log's end."""
     rows, cols = visited.shape
     n = rows * cols
     full = (state[VALID] == 0 or state[FULL] != 0 or state[PLAN_LEARNING] != learning
@@ -573,8 +582,55 @@ def replan(learning, visited, block_visited, goal, failures, work, state, params
                 state[MISMATCHES] += 1
                 break
     state[LOG_READ] = log[0]
-    state[STALE] = 0
     state[REPLANS] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _take_shared(visited, block_visited, goal, failures, work, state, params, goal_known, log, shared_work,
+                 shared_state):
+    """A learning copy's plan from the shared plan (see the module docstring): the shared field brought up
+    to the log's end, and what the copy's rules read of it (best_moves, direction): the distances, the
+    entry penalties and, when the plan holds, the plan's failures (the tables', copied where the log says
+    they changed since the copy's last). The copy's own repair bookkeeping is not of this field: its next
+    own plan (frozen) is a full one."""
+    n = visited.shape[0] * visited.shape[1]
+    shared_state[CHECK] = state[CHECK]
+    mismatches = shared_state[MISMATCHES]
+    _plan(True, visited, block_visited, goal, failures, shared_work, shared_state, params, goal_known, log)
+    state[MISMATCHES] += shared_state[MISMATCHES] - mismatches
+    work[16 * n:18 * n] = shared_work[16 * n:18 * n]
+    state[VALID], state[FULL] = shared_state[VALID], 1
+    state[SHARED] += 1
+    if state[VALID] == 0:  # (no targets: the plan's failures stay the last plan's, as a plan leaves them)
+        return
+    read = state[FAILURES_READ]
+    if read >= 0 and _logged_complete(state, log, n, read):
+        flat = failures.ravel()
+        ring = log.shape[0] - 1
+        for j in range(read, log[0]):
+            i = log[1 + j % ring]
+            work[i * 8:i * 8 + 8] = flat[i * 8:i * 8 + 8]
+    else:
+        work[0:8 * n] = failures.ravel()
+    state[FAILURES_READ] = log[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log,
+           shared_work, shared_state):
+    """PlannerTrainingAgent.replan: entry penalties, targets (goal cells once known, else the exploration
+    targets), edge costs, and the distance field; the plan's failures and counters as the rules keep them.
+    A repair of the last plan's field where it holds and little changed, else a full plan. log: the
+    tables' change log (the plan reads it up to its end); shared_work, shared_state: the plan shared by
+    the copies learning into these tables (empty: none), which a learning copy takes its field from."""
+    if learning and shared_state.shape[0] != 0:
+        _take_shared(visited, block_visited, goal, failures, work, state, params, goal_known, log,
+                     shared_work, shared_state)
+        state[REPLANS] += 1
+    else:
+        _plan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log)
+        state[FAILURES_READ] = -1  # (the plan's failures are of this plan: a working copy's, maybe)
+    state[STALE] = 0
     if state[VALID] != 0:
         state[SINCE_PLAN] = 0
 
@@ -622,7 +678,8 @@ def best_moves(block_visited, failures, work, state, params, row, col, local):
 
 
 @numba.njit(cache=True, nogil=True)
-def direction(x, y, learning, visited, block_visited, goal, failures, work, state, params, log):
+def direction(x, y, learning, visited, block_visited, goal, failures, work, state, params, log, shared_work,
+              shared_state):
     """PlannerTrainingAgent.direction up to the seeded tie-break: visit, plan when the rules say so, and
     the best moves. Returns (row, col, best_k, ties mask); failures is the working copy the costs read,
     log the tables' change log."""
@@ -639,11 +696,13 @@ def direction(x, y, learning, visited, block_visited, goal, failures, work, stat
     local = exploring and has_open_unvisited_neighbour(block_visited, failures, b, params[SCALE], row, col)
     here = 17 * n + row * cols + col
     if not local and (state[STALE] != 0 or (exploring and work[here] == 0.0)):
-        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log)
+        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log,
+               shared_work, shared_state)
     best_k, best_value, ties = best_moves(block_visited, failures, work, state, params, row, col, local)
     if not local and best_value > work[here] + 1e-6:
         # The planned way got dearer since the plan: plan again, or two cells can point at each other.
-        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log)
+        replan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log,
+               shared_work, shared_state)
         best_k, best_value, ties = best_moves(block_visited, failures, work, state, params, row, col, local)
     return row, col, best_k, ties
 
@@ -716,11 +775,12 @@ def update(x, y, next_x, next_y, reached, collided, moved, learning, visited, bl
 
 
 @numba.njit(cache=True, nogil=True)
-def indicate(x, y, learning, visited, block_visited, goal, failures, work, state, params, rng, log):
+def indicate(x, y, learning, visited, block_visited, goal, failures, work, state, params, rng, log,
+             shared_work, shared_state):
     """PlannerTrainingAgent.direction: the direction (rad) to the centre of the next cell of a shortest
     path; ties among the best moves drawn from rng, in increasing k, as numpy draws them."""
     row, col, k, ties = direction(x, y, learning, visited, block_visited, goal, failures, work, state, params,
-                                  log)
+                                  log, shared_work, shared_state)
     if ties & (ties - 1):  # more than one
         count = 0
         for j in range(8):
