@@ -27,7 +27,7 @@ from benchlib import cpu_seconds, descendants, machine, piano, provenance, threa
 
 SECTION = "Recording"
 LIMIT = 0.20  # the budget: recording may slow the graph by at most 20%
-SIDE_PROCESSES = ("piano_recorder", "piano_viz")
+SIDE_PROCESSES = ("piano_recorder",)  # its process holds the viz node too (recording_process.py)
 
 
 def _label(pid: int) -> str:
@@ -160,7 +160,8 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
         "bytes per step of the batch) with `--no-record` and with `--record-every 1` (the recorder and the "
         "viz node), "
         f"alternating, {args.repeats} times each, as separate processes and `--composed` (where the "
-        "recorder and the viz node still run as their own processes). Steps/s: the run's own, the median "
+        "recorder and the viz node still run beside the graph, in one process of their own). Steps/s: "
+        "the run's own, the median "
         "of the repetitions. Slow-down: of the medians; paired: the median of each repetition's recorded "
         "run against its run without, just before it (the machine's drift during the benchmark falls on "
         f"both sides of a pair), which decides. The issue's budget: at most {LIMIT:.0%} slower.",

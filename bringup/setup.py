@@ -25,6 +25,7 @@ setup(
     entry_points={
         'console_scripts': [
             'piano = piano_bringup.cli:main',
+            'recorder_with_viz = piano_bringup.recording_process:main',
         ],
     },
 )

@@ -385,8 +385,8 @@ def test_graph_trace_equals_train(tmp_path, train_trace, mode):
     if mode == "separate":
         logs = sorted(p.name for p in (out / "logs").iterdir())
         assert logs == sorted(f"{n}.log" for n in ["piano_sim", "corner0", "corner1", "corner2", "corner3",
-                                                   "training_agent", "intermediate_agent", "piano_recorder",
-                                                   "piano_viz"])
+                                                   "training_agent", "intermediate_agent",
+                                                   "piano_recorder"])  # with the viz node in its process
 
 
 BATCH_ARGS = ["room", "--envs", "4", "--episodes", "2", "--max-steps", "250", "--eval-episodes", "1",
@@ -497,7 +497,7 @@ def _start_until_up(command: list[str], err: Path, **popen) -> subprocess.Popen:
 def test_signal_stops_every_node(tmp_path, sig, code, background):
     process, err = _start_long_run(tmp_path, background=background)
     children = _children_of(process.pid)
-    if len(children) != 9:  # 7 nodes + the recorder and viz node of a recorded run
+    if len(children) != 8:  # 7 nodes + the recorder's process (the viz node in it) of a recorded run
         process.kill()
         for child in children:
             if _alive(child):

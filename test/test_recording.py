@@ -292,7 +292,7 @@ def test_sigint_mid_run_gives_a_complete_bag(tmp_path):
 def test_recorder_killed_mid_run_is_repaired(tmp_path):
     out = tmp_path / "run"
     process, _ = _start_long_run(out)
-    recorders = [pid for pid, cmd in _children(process.pid).items() if "recorder_node" in cmd]
+    recorders = [pid for pid, cmd in _children(process.pid).items() if "recorder_with_viz" in cmd]
     assert len(recorders) == 1, _children(process.pid)
     os.kill(recorders[0], signal.SIGKILL)
     assert process.wait(timeout=60) == 1  # the run stops: a node died

@@ -40,7 +40,6 @@ TRAINING = NodeKind("training_agent", "training_node", "training_agent.training_
 INTERMEDIATE = NodeKind("intermediate_agent", "intermediate_node", "intermediate_agent.intermediate_node",
                         "IntermediateNode")
 VIZ = NodeKind("piano_sim", "viz_node", "piano_sim.viz_node", "VizNode")
-RECORDER = NodeKind("piano_recorder", "recorder_node", "piano_recorder.recorder_node", "RecorderNode")
 
 
 @dataclass

@@ -1,16 +1,17 @@
 """Recording a run of the graph (`piano run --record DIR`, on by default into <output>/bag).
 
-The recorder (piano_recorder's RecorderNode) runs as its own process, started before every other
-node; the viz node (piano_sim's viz_node) joins the graph's nodes as a process of its own. With
---composed both still run as their own processes (with the recorder's launcher): on the composed
-executor they took its one thread and the graph ran at less than half speed (docs/BENCHMARKS.md);
-and the graph's process keeps one CPU while they run on the others (affinity.py).
+The recorder (piano_recorder's RecorderNode) and the viz node (piano_sim's VizNode) run together in one
+process of their own (recording_process.py, `piano_bringup recorder_with_viz`), started before every
+other node, in both modes: on the composed graph's executor they took its one thread and the graph ran
+at less than half speed (docs/BENCHMARKS.md); as two processes each step message went out to both and
+each drawing crossed from one into the other. With --composed the graph's process keeps one CPU while
+they run on the others (affinity.py).
 Before /piano/start the bringup waits until the
 recorder has a compatible subscription to every topic of the graph (`wait_until_recording`),
 then lets the matching settle, so that no message of the run is missing. At the end, and on
 Ctrl-C, SIGTERM or a node dying, the recorder is stopped last, after the others, once it had
-`record_drain` s to take what was still in flight: SIGINT makes it finish the bag (summary,
-metadata.yaml).
+`record_drain` s to take what was still in flight: SIGINT makes the viz node draw what it still holds
+and the recorder finish the bag (summary, metadata.yaml).
 
 With several copies of the world (--envs), the recorder keeps the copies of `record_copies` on the
 batch topics ([0] by default; "all" or [-1]: every copy), and the viz node draws the smallest
@@ -27,9 +28,12 @@ from pathlib import Path
 from piano_contract import names
 
 from . import affinity
+from .graph_plan import VIZ, NodeKind
 from .launcher import Launcher, NodeSpec
 
 ALL_COPIES = [-1]  # the recorder's `copies` for every copy
+# The recorder and the viz node in one process (recording_process.py): node names piano_recorder, piano_viz.
+RECORDING_PROCESS = NodeKind("piano_bringup", "recorder_with_viz", "piano_bringup.recording_process", "main")
 
 
 def graph_topics() -> list[str]:
@@ -75,12 +79,13 @@ class Recording:
         self.envs = 1  # copies of the world the run steps
         self.viz_copy = 0 if self.copies == ALL_COPIES else self.copies[0]  # the copy the viz node draws
         self.launch: Launcher | None = None
-        self.side_nodes: list[NodeSpec] = []  # composed: the viz node, launched with the recorder
+        self.viz: NodeSpec | None = None  # the viz node's parameters (it runs in the recorder's process)
 
     @classmethod
     def prepare(cls, options, plan, scenario):
-        """Check the bag folder and add the viz node to the plan (before anything starts)."""
-        from .graph_plan import RECORDER, VIZ, GraphError
+        """Check the bag folder and choose the recorder's and the viz node's parameters (before anything
+        starts)."""
+        from .graph_plan import GraphError
 
         if options.record is None:
             return None
@@ -101,14 +106,9 @@ class Recording:
         recording = cls(folder, options.record_every, options.record_drain, copies)
         recording.envs = max([int(spec.parameters.get("envs", 1)) for spec in plan.nodes] or [1])
         # No sim time: its stamps are the observations', and it needs no /clock.
-        viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
-                       {"scenario": str(scenario.path), "use_sim_time": False, "copy": recording.viz_copy})
-        plan.kinds[names.VIZ_NODE] = VIZ
-        plan.kinds[names.RECORDER_NODE] = RECORDER
-        if options.composed:
-            recording.side_nodes.append(viz)
-        else:
-            plan.nodes.append(viz)
+        recording.viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
+                                 {"scenario": str(scenario.path), "use_sim_time": False,
+                                  "copy": recording.viz_copy})
         return recording
 
     def parameters(self) -> dict:
@@ -116,13 +116,14 @@ class Recording:
                 "copies": list(self.copies)}
 
     def start(self, *, out: Path, env, grace: float, cpus: frozenset[int] | None = None) -> None:
-        """The recorder, before any other node (so that it sees the latched map as it is published);
-        `cpus`: the CPUs its processes run on (affinity.py), None: any."""
-        from .graph_plan import RECORDER
-
-        spec = NodeSpec(names.RECORDER_NODE, RECORDER.package, RECORDER.executable, self.parameters())
-        self.launch = Launcher([spec, *self.side_nodes], out, env=env, grace=grace,
-                               params_file=out / "recorder_params.yaml")
+        """The recorder and the viz node (one process, recording_process.py), before any other node (so
+        that the recorder sees the latched map as it is published); `cpus`: the CPUs it runs on
+        (affinity.py), None: any."""
+        spec = NodeSpec(names.RECORDER_NODE, RECORDING_PROCESS.package, RECORDING_PROCESS.executable,
+                        self.parameters())
+        # The viz node is not a process of its own: its section of the params file is all it needs.
+        self.launch = Launcher([spec], out, env=env, grace=grace, params_file=out / "recorder_params.yaml",
+                               external=[self.viz] if self.viz else [])
         with affinity.spawning_on(cpus) if cpus else contextlib.nullcontext():
             self.launch.start()
 
