@@ -13,8 +13,10 @@ seven nodes in one process on one EventsExecutor. Two patterns: `typed`, rclpy's
 (what the graph's nodes took before piano_contract.cdr), and `raw`, what they take now: raw
 subscriptions (the callback gets the serialized bytes) and publishes of bytes serialized once, each
 answer carrying its observation's stamp (bytes 4..12 of the message, the header's stamp) as the
-graph's nodes do. Each run steps --steps times after a warm-up, in a
-random ROS_DOMAIN_ID (100..200) with localhost-only discovery and the graph's Fast DDS profile.
+graph's nodes do. A third, `folded`, is a design measured and not built: `raw` with the command's
+pushes and bits carried to the corners by the next observation (8 bytes more per copy), so that the
+corners do not take the command (7 publishes, 12 deliveries). Each run steps --steps times after a
+warm-up, in a random ROS_DOMAIN_ID (100..200) with localhost-only discovery and the graph's Fast DDS profile.
 """
 
 from __future__ import annotations
@@ -92,7 +94,7 @@ class _Raw:
         return template[:4] + struct.pack("<iI", k, 0) + template[12:]
 
 
-def make_node(role: str, envs: int, steps: int, context=None, raw: bool = False):
+def make_node(role: str, envs: int, steps: int, context=None, raw: bool = False, folded: bool = False):
     """The node of one role; the simulator's has `.result` (steps/s) once it has stepped `steps` times."""
     from rclpy.node import Node
     from rclpy.serialization import serialize_message
@@ -105,6 +107,8 @@ def make_node(role: str, envs: int, steps: int, context=None, raw: bool = False)
     if raw:
         obs, direction, command = (serialize_message(m) for m in (obs, direction, command))
         proposals = [serialize_message(m) for m in proposals]
+    if folded:  # the last command's pushes and bits (two uint8[4] per copy, two sequence lengths)
+        obs += bytes(8 + 8 * envs)
     qos = codec.STEP_QOS
     node = Node(f"floor_{role}", context=context)
     node.result = None
@@ -133,7 +137,8 @@ def make_node(role: str, envs: int, steps: int, context=None, raw: bool = False)
         pub = node.create_publisher(Proposal, names.proposal_topic(i), qos)
         answer = proposals[i]
         subscribe(Observation, names.OBSERVATION_TOPIC, lambda msg: pub.publish(pattern.answer(answer, msg)))
-        subscribe(Command, names.COMMAND_TOPIC, lambda msg: None)
+        if not folded:
+            subscribe(Command, names.COMMAND_TOPIC, lambda msg: None)
     elif role == "training":
         pub = node.create_publisher(Direction, names.DIRECTION_TOPIC, qos)
         subscribe(Observation, names.OBSERVATION_TOPIC,
@@ -156,7 +161,7 @@ def make_node(role: str, envs: int, steps: int, context=None, raw: bool = False)
     return node
 
 
-def serve(role: str, envs: int, steps: int, raw: bool = False) -> None:
+def serve(role: str, envs: int, steps: int, raw: bool = False, folded: bool = False) -> None:
     """A process of one role (separate mode): spin until SIGTERM."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -164,7 +169,7 @@ def serve(role: str, envs: int, steps: int, raw: bool = False) -> None:
     from piano_contract import runtime
 
     rclpy.init()
-    node = make_node(role, envs, steps, raw=raw)
+    node = make_node(role, envs, steps, raw=raw, folded=folded)
     executor = runtime.make_executor()
     executor.add_node(node)
     try:
@@ -190,7 +195,7 @@ def _step(executor, node, timeout: float) -> float:
     return node.result
 
 
-def run(mode: str, envs: int, steps: int, raw: bool = False) -> float:
+def run(mode: str, envs: int, steps: int, raw: bool = False, folded: bool = False) -> float:
     import rclpy
 
     from piano_contract import middleware
@@ -202,11 +207,12 @@ def run(mode: str, envs: int, steps: int, raw: bool = False) -> float:
     try:
         if mode == "separate":
             children = [subprocess.Popen([sys.executable, __file__, "--serve", role, "--envs", str(envs),
-                                          "--steps", str(steps), *(["--raw"] if raw else [])])
+                                          "--steps", str(steps), *(["--raw"] if raw else []),
+                                          *(["--folded"] if folded else [])])
                         for role in ROLES[1:]]
-            nodes = [make_node("sim", envs, steps, context, raw)]
+            nodes = [make_node("sim", envs, steps, context, raw, folded)]
         else:
-            nodes = [make_node(role, envs, steps, context, raw) for role in ROLES]
+            nodes = [make_node(role, envs, steps, context, raw, folded) for role in ROLES]
         from rclpy.experimental import EventsExecutor
 
         executor = EventsExecutor(context=context)
@@ -227,7 +233,9 @@ def section(results: list[tuple[str, str, int, float]], steps: int, where: str) 
              "", "    .venv/bin/python bench/bench_step_floor.py --write", "",
              "The graph's step with rclpy alone (module docstring): seven nodes, the typed messages of the "
              "graph's size, no work in the callbacks. `typed`: rclpy's message objects; `raw`: raw "
-             "subscriptions and publishes of serialized bytes, as the graph's nodes take and send them now. "
+             "subscriptions and publishes of serialized bytes, as the graph's nodes take and send them now; "
+             "`folded`: `raw` with the corners not taking the command, whose pushes and bits the next "
+             "observation would carry (a design measured, not built: 12 deliveries a step instead of 16). "
              f"Env-steps/s over {steps} steps after 50 of warm-up; compare with the \"Node graph\" section.",
              "", "| mode | envs | pattern | env-steps/s (floor) | graph target |", "|---|---|---|---|---|"]
     for mode, pattern, envs, rate in results:
@@ -245,12 +253,14 @@ def main() -> int:
     parser.add_argument("--envs", default="1,64")
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--modes", default="separate,composed")
-    parser.add_argument("--patterns", default="typed,raw", help="typed, raw or both (comma separated)")
+    parser.add_argument("--patterns", default="typed,raw,folded",
+                        help="typed, raw, folded (comma separated)")
     parser.add_argument("--raw", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--folded", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--write", action="store_true", help=f"update the {HEADING} section of {DOC.name}")
     args = parser.parse_args()
     if args.serve:
-        serve(args.serve, int(args.envs), args.steps, args.raw)
+        serve(args.serve, int(args.envs), args.steps, args.raw, args.folded)
         return 0
     os.environ["ROS_DOMAIN_ID"] = str(random.randint(100, 200))
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -259,7 +269,8 @@ def main() -> int:
     for envs in [int(n) for n in args.envs.split(",")]:
         for mode in args.modes.split(","):
             for pattern in args.patterns.split(","):
-                rate = run(mode, envs, args.steps, raw=pattern == "raw")
+                folded = pattern == "folded"
+                rate = run(mode, envs, args.steps, raw=folded or pattern == "raw", folded=folded)
                 results.append((mode, pattern, envs, rate))
                 print(f"{mode:>9} envs {envs:>3} {pattern:>5}: {rate:,.0f} env-steps/s (floor)", flush=True)
     text = section(results, args.steps, where)
