@@ -334,9 +334,9 @@ def share_plan(agents: list[PlannerTrainingAgent]) -> None:
            or any(agent._tables[name] is not first._tables[name] for name in TABLES) for agent in agents):
         raise ValueError("share_plan: the agents must share their tables and their change log")
     n = first.grid.rows * first.grid.cols
-    state = sp.int_buffer(n)
+    state = sp.shared_int_buffer(n)
     state[[sp.BLOCK, sp.TRACKED]] = first._state[sp.BLOCK], 1
     shared = (np.zeros(sp.FLOAT_SLOTS * n), state)
     for agent in agents:
         agent._shared = shared
-        agent._state[sp.FAILURES_READ] = -1  # (its plan's failures may be of its own plans)
+        agent._state[[sp.FAILURES_READ, sp.TAKEN]] = -1  # (its plan may be one of its own)

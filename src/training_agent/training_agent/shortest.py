@@ -35,9 +35,11 @@ The shared plan (planner.share_plan): copies learning into the same tables would
 field from every copy's changes, so the work per step grew with the copies. But a learning plan reads only
 the tables (the unknown-move factors count when frozen, goal_known is the goal table's), so all learning
 copies' plans of the same moment are the same. A learning copy's replan instead brings one shared plan
-(its own buffers, of the same layout) up to the log's end and takes what its rules read: the distances and
-entry penalties (copied whole), and the plan's failures (the tables', copied at the cells the log lists
-since the copy's last plan). A frozen copy plans on its own as before; its first own plan is a full one.
+(its own buffers, of the same layout, and shared_int_buffer's stamps) up to the log's end and takes what
+its rules read: the distances and entry penalties (at the runs of 8 cells the shared plan's repairs
+stamped as changed since the copy's last take: a few percent of them), and the plan's failures (the
+tables', copied at the cells the log lists since the copy's last plan). A frozen copy plans on its own as
+before; its first own plan is a full one.
 """
 
 from __future__ import annotations
@@ -60,9 +62,10 @@ CHECK, MISMATCHES = 17, 18  # tests: compare every repaired field with a full pl
 # cell), the log's entry count at the last plan, and how many repairs read their changes off the log.
 TRACKED, LOG_READ, LOGGED_REPAIRS = 19, 20, 21
 # A copy that takes the shared plan's field: how many plans it took, the log's entry count when its plan's
-# failures were last the tables' (-1: not known, they are copied whole).
-SHARED, FAILURES_READ = 22, 23
-HEAP = 24
+# failures were last the tables' and the shared plan whose field it copied last (-1: not known, copied
+# whole). The shared plan: the last of its plans that changed the whole field.
+SHARED, FAILURES_READ, TAKEN, FIELD_RESET = 22, 23, 24, 25
+HEAP = 28
 # After the scalars, n cells each: heap, heap positions, the targets, the visited and goal tables at the
 # plan, marks, a list of cells; then the block table at the plan (at most n blocks).
 POS, TARGETS, PLAN_VISITED, PLAN_GOAL, MARK, LIST, PLAN_BLOCKS = 1, 2, 3, 4, 5, 6, 7
@@ -78,6 +81,12 @@ DR = np.ascontiguousarray(NEIGHBOURS[:, 1], dtype=np.int64)
 
 def int_buffer(n: int) -> np.ndarray:
     return np.zeros(HEAP + (PLAN_BLOCKS + 1) * n, dtype=np.int64)
+
+
+def shared_int_buffer(n: int) -> np.ndarray:
+    """The shared plan's int buffer: int_buffer's, then, for each run of 8 cells, the last plan that
+    changed a distance or entry penalty among them (a copy taking the field copies only those runs)."""
+    return np.zeros(HEAP + (PLAN_BLOCKS + 1) * n + (n + 7) // 8, dtype=np.int64)
 
 
 # The change log: log[0] counts the entries ever written; the last len(log) - 1 of them are kept in a
@@ -156,13 +165,14 @@ def grid_dijkstra(costs, sources, dist, heap, pos):
             heap[size] = i
             pos[i] = size
             size += 1  # all at 0: already a heap
-    _wave(costs, dist, heap, pos, size)
+    _wave(costs, dist, heap, pos, size, np.zeros(0, dtype=np.int64), 0)
 
 
 @numba.njit(cache=True, nogil=True)
-def _wave(costs, dist, heap, pos, size):
+def _wave(costs, dist, heap, pos, size, stamps, version):
     """Dijkstra from the cells in the heap (keyed by dist): settle in increasing distance, relaxing the
-    moves into each settled cell. Cells outside the heap keep their distance unless it improves."""
+    moves into each settled cell. Cells outside the heap keep their distance unless it improves; stamps
+    (unless empty): the runs of 8 cells whose distance changed get version."""
     rows, cols = costs.shape[0], costs.shape[1]
     while size > 0:
         v = heap[0]
@@ -184,6 +194,8 @@ def _wave(costs, dist, heap, pos, size):
             nd = d + costs[rs, cs, k]
             if nd < dist[s]:
                 dist[s] = nd
+                if stamps.shape[0] != 0:
+                    stamps[s >> 3] = version
                 if pos[s] < 0:
                     heap[size] = s
                     pos[s] = size
@@ -375,6 +387,8 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
     cells = _segment(state, n, LIST)
     heap = state[HEAP:HEAP + n]
     pos = _segment(state, n, POS)
+    stamps, version = state[HEAP + (PLAN_BLOCKS + 1) * n:], state[REPLANS] + 1  # (the shared plan's)
+    stamped = stamps.shape[0] != 0
     flat_visited, flat_goal, flat_failures = visited.ravel(), goal.ravel(), failures.ravel()
     b, limit = state[BLOCK], params[REFUSE_LIMIT]
     budget = n // 4
@@ -431,6 +445,8 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
         new_entry = 0.0 if flat_visited[i] else total
         if new_entry != entry[i]:
             entry[i] = new_entry
+            if stamped:
+                stamps[i >> 3] = version
             for k in range(8):
                 rs, cs = r - DR[k], c - DC[k]
                 if 0 <= rs < rows and 0 <= cs < cols:
@@ -464,6 +480,7 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
             mark[cells[j]] = 0
         state[VALID] = 0
         dist[:] = 0.0
+        state[FIELD_RESET] = version
         return True
     for j in range(size):
         i = cells[j]
@@ -528,6 +545,8 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
         v = cells[j]
         if mark[v] & _LOST:
             dist[v] = np.inf
+            if stamped:
+                stamps[v >> 3] = version
     for j in range(lost):
         v = cells[j]
         if targets[v]:
@@ -544,6 +563,8 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
             continue
         if best < dist[v]:
             dist[v] = best
+            if stamped:
+                stamps[v >> 3] = version
             if pos[v] < 0:
                 heap[hsize] = v
                 pos[v] = hsize
@@ -551,7 +572,7 @@ def _repair(learning, visited, block_visited, goal, failures, work, state, param
             _sift_up(heap, pos, dist, pos[v])
     for j in range(lost):
         mark[cells[j]] = 0
-    _wave(grid, dist, heap, pos, hsize)
+    _wave(grid, dist, heap, pos, hsize, stamps, version)
     state[REPAIRS] += 1
     state[LOGGED_REPAIRS] += logged
     return True
@@ -568,6 +589,7 @@ def _plan(learning, visited, block_visited, goal, failures, work, state, params,
     if full or not _repair(learning, visited, block_visited, goal, failures, work, state, params, goal_known,
                            log):
         _full_plan(learning, visited, block_visited, goal, failures, work, state, params, goal_known)
+        state[FIELD_RESET] = state[REPLANS] + 1
         if state[TARGET_COUNT] == 0:
             state[VALID] = 0
             work[17 * n:18 * n] = 0.0
@@ -580,9 +602,27 @@ def _plan(learning, visited, block_visited, goal, failures, work, state, params,
         for i in range(n):
             if dist[i] != work[17 * n + i]:
                 state[MISMATCHES] += 1
+                state[FIELD_RESET] = state[REPLANS] + 1
                 break
     state[LOG_READ] = log[0]
     state[REPLANS] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _copy_field(work, state, shared_work, shared_state, n):
+    """The shared plan's entry penalties and distances into the copy's: the runs of 8 cells that changed
+    since the copy's last take, or all of them (a whole field changed since, or it was not taken)."""
+    taken = state[TAKEN]
+    if taken < 0 or taken < shared_state[FIELD_RESET]:
+        work[16 * n:18 * n] = shared_work[16 * n:18 * n]
+    else:
+        stamps = shared_state[HEAP + (PLAN_BLOCKS + 1) * n:]
+        for q in range(stamps.shape[0]):
+            if stamps[q] > taken:
+                for i in range(q * 8, min(n, q * 8 + 8)):
+                    work[16 * n + i] = shared_work[16 * n + i]
+                    work[17 * n + i] = shared_work[17 * n + i]
+    state[TAKEN] = shared_state[REPLANS]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -598,7 +638,7 @@ def _take_shared(visited, block_visited, goal, failures, work, state, params, go
     mismatches = shared_state[MISMATCHES]
     _plan(True, visited, block_visited, goal, failures, shared_work, shared_state, params, goal_known, log)
     state[MISMATCHES] += shared_state[MISMATCHES] - mismatches
-    work[16 * n:18 * n] = shared_work[16 * n:18 * n]
+    _copy_field(work, state, shared_work, shared_state, n)
     state[VALID], state[FULL] = shared_state[VALID], 1
     state[SHARED] += 1
     if state[VALID] == 0:  # (no targets: the plan's failures stay the last plan's, as a plan leaves them)
@@ -629,7 +669,7 @@ def replan(learning, visited, block_visited, goal, failures, work, state, params
         state[REPLANS] += 1
     else:
         _plan(learning, visited, block_visited, goal, failures, work, state, params, goal_known, log)
-        state[FAILURES_READ] = -1  # (the plan's failures are of this plan: a working copy's, maybe)
+        state[FAILURES_READ] = state[TAKEN] = -1  # (this plan's own: of a working copy, maybe)
     state[STALE] = 0
     if state[VALID] != 0:
         state[SINCE_PLAN] = 0
