@@ -108,9 +108,13 @@ def batch(world: str, config: RunConfig, compiled: bool):
     return run, follower
 
 
-@pytest.mark.parametrize("world, envs", [("room", 3), ("mouse", 12), ("rooms", 12)])
-def test_copies_equal_the_step_by_step_batch(world, envs):
-    """Shared planner and heading tables, a copy replanning when another found the goal."""
+@pytest.mark.parametrize("world, envs, threads", [("room", 3, 1), ("mouse", 12, 1), ("rooms", 12, 1),
+                                                  ("room", 3, 2), ("mouse", 12, 2)])
+def test_copies_equal_the_step_by_step_batch(world, envs, threads, monkeypatch):
+    """Shared planner and heading tables, a copy replanning when another found the goal; the corners'
+    proposals and the simulator's steps serial, or on numba's threads (as NUMBA_NUM_THREADS=2 asks)."""
+    monkeypatch.setattr(fused_planner, "THREADS", threads)
+    monkeypatch.setattr(fused_planner, "PARALLEL_FROM", 2)
     config = replace(CONFIG, episodes=2, eval_episodes=2, max_steps=400, seed=3, envs=envs)
     reference, ref_follower = batch(world, config, compiled=False)
     run, follower = batch(world, config, compiled=True)
@@ -130,6 +134,13 @@ def test_copies_that_found_the_goal_make_the_others_replan():
     assert any(r.reached for r in follower.results)
     assert follower.finish() == ref_follower.finish()
     assert_same_agents(run.training, reference.training, run.intermediate, reference.intermediate)
+
+
+def test_the_serial_and_parallel_kernels_have_cache_files_of_their_own():
+    serial, parallel = fused_planner.fused_steps, fused_planner.fused_steps_parallel
+    assert not serial.targetoptions.get("parallel") and parallel.targetoptions.get("parallel")
+    names = {k._cache._cache_file._index_name for k in (serial, parallel)}  # noqa: SLF001
+    assert len(names) == 2, names  # one name: the variant compiled first would be loaded for both
 
 
 def test_which_agents_the_loop_runs():

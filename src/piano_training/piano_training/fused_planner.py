@@ -38,7 +38,7 @@ from piano_sim.vec_env import kernel_args, step_copy
 from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
 
-from .fused import _learn, _mark_ended, _propose
+from .fused import PARALLEL_FROM, THREADS, _learn, _mark_ended, _propose, compiled_twice
 from .results import EpisodeResult
 
 
@@ -67,7 +67,7 @@ def _fused_steps(world, motion, corners, planner, heading, active, state, stats,
             c = active[n]
             directions[n] = _indicate(planner, c, state, stats, flags, learning, prev_x, prev_y)
             _observe(heading, c, state, stats, flags, learning, last_joint)
-        for n in numba.prange(m):  # the heading agent's choice
+        for n in range(m):  # the heading agent's choice (parallel loops cannot take its tuples of arrays)
             joints[n] = _choose(heading, active[n], state, flags, learning, directions[n], rows[n],
                                 last_joint, scratch[n], masks[n], best[n], sort_keys[n])
         _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, flags,
@@ -140,10 +140,9 @@ def _choose(heading, c, state, flags, learning, direction, rows, last_joint, scr
     return joint
 
 
-# Serial only: a parallel variant does not compile (numba's parallel loops cannot take the heading
-# agent's tuples of arrays), and the planner's and heading agent's work, most of a step, runs copy by
-# copy anyway (the copies share their tables).
-fused_steps = numba.njit(cache=True, nogil=True)(_fused_steps)
+# Parallel over the copies: the corners' proposals and the simulator's step (the heading agent's choice
+# stays serial: numba's parallel loops cannot take its tuples of arrays).
+fused_steps, fused_steps_parallel = compiled_twice(_fused_steps, "_fused_planner_steps")
 
 
 def can_fuse(learners, training, intermediate) -> bool:
@@ -263,7 +262,8 @@ class FusedPlannerLoop:
         frozen = ~self.learning[active]
         if frozen.any() and not frozen.all():  # a frozen copy reads crossings that learning copies change
             raise NotImplementedError("the fused loop runs frozen copies only when no copy learns")
-        fused_steps(self._world, self._motion, self._corners, self._planner(), self._heading(), active,
+        kernel = fused_steps_parallel if THREADS > 1 and len(active) >= PARALLEL_FROM else fused_steps
+        kernel(self._world, self._motion, self._corners, self._planner(), self._heading(), active,
                     self.state, self.stats, self.flags, self.ranges, self.learning, self.prev_state,
                     self.prev_action, self.armed, self.prev_x, self.prev_y, self.last_joint, self.poses,
                     self.actions, self.ended, limit)
