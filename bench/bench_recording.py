@@ -176,7 +176,7 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
         lines.append(
             f"| {r['mode']} | {r['envs']} | **{r['without']:.0f}** ({each(False)}) | "
             f"**{r['with']:.0f}** ({each(True)}) | "
-            f"-{r['slowdown']:.0%} | **{-r['paired_slowdown']:+.0%}** "
+            f"{-r['slowdown']:+.0%} | **{-r['paired_slowdown']:+.0%}** "
             f"({', '.join(f'{-x:+.0%}' for x in r['paired'])}) | "
             f"{'yes' if r['paired_slowdown'] <= LIMIT else 'no'} | {r['bag_bytes']:,} | "
             f"{r['bytes_per_step']:,.0f} |")
