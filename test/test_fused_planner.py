@@ -113,8 +113,8 @@ def batch(world: str, config: RunConfig, compiled: bool):
 def test_copies_equal_the_step_by_step_batch(world, envs, threads, monkeypatch):
     """Shared planner and heading tables, a copy replanning when another found the goal; the corners'
     proposals and the simulator's steps serial, or on numba's threads (as NUMBA_NUM_THREADS=2 asks)."""
-    monkeypatch.setattr(fused_planner, "THREADS", threads)
-    monkeypatch.setattr(fused_planner, "PARALLEL_FROM", 2)
+    monkeypatch.setattr(fused, "THREADS", threads)  # fused.kernel_for's rule, which this loop uses too
+    monkeypatch.setattr(fused, "PARALLEL_FROM", 2)
     config = replace(CONFIG, episodes=2, eval_episodes=2, max_steps=400, seed=3, envs=envs)
     reference, ref_follower = batch(world, config, compiled=False)
     run, follower = batch(world, config, compiled=True)

@@ -28,12 +28,12 @@ from pathlib import Path
 from piano_contract import names
 
 from . import affinity
-from .graph_plan import VIZ, NodeKind
+from .graph_plan import VIZ
 from .launcher import Launcher, NodeSpec
 
 ALL_COPIES = [-1]  # the recorder's `copies` for every copy
 # The recorder and the viz node in one process (recording_process.py): node names piano_recorder, piano_viz.
-RECORDING_PROCESS = NodeKind("piano_bringup", "recorder_with_viz", "piano_bringup.recording_process", "main")
+RECORDING_PACKAGE, RECORDING_EXECUTABLE = "piano_bringup", "recorder_with_viz"
 
 
 def graph_topics() -> list[str]:
@@ -119,8 +119,7 @@ class Recording:
         """The recorder and the viz node (one process, recording_process.py), before any other node (so
         that the recorder sees the latched map as it is published); `cpus`: the CPUs it runs on
         (affinity.py), None: any."""
-        spec = NodeSpec(names.RECORDER_NODE, RECORDING_PROCESS.package, RECORDING_PROCESS.executable,
-                        self.parameters())
+        spec = NodeSpec(names.RECORDER_NODE, RECORDING_PACKAGE, RECORDING_EXECUTABLE, self.parameters())
         # The viz node is not a process of its own: its section of the params file is all it needs.
         self.launch = Launcher([spec], out, env=env, grace=grace, params_file=out / "recorder_params.yaml",
                                external=[self.viz] if self.viz else [])

@@ -52,6 +52,11 @@ def asked_threads(environ=os.environ) -> int:
 THREADS = asked_threads()
 
 
+def kernel_for(copies: int, serial, parallel):
+    """The parallel variant when threads were asked for and there are enough copies to share out."""
+    return parallel if THREADS > 1 and copies >= PARALLEL_FROM else serial
+
+
 def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alpha, gamma, penalty,
                  td, angles, step_rows, step_cols, geometry, rule, active, state, stats, flags, ranges,
                  learning, prev_state, prev_action, armed, prev_x, prev_y, t_learning, has_target, target,
@@ -286,7 +291,7 @@ class FusedLoop:
         """Steps of the copies in `active` (sorted) until some episode ends; the copies whose episode
         ended."""
         active = np.ascontiguousarray(active, dtype=np.int64)
-        kernel = fused_steps_parallel if THREADS > 1 and len(active) >= PARALLEL_FROM else fused_steps
+        kernel = kernel_for(len(active), fused_steps, fused_steps_parallel)
         kernel(*self._static, active, self.state, self.stats, self.flags,
                self.ranges, self.learning, self.prev_state, self.prev_action, self.armed, self.prev_x,
                self.prev_y, self.t_learning, self.has_target, self.target, self.t_rngs, self.still,

@@ -38,7 +38,7 @@ from piano_sim.vec_env import kernel_args, step_copy
 from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
 
-from .fused import PARALLEL_FROM, THREADS, _learn, _mark_ended, _propose, compiled_twice
+from .fused import _learn, _mark_ended, _propose, compiled_twice, kernel_for
 from .results import EpisodeResult
 
 
@@ -262,11 +262,11 @@ class FusedPlannerLoop:
         frozen = ~self.learning[active]
         if frozen.any() and not frozen.all():  # a frozen copy reads crossings that learning copies change
             raise NotImplementedError("the fused loop runs frozen copies only when no copy learns")
-        kernel = fused_steps_parallel if THREADS > 1 and len(active) >= PARALLEL_FROM else fused_steps
+        kernel = kernel_for(len(active), fused_steps, fused_steps_parallel)
         kernel(self._world, self._motion, self._corners, self._planner(), self._heading(), active,
-                    self.state, self.stats, self.flags, self.ranges, self.learning, self.prev_state,
-                    self.prev_action, self.armed, self.prev_x, self.prev_y, self.last_joint, self.poses,
-                    self.actions, self.ended, limit)
+               self.state, self.stats, self.flags, self.ranges, self.learning, self.prev_state,
+               self.prev_action, self.armed, self.prev_x, self.prev_y, self.last_joint, self.poses,
+               self.actions, self.ended, limit)
         return active[self.ended[active]]
 
 
