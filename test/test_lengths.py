@@ -263,6 +263,26 @@ def test_the_graph_passes_every_effective_length_to_the_nodes_that_use_it(tmp_pa
     assert params["intermediate_agent"]["heading_cell"] == pytest.approx(0.4)
 
 
+@pytest.mark.parametrize("scale", [0.05, 0.04, 0.1, 0.3, 0.025, 0.07, 1.0 / 3.0, 0.01])
+def test_the_training_node_grids_the_map_message_as_piano_train_grids_the_world(tmp_path, scale):
+    """The graph's training agent takes its grid from /piano/map, whose resolution is a float32: 0.05
+    there is 0.0500000007, and 240 cells of it over cells of 0.5 made 24.0000004, one column more than
+    piano train's 24 (so another V and other directions at the map's edge)."""
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from piano_contract import codec
+    from training_agent.td import Grid
+
+    world = load(write_world(tmp_path, scale)).map
+    cell = 10.0 * scale
+    delivered = deserialize_message(serialize_message(codec.map_message(world)), OccupancyGrid)
+    ox, oy, width, height, _ = codec.map_extent(delivered)
+    in_graph = Grid(ox, oy, width, height, cell)
+    in_process = Grid(world.origin_x, world.origin_y, world.width, world.height, cell)
+    assert (in_graph.rows, in_graph.cols) == (in_process.rows, in_process.cols) == (ROWS // 10, COLS // 10)
+
+
 @pytest.mark.parametrize("agents", [("paper", "paper"), ("planner", "heading")])
 def test_the_node_graph_on_a_world_in_metres_equals_piano_train_there(tmp_path, agents):
     """The simulator, corner and intermediate nodes take the scaled lengths: the composed graph on the
@@ -273,7 +293,7 @@ def test_the_node_graph_on_a_world_in_metres_equals_piano_train_there(tmp_path, 
     from piano_bringup import launcher
     from piano_training.trainer import train
 
-    path = write_world(tmp_path / "metres", 0.04)
+    path = write_world(tmp_path / "metres", 0.05)  # 0.05: a float32 resolution above it (test above)
     scenario = load(path)
     options = {"episodes": 2, "max_steps": 400, "eval_episodes": 1, "training_agent": agents[0],
                "intermediate_agent": agents[1]}
@@ -288,6 +308,11 @@ def test_the_node_graph_on_a_world_in_metres_equals_piano_train_there(tmp_path, 
     assert done.returncode == 0, done.stderr[-3000:]
     traces = [(tmp_path / name / "trace.csv").read_text().splitlines() for name in ("train", "run")]
     assert len(traces[0]) > 800 and traces[0] == traces[1]
+    tables = [np.load(tmp_path / name / "tables.npz") for name in ("train", "run")]
+    assert sorted(tables[0].files) == sorted(tables[1].files)
+    for name in tables[0].files:  # the training agent's V too: the same grid from /piano/map
+        if name != "meta":
+            assert np.array_equal(tables[0][name], tables[1][name], equal_nan=True), name
 
 
 # -- refused: one line naming the file and the field ---------------------------------------------

@@ -71,13 +71,26 @@ def _td_update(v, origin_x, origin_y, cell_size, x, y, next_x, next_y, reached, 
     v[r, c] += alpha * (gamma * v[r2, c2] - v[r, c])
 
 
+# A quotient this close above a whole number of cells is that number. The extent is cells x resolution:
+# through the graph its resolution is OccupancyGrid's float32 (0.05 arrives as 0.0500000007, 240 cells
+# over cells of 0.5 as 24.0000004 of them), and in float64 a third of a unit is off in its last bit too.
+_WHOLE_CELLS = 1e-6
+
+
+def cells_over(length: float, cell_size: float) -> int:
+    """How many cells of cell_size cover length: at least one, and the same for a length a few parts in
+    1e7 off (a map's extent in float32 or float64)."""
+    quotient = length / cell_size
+    return max(1, math.ceil(quotient - _WHOLE_CELLS * quotient))
+
+
 class Grid:
     """The training agent's discretisation of the plane: cells of cell_size over the map's extent."""
 
     def __init__(self, origin_x: float, origin_y: float, width: float, height: float, cell_size: float):
         self.origin_x, self.origin_y, self.cell_size = origin_x, origin_y, cell_size
-        self.cols = max(1, math.ceil(width / cell_size))
-        self.rows = max(1, math.ceil(height / cell_size))
+        self.cols = cells_over(width, cell_size)
+        self.rows = cells_over(height, cell_size)
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of a point, clamped into the grid."""
