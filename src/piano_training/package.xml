@@ -7,6 +7,7 @@
   <maintainer email="piano-mover@example.com">Piano mover developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>piano_contract</exec_depend>
   <exec_depend>piano_sim</exec_depend>
   <exec_depend>learning_agents</exec_depend>
   <exec_depend>training_agent</exec_depend>

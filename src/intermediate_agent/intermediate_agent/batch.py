@@ -13,7 +13,8 @@ import math
 
 import numba
 import numpy as np
-from numba.typed import List
+
+from piano_contract.typed_lists import typed_list
 
 from .params import IntermediateParams
 from .registry import make_intermediate_agent
@@ -97,9 +98,8 @@ class IntermediateBatch:
             self._rule = (math.cos(p.sector) - 1e-9, math.cos(p.wide_sector) - 1e-9, p.widen_after,
                           p.any_after,
                           p.deadlock_rule)
-            self._rngs = List()  # each copy's own generator (the agents'), drawn from in the kernel
-            for agent in self.agents:
-                self._rngs.append(agent.rng)
+            # each copy's own generator (the agents'), drawn from in the kernel
+            self._rngs = typed_list(agent.rng for agent in self.agents)
             self._best = np.empty(len(self.corner_actions), dtype=np.int64)
 
     @property

@@ -26,11 +26,11 @@ import types
 
 import numba
 import numpy as np
-from numba.typed import List
 
 from intermediate_agent.selector import _ROWS, IntermediateAgent, _choose_kernel
 from learning_agents.batch import _tentative
 from learning_agents.qlearning import _update, corner_states
+from piano_contract.typed_lists import typed_list
 from piano_sim.vec_env import step_copy
 from training_agent.batch import ANGLES, STEP_COLS, STEP_ROWS
 from training_agent.td import TDTrainingAgent, _best_neighbours, _td_update
@@ -269,10 +269,10 @@ class FusedLoop:
         self.tried = np.zeros((n, len(agent.moves)), dtype=np.bool_)
         self.last_joint = np.zeros(n, dtype=np.int64)
         self.levels = np.zeros(n, dtype=np.int64)
-        self.t_rngs, self.i_rngs = List(), List()
-        for training, intermediate in zip(trainings, intermediates, strict=True):
-            self.t_rngs.append(training.rng)
-            self.i_rngs.append(intermediate.rng)
+        if len(trainings) != len(intermediates):
+            raise ValueError(f"{len(trainings)} training agents for {len(intermediates)} intermediate agents")
+        self.t_rngs = typed_list(training.rng for training in trainings)
+        self.i_rngs = typed_list(intermediate.rng for intermediate in intermediates)
         self.poses = np.zeros((n, max_steps + 1, 3))
         self.actions = np.zeros((n, max_steps + 1), dtype=np.int64)
         self.ended = np.zeros(n, dtype=np.bool_)

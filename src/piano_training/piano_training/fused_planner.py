@@ -29,11 +29,11 @@ from collections.abc import Callable
 
 import numba
 import numpy as np
-from numba.typed import List
 
 from intermediate_agent import heading_kernels as hk
 from intermediate_agent.heading import HeadingIntermediateAgent
 from intermediate_agent.selector import _ROWS
+from piano_contract.typed_lists import typed_list
 from piano_sim.vec_env import kernel_args, step_copy
 from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
@@ -154,13 +154,6 @@ def can_fuse(learners, training, intermediate) -> bool:
             and all(learner.q.dtype == np.float64 and learner.q.flags.c_contiguous for learner in learners))
 
 
-def _typed(items) -> List:
-    out = List()
-    for item in items:
-        out.append(item)
-    return out
-
-
 class FusedPlannerLoop:
     """piano_training.fused.FusedLoop for the planner and the heading agent: the copies' state in arrays,
     the agents' own (shared tables, per-copy buffers, generators) in typed lists.
@@ -182,13 +175,13 @@ class FusedPlannerLoop:
                          (p.sensor_levels - 1) / p.sensor_range, p.alpha,
                          p.gamma, p.penalty)
         self.goal_known = np.zeros(n, dtype=np.bool_)
-        self._p_work = _typed(t._work for t in self.trainings)  # noqa: SLF001
-        self._p_state = _typed(t._state for t in self.trainings)  # noqa: SLF001
-        self._p_working = _typed(t._failures for t in self.trainings)  # noqa: SLF001
-        self._p_rngs = _typed(t.rng for t in self.trainings)
-        self._p_logs = _typed(t._log for t in self.trainings)  # noqa: SLF001 - the tables' change logs
-        self._p_shared = (_typed(t._shared[0] for t in self.trainings),  # noqa: SLF001 - the shared plan
-                          _typed(t._shared[1] for t in self.trainings))  # noqa: SLF001
+        self._p_work = typed_list(t._work for t in self.trainings)  # noqa: SLF001
+        self._p_state = typed_list(t._state for t in self.trainings)  # noqa: SLF001
+        self._p_working = typed_list(t._failures for t in self.trainings)  # noqa: SLF001
+        self._p_rngs = typed_list(t.rng for t in self.trainings)
+        self._p_logs = typed_list(t._log for t in self.trainings)  # noqa: SLF001 - the tables' change logs
+        self._p_shared = (typed_list(t._shared[0] for t in self.trainings),  # noqa: SLF001 - the shared plan
+                          typed_list(t._shared[1] for t in self.trainings))  # noqa: SLF001
         self._notice = notice
         # The world's cells for the heading agent's tables (its poses stay inside the map).
         ox, oy, width, height = extent if extent is not None else _map_extent(first)
@@ -198,13 +191,13 @@ class FusedPlannerLoop:
         for a in self.intermediates:
             if len(a._keys) < max_steps + 1:  # noqa: SLF001 - at most one new binned pose a step
                 a._reserve(max_steps + 1)  # noqa: SLF001
-        self._i_hs = _typed(a._hs for a in self.intermediates)  # noqa: SLF001
-        self._i_hf = _typed(a._hf for a in self.intermediates)  # noqa: SLF001
-        self._i_tried = _typed(a.tried for a in self.intermediates)
-        self._i_keys = _typed(a._keys for a in self.intermediates)  # noqa: SLF001
-        self._i_masks = _typed(a._masks for a in self.intermediates)  # noqa: SLF001
-        self._i_slots = _typed(a._slots for a in self.intermediates)  # noqa: SLF001
-        self._i_rngs = _typed(a.rng for a in self.intermediates)
+        self._i_hs = typed_list(a._hs for a in self.intermediates)  # noqa: SLF001
+        self._i_hf = typed_list(a._hf for a in self.intermediates)  # noqa: SLF001
+        self._i_tried = typed_list(a.tried for a in self.intermediates)
+        self._i_keys = typed_list(a._keys for a in self.intermediates)  # noqa: SLF001
+        self._i_masks = typed_list(a._masks for a in self.intermediates)  # noqa: SLF001
+        self._i_slots = typed_list(a._slots for a in self.intermediates)  # noqa: SLF001
+        self._i_rngs = typed_list(a.rng for a in self.intermediates)
         self.state = np.zeros((n, 3))
         self.stats = np.zeros((n, 3))
         self.flags = np.zeros((n, 5), dtype=np.bool_)

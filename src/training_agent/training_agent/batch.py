@@ -14,7 +14,8 @@ import math
 
 import numba
 import numpy as np
-from numba.typed import List
+
+from piano_contract.typed_lists import typed_list
 
 from .params import TrainingParams
 from .planner import share_plan
@@ -112,9 +113,8 @@ class TrainingBatch:
             self._kernel_args = (first._padded, first.v, first._dr, first._dc, *first._frame, p.alpha,  # noqa: SLF001
                                  p.gamma, p.goal_reward, p.blocked_penalty, p.blocked_target_update,
                                  p.blocked_target_reward)
-            self._rngs = List()  # each copy's own generator (the agents'), drawn from in the kernel
-            for agent in self.agents:
-                self._rngs.append(agent.rng)
+            # each copy's own generator (the agents'), drawn from in the kernel
+            self._rngs = typed_list(agent.rng for agent in self.agents)
             self._best = np.empty(8, dtype=np.int64)
 
     @property
