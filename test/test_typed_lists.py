@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from numba.typed import List
 
-from piano_contract.typed_lists import typed_list
+from piano_contract.typed_lists import set_item, typed_list
 
 
 @numba.njit(cache=False)
@@ -45,6 +45,16 @@ def test_same_type_and_order_as_a_list_built_by_append():
     assert [a.tolist() for a in ours] == [a.tolist() for a in items]
 
 
+def test_set_item_replaces_an_item_in_place():
+    items = typed_list([np.zeros(2), np.zeros(2)])
+    replacement = np.ones(2)
+    set_item(items, 1, replacement)
+    _bump_and_draw(items, typed_list([np.random.default_rng(0), np.random.default_rng(1)]))
+    assert replacement.tolist() == [3.0, 1.0]  # the list holds the new array itself
+    with pytest.raises(IndexError, match="outside a typed list of 2"):
+        set_item(items, 2, replacement)
+
+
 def test_an_empty_list_is_refused_with_the_reason():
     with pytest.raises(ValueError, match="at least one item"):
         typed_list([])
@@ -55,12 +65,13 @@ def test_a_fresh_process_builds_lists_without_compiling_them():
     few ms per list; `List.append` compiles 0.25-0.4 s per item type)."""
     script = textwrap.dedent("""
         import time, numpy as np, numba
-        from piano_contract.typed_lists import typed_list
+        from piano_contract.typed_lists import set_item, typed_list
         typed_list([np.zeros(1)])  # numba's own start-up, and this module's cache
         start = time.perf_counter()
         for dtype in (np.float64, np.int64, np.bool_, np.uint8):
             typed_list([np.zeros(3, dtype=dtype), np.zeros(2, dtype=dtype)])
-        typed_list([np.random.default_rng(0), np.random.default_rng(1)])
+        rngs = typed_list([np.random.default_rng(0), np.random.default_rng(1)])
+        set_item(rngs, 0, np.random.default_rng(2))
         print(time.perf_counter() - start)
     """)
     run = [sys.executable, "-c", script]

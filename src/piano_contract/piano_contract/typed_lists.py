@@ -1,12 +1,12 @@
 """numba typed Lists built by cached kernels, for the batches' and the fused loops' per-copy objects
 (each copy's generator, each copy's buffers).
 
-Built from Python (`List()`, then `.append` of each item), a typed List compiles its methods for each
-item type in every process, and numba does not cache that code: 0.25-0.4 s per type here, about 2.5 s
-for the fused planner's 14 lists at the first episode of every `piano train --training-agent planner`,
-and part of each agent node's start-up. Built by the kernels below (cache=True), the list's code comes
-from numba's cache with them: a few milliseconds per list. The list is the same: it holds the items
-themselves (an array's data, a generator's state), as `List.append` would.
+Built from Python (`List()`, then `.append` of each item; `items[i] = x` likewise), a typed List
+compiles its methods for each item type in every process, and numba does not cache that code: 0.25-0.4 s
+per type here, about 2.5 s for the fused planner's 14 lists at the first episode of every `piano train
+--training-agent planner`, and part of each agent node's start-up. Built by the kernels below
+(cache=True), the list's code comes from numba's cache with them: a few milliseconds per list. The list
+is the same: it holds the items themselves (an array's data, a generator's state), as `List.append` would.
 """
 
 from __future__ import annotations
@@ -29,6 +29,11 @@ def _append(items, item):
     items.append(item)
 
 
+@numba.njit(cache=True, nogil=True)
+def _set(items, index, item):
+    items[index] = item
+
+
 def typed_list(items: Iterable) -> List:
     """A numba typed List of the items (all of one numba type), in order; ValueError when there are none
     (an empty list has no item type)."""
@@ -41,3 +46,10 @@ def typed_list(items: Iterable) -> List:
     for item in iterator:
         _append(out, item)
     return out
+
+
+def set_item(items: List, index: int, item) -> None:
+    """items[index] = item, by a cached kernel (List.__setitem__ from Python compiles in every process)."""
+    if not -len(items) <= index < len(items):
+        raise IndexError(f"index {index} is outside a typed list of {len(items)} items")
+    _set(items, index, item)

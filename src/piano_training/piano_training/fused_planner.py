@@ -33,7 +33,7 @@ import numpy as np
 from intermediate_agent import heading_kernels as hk
 from intermediate_agent.heading import HeadingIntermediateAgent
 from intermediate_agent.selector import _ROWS
-from piano_contract.typed_lists import typed_list
+from piano_contract.typed_lists import set_item, typed_list
 from piano_sim.vec_env import kernel_args, step_copy
 from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
@@ -225,7 +225,7 @@ class FusedPlannerLoop:
         training.learning = intermediate.learning = learning
         training.begin_episode()
         intermediate.begin_episode()
-        self._p_working[c] = training._failures  # noqa: SLF001 - this episode's (a copy when frozen)
+        set_item(self._p_working, c, training._failures)  # noqa: SLF001 - this episode's (a copy when frozen)
         if not learning:
             intermediate.store.refresh_targets(intermediate.params.min_concentration)
 
