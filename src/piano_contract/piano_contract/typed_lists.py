@@ -49,7 +49,6 @@ def typed_list(items: Iterable) -> List:
 
 
 def set_item(items: List, index: int, item) -> None:
-    """items[index] = item, by a cached kernel (List.__setitem__ from Python compiles in every process)."""
-    if not -len(items) <= index < len(items):
-        raise IndexError(f"index {index} is outside a typed list of {len(items)} items")
+    """items[index] = item, by a cached kernel (List.__setitem__ from Python compiles in every process;
+    so does len(items)); IndexError outside the list, as there."""
     _set(items, index, item)
