@@ -399,3 +399,15 @@ def test_a_scenario_in_metres_says_so_on_its_pictures_and_in_piano_check(tmp_pat
     assert cli.main(["check", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "units" in err and str(bad) in err
+
+
+def test_the_switch_back_zoom_stays_on_the_map():
+    """The trajectory picture's zoom (1.5 object lengths each side of the switch-back) is moved onto the
+    map near its edges (a world in metres with a negative origin drew it half off the map), and centred on
+    a map narrower than the window."""
+    from piano_training.pictures import _within
+
+    assert _within(-2.9, 1.5, -3.0, 5.0) == -1.5  # near the low edge: moved in
+    assert _within(4.8, 1.5, -3.0, 5.0) == 3.5  # near the high edge
+    assert _within(1.0, 1.5, -3.0, 5.0) == 1.0  # inside: left where it is
+    assert _within(10.0, 60.0, 0.0, 100.0) == 50.0  # the map narrower than the window: its middle

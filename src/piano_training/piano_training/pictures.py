@@ -59,6 +59,13 @@ def _switch_back(path: np.ndarray, window: int = 12) -> int | None:
     return k + window if cosine[k] < -0.5 else None
 
 
+def _within(centre: float, half: float, low: float, high: float) -> float:
+    """A zoom window's centre moved so that the window stays on the map (centred on it if it is wider)."""
+    if high - low <= 2 * half:
+        return 0.5 * (low + high)
+    return min(max(centre, low + half), high - half)
+
+
 def trajectory_figure(scenario: Scenario, paths: dict[str, np.ndarray], out: Path, *, every: int = 8) -> Path:
     """The map, start, goal, earlier training paths faint, the evaluation path with the rectangle
     drawn every few steps, and a zoomed inset where the path switches back."""
@@ -87,6 +94,9 @@ def trajectory_figure(scenario: Scenario, paths: dict[str, np.ndarray], out: Pat
                 inset.add_patch(Polygon(_footprint(scenario.object, x, y, theta), closed=True,
                                         facecolor="none", edgecolor="tab:orange", linewidth=0.5))
             half = 1.5 * scenario.object.length  # 60 for the paper's object: the zoom follows the object
+            world = scenario.map
+            x0 = _within(x0, half, world.origin_x, world.origin_x + world.width)
+            y0 = _within(y0, half, world.origin_y, world.origin_y + world.height)
             inset.set_xlim(x0 - half, x0 + half)
             inset.set_ylim(y0 - half, y0 + half)
             inset.set_xticks([])
