@@ -411,3 +411,17 @@ def test_the_switch_back_zoom_stays_on_the_map():
     assert _within(4.8, 1.5, -3.0, 5.0) == 3.5  # near the high edge
     assert _within(1.0, 1.5, -3.0, 5.0) == 1.0  # inside: left where it is
     assert _within(10.0, 60.0, 0.0, 100.0) == 50.0  # the map narrower than the window: its middle
+
+
+def test_pictures_take_the_maps_shape():
+    """A map's pictures are 7 inches along its longer side (7 x 7 for the shipped square worlds), the other
+    by its aspect, with room for a colorbar beside a tall map."""
+    from types import SimpleNamespace
+
+    from piano_training.pictures import _map_figsize
+
+    assert _map_figsize(SimpleNamespace(width=800.0, height=800.0)) == (7.0, 7.0)
+    assert _map_figsize(SimpleNamespace(width=8.0, height=6.0)) == (7.0, 5.25)
+    assert _map_figsize(SimpleNamespace(width=60.0, height=400.0), colorbar=True) == (6.5, 7.0)
+    assert _map_figsize(SimpleNamespace(width=60.0, height=400.0)) == (5.0, 7.0)
+    assert _map_figsize(SimpleNamespace(width=1000.0, height=100.0)) == (7.0, 5.0)

@@ -59,6 +59,16 @@ def _switch_back(path: np.ndarray, window: int = 12) -> int | None:
     return k + window if cosine[k] < -0.5 else None
 
 
+def _map_figsize(world, colorbar: bool = False) -> tuple[float, float]:
+    """Inches for a picture of the map: 7 along its longer side, the other by its aspect (5 at least: room
+    for the title and the legend), and room for a colorbar beside a map taller than wide. 7 x 7 for a
+    square map."""
+    aspect = world.width / world.height
+    if aspect >= 1.0:
+        return 7.0, max(5.0, 7.0 / aspect)
+    return max(5.0, 7.0 * aspect) + (1.5 if colorbar else 0.0), 7.0
+
+
 def _within(centre: float, half: float, low: float, high: float) -> float:
     """A zoom window's centre moved so that the window stays on the map (centred on it if it is wider)."""
     if high - low <= 2 * half:
@@ -68,8 +78,9 @@ def _within(centre: float, half: float, low: float, high: float) -> float:
 
 def trajectory_figure(scenario: Scenario, paths: dict[str, np.ndarray], out: Path, *, every: int = 8) -> Path:
     """The map, start, goal, earlier training paths faint, the evaluation path with the rectangle
-    drawn every few steps, and a zoomed inset where the path switches back."""
-    fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
+    drawn every few steps, and a zoomed inset where the path switches back (on a map at least four times
+    the zoom's half width across)."""
+    fig, ax = plt.subplots(figsize=_map_figsize(scenario.map), dpi=110)
     _draw_world(ax, scenario)
     train = sorted((k for k in paths if k.startswith("train_")), key=lambda k: int(k.split("_")[1]))
     for k in train:
@@ -85,7 +96,9 @@ def trajectory_figure(scenario: Scenario, paths: dict[str, np.ndarray], out: Pat
                                  edgecolor="tab:orange", linewidth=0.6, alpha=0.8))
         title += f"{'evaluation' if evals else 'last training'} path, {len(shown) - 1} steps"
         k = _switch_back(shown)
-        if k is not None:
+        half = 1.5 * scenario.object.length  # 60 for the paper's object: the zoom follows the object
+        world = scenario.map
+        if k is not None and 4 * half <= min(world.width, world.height):  # else the map shows it as large
             x0, y0 = shown[k, :2]
             inset = ax.inset_axes([0.62, 0.02, 0.36, 0.36])
             _draw_world(inset, scenario)
@@ -93,8 +106,6 @@ def trajectory_figure(scenario: Scenario, paths: dict[str, np.ndarray], out: Pat
             for x, y, theta in shown[max(0, k - 30):k + 30:2]:
                 inset.add_patch(Polygon(_footprint(scenario.object, x, y, theta), closed=True,
                                         facecolor="none", edgecolor="tab:orange", linewidth=0.5))
-            half = 1.5 * scenario.object.length  # 60 for the paper's object: the zoom follows the object
-            world = scenario.map
             x0 = _within(x0, half, world.origin_x, world.origin_x + world.width)
             y0 = _within(y0, half, world.origin_y, world.origin_y + world.height)
             inset.set_xlim(x0 - half, x0 + half)
@@ -149,7 +160,7 @@ def learning_curves(rows: list[dict[str, str]], out: Path, *, window: int = 20, 
 def value_map(scenario: Scenario, tables: dict[str, np.ndarray], out: Path) -> Path:
     """The training agent's learned value: V for the paper's agent, the visited cells and
     learned failures for the planner."""
-    fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
+    fig, ax = plt.subplots(figsize=_map_figsize(scenario.map, colorbar=True), dpi=110)
     world = scenario.map
     extent = (world.origin_x, world.origin_x + world.width, world.origin_y, world.origin_y + world.height)
     if "training_v" in tables:
