@@ -22,7 +22,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 PIANO = ROOT / "install" / "piano_bringup" / "lib" / "piano_bringup" / "piano"
-LAYOUT = ROOT / "docs" / "foxglove" / "piano.json"
+LAYOUT = ROOT / "src" / "piano_recorder" / "foxglove" / "piano.json"
 
 pytestmark = pytest.mark.skipif(not PIANO.exists(), reason="run `. scripts/setup.sh` first (colcon install)")
 
@@ -232,6 +232,20 @@ def test_layout_names_only_recorded_topics(recorded):
     def leaves(node):
         return [node] if isinstance(node, str) else [*leaves(node["first"]), *leaves(node["second"])]
     assert sorted(leaves(layout["layout"])) == sorted(panels)
+
+
+def test_a_recorded_run_has_the_layout_on_its_world(recorded):
+    """Beside the bag, the shipped layout with its 3D camera on the run's world (open: 200 x 200)."""
+    shipped = json.loads(LAYOUT.read_text())
+    own = json.loads((recorded / "foxglove_layout.json").read_text())
+    camera = own["configById"]["3D!piano"]["cameraState"]
+    assert camera["targetOffset"] == [100.0, 100.0, 0] and 200 < camera["distance"] < 1100
+    camera_shipped = shipped["configById"]["3D!piano"]["cameraState"]
+    for part in (own, shipped):  # nothing else differs
+        del part["configById"]["3D!piano"]["cameraState"]
+    assert own == shipped
+    assert {k: v for k, v in camera.items() if k not in ("targetOffset", "distance", "near", "far")} == \
+        {k: v for k, v in camera_shipped.items() if k not in ("targetOffset", "distance", "near", "far")}
 
 
 def _start_long_run(out: Path) -> tuple[subprocess.Popen, threading.Event]:

@@ -1,6 +1,6 @@
-"""The shipped Foxglove layout (docs/foxglove/piano.json), as Lichtblick 1.10 / Foxglove read it:
-panel titles from `foxglovePanelTitle` (every plot has one, all different), the 3D panel's camera
-target from `cameraState.targetOffset` (the centre of the main job's world, room: 400 x 520), and
+"""The shipped Foxglove layout (src/piano_recorder/foxglove/piano.json), as Lichtblick 1.10 / Foxglove
+read it: panel titles from `foxglovePanelTitle` (every plot has one, all different), the 3D panel's
+camera target from `cameraState.targetOffset` (the centre of the main job's world, room: 400 x 520), and
 only topics (and message fields) the graph publishes (piano_contract.names)."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import yaml
 from piano_contract import names
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYOUT = ROOT / "docs" / "foxglove" / "piano.json"
+LAYOUT = ROOT / "src" / "piano_recorder" / "foxglove" / "piano.json"
 WORLDS = ROOT / "src" / "piano_sim" / "worlds"
 
 
@@ -102,3 +102,29 @@ def test_the_layout_names_only_topics_and_fields_the_graph_publishes(layout):
             assert field.split(".", 1)[0].split("[", 1)[0] in fields, path
     plotted = {p["value"] for c in layout["configById"].values() for p in c.get("paths", [])}
     assert {f"{names.EPISODE_STATS_TOPIC}.steps", f"{names.EPISODE_STATS_TOPIC}.collisions"} <= plotted
+
+
+def test_the_installed_layout_is_the_source(layout):
+    from piano_recorder.layout import shipped_layout
+
+    assert shipped_layout() == layout
+
+
+def test_a_runs_layout_looks_at_its_world(layout):
+    """A world in metres with a negative origin (8 x 6 m from (-3, -2)): the camera on its centre, the
+    whole world in view and inside the clipping planes; every other panel and key as shipped."""
+    from piano_recorder.layout import layout_for_world
+
+    own = layout_for_world(layout, -3.0, -2.0, 8.0, 6.0)
+    camera = own["configById"]["3D!piano"]["cameraState"]
+    assert camera["targetOffset"] == [1.0, 1.0, 0]
+    assert 8.0 < camera["distance"] < 20.0 and camera["near"] < 0.1 * camera["distance"] < camera["far"]
+    assert layout["configById"]["3D!piano"]["cameraState"]["targetOffset"] == [200, 260, 0]  # not changed
+    shipped_800 = layout_for_world(layout, 0.0, 0.0, 800.0, 800.0)["configById"]["3D!piano"]["cameraState"]
+    assert shipped_800["distance"] == layout["configById"]["3D!piano"]["cameraState"]["distance"]
+    with pytest.raises(ValueError, match="no extent"):
+        layout_for_world(layout, 0.0, 0.0, 0.0, 5.0)
+    shipped = json.loads(LAYOUT.read_text())
+    for part in (own, shipped):
+        del part["configById"]["3D!piano"]["cameraState"]
+    assert own == shipped

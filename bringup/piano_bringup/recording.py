@@ -34,6 +34,7 @@ from .launcher import Launcher, NodeSpec
 ALL_COPIES = [-1]  # the recorder's `copies` for every copy
 # The recorder and the viz node in one process (recording_process.py): node names piano_recorder, piano_viz.
 RECORDING_PACKAGE, RECORDING_EXECUTABLE = "piano_bringup", "recorder_with_viz"
+LAYOUT_FILE = "foxglove_layout.json"  # beside a recorded run: the shipped layout on the run's world
 
 
 def graph_topics() -> list[str]:
@@ -80,6 +81,7 @@ class Recording:
         self.viz_copy = 0 if self.copies == ALL_COPIES else self.copies[0]  # the copy the viz node draws
         self.launch: Launcher | None = None
         self.viz: NodeSpec | None = None  # the viz node's parameters (it runs in the recorder's process)
+        self.world = None  # the run's map: the Foxglove layout written beside the run looks at it
 
     @classmethod
     def prepare(cls, options, plan, scenario):
@@ -105,6 +107,7 @@ class Recording:
         folder.parent.mkdir(parents=True, exist_ok=True)
         recording = cls(folder, options.record_every, options.record_drain, copies)
         recording.envs = max([int(spec.parameters.get("envs", 1)) for spec in plan.nodes] or [1])
+        recording.world = scenario.map
         # No sim time: its stamps are the observations', and it needs no /clock.
         recording.viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
                                  {"scenario": str(scenario.path), "use_sim_time": False,
@@ -118,7 +121,11 @@ class Recording:
     def start(self, *, out: Path, env, grace: float, cpus: frozenset[int] | None = None) -> None:
         """The recorder and the viz node (one process, recording_process.py), before any other node (so
         that the recorder sees the latched map as it is published); `cpus`: the CPUs it runs on
-        (affinity.py), None: any."""
+        (affinity.py), None: any. Writes the run's Foxglove layout (LAYOUT_FILE in `out`) first."""
+        if self.world is not None:
+            from piano_recorder.layout import write_layout
+
+            write_layout(out / LAYOUT_FILE, self.world)
         spec = NodeSpec(names.RECORDER_NODE, RECORDING_PACKAGE, RECORDING_EXECUTABLE, self.parameters())
         # The viz node is not a process of its own: its section of the params file is all it needs.
         self.launch = Launcher([spec], out, env=env, grace=grace, params_file=out / "recorder_params.yaml",
