@@ -477,3 +477,21 @@ def test_a_take_of_many_observations_draws_each_direction_at_its_observation(con
         node.destroy_node()
     assert [(d[0], d[2], d[3]) for d in directions] == [(k * PERIOD, 10.0 + k, 20.0) for k in range(count)]
     assert [d[5] for d in directions] == pytest.approx([0.01 * k for k in range(count)])
+
+
+def test_lines_follow_the_object(viz, tmp_path):
+    """The rays' and the goal's lines and the path's spacing are the paper's (0.8, 2, 1 units) for its
+    40 x 20 object and scale with the scenario's: a 1.6 x 0.8 m object draws 0.032 m rays, not 0.8 m ones."""
+    from test_lengths import write_world
+
+    from piano_sim.world import load
+
+    for scenario, scale in (("open", 1.0), (str(write_world(tmp_path, 0.04)), 0.04)):
+        node, sent = viz(scenario=scenario)
+        node._on_observation(_observation(PERIOD, step=0, ranges=LEVELLED))
+        widths = [m.scale.x for m in sent["rays"][-1].markers]
+        assert widths == pytest.approx([0.8 * scale] * 4)
+        assert node._goal_marker(load(scenario).goal).scale.x == pytest.approx(2.0 * scale)
+        assert node.path_spacing == pytest.approx(scale)
+    node, _ = viz(scenario=str(write_world(tmp_path / "given", 0.04)), path_spacing=0.5)
+    assert node.path_spacing == 0.5  # a spacing given is kept

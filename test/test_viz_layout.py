@@ -128,3 +128,19 @@ def test_a_runs_layout_looks_at_its_world(layout):
     for part in (own, shipped):
         del part["configById"]["3D!piano"]["cameraState"]
     assert own == shipped
+
+
+def test_a_runs_layout_draws_lines_for_its_object(layout):
+    """Line widths and arrows in the paper's units (footprint 1.5, arrow 30) scale with the object: a
+    1 m object (scale 1/40) gets a footprint line of 0.0375 m and an arrow of 0.75 m."""
+    from piano_recorder.layout import layout_for_world
+
+    topics = layout["configById"]["3D!piano"]["topics"]
+    own = layout_for_world(layout, -3.0, -2.0, 8.0, 6.0, scale=1 / 40)["configById"]["3D!piano"]["topics"]
+    assert own["/piano/footprint"]["lineWidth"] == pytest.approx(topics["/piano/footprint"]["lineWidth"] / 40)
+    assert own["/piano/viz/path"]["lineWidth"] == pytest.approx(topics["/piano/viz/path"]["lineWidth"] / 40)
+    assert own["/piano/viz/direction"]["arrowScale"] == pytest.approx(
+        [s / 40 for s in topics["/piano/viz/direction"]["arrowScale"]])
+    assert layout_for_world(layout, 0.0, 0.0, 400.0, 520.0)["configById"]["3D!piano"]["topics"] == topics
+    with pytest.raises(ValueError, match="scale must be positive"):
+        layout_for_world(layout, 0.0, 0.0, 1.0, 1.0, scale=0.0)

@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from piano_contract import names
+from piano_sim.lengths import scale_factor
 
 from . import affinity
 from .graph_plan import VIZ
@@ -82,6 +83,7 @@ class Recording:
         self.launch: Launcher | None = None
         self.viz: NodeSpec | None = None  # the viz node's parameters (it runs in the recorder's process)
         self.world = None  # the run's map: the Foxglove layout written beside the run looks at it
+        self.line_scale = 1.0  # and draws its lines for the run's object (its length / 40)
 
     @classmethod
     def prepare(cls, options, plan, scenario):
@@ -108,6 +110,7 @@ class Recording:
         recording = cls(folder, options.record_every, options.record_drain, copies)
         recording.envs = max([int(spec.parameters.get("envs", 1)) for spec in plan.nodes] or [1])
         recording.world = scenario.map
+        recording.line_scale = scale_factor(scenario.object)
         # No sim time: its stamps are the observations', and it needs no /clock.
         recording.viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
                                  {"scenario": str(scenario.path), "use_sim_time": False,
@@ -125,7 +128,7 @@ class Recording:
         if self.world is not None:
             from piano_recorder.layout import write_layout
 
-            write_layout(out / LAYOUT_FILE, self.world)
+            write_layout(out / LAYOUT_FILE, self.world, self.line_scale)
         spec = NodeSpec(names.RECORDER_NODE, RECORDING_PACKAGE, RECORDING_EXECUTABLE, self.parameters())
         # The viz node is not a process of its own: its section of the params file is all it needs.
         self.launch = Launcher([spec], out, env=env, grace=grace, params_file=out / "recorder_params.yaml",

@@ -1,9 +1,11 @@
 """The Foxglove layout of a recorded run: the shipped one (share/piano_recorder/foxglove/piano.json, the
 source in src/piano_recorder/foxglove/), with its 3D panel's camera on the run's world.
 
-The shipped layout looks at `room`, the main job's world (its centre (200, 260) from 1,100 units above);
-a world elsewhere (a map in metres, an origin far from 0) would be a dot at the edge of the view or out
-of it. The bringup writes this layout beside every recorded run (`<output>/foxglove_layout.json`).
+The shipped layout looks at `room`, the main job's world (its centre (200, 260) from 1,100 units above),
+and draws its lines and arrows in the paper's units (a footprint 1.5 wide, an arrow 30 long); a world
+elsewhere (a map in metres, an origin far from 0) would be a dot at the edge of the view or out of it,
+under lines wider than its object. The bringup writes this layout beside every recorded run
+(`<output>/foxglove_layout.json`): the camera on the run's world, the lines scaled with its object.
 Lichtblick 1.10 and Foxglove read the camera's target from `cameraState.targetOffset` (docs/recording.md).
 """
 
@@ -28,11 +30,16 @@ def shipped_layout() -> dict:
     return json.loads((Path(get_package_share_directory("piano_recorder")) / LAYOUT_FILE).read_text())
 
 
-def layout_for_world(layout: dict, origin_x: float, origin_y: float, width: float, height: float) -> dict:
+def layout_for_world(layout: dict, origin_x: float, origin_y: float, width: float, height: float,
+                     scale: float = 1.0) -> dict:
     """A copy of `layout` whose 3D panels look down at the centre of the world [origin_x, origin_x +
-    width] x [origin_y, origin_y + height] (world units: the map frame's), the whole world in view."""
+    width] x [origin_y, origin_y + height] (world units: the map frame's), the whole world in view, with
+    its topics' line widths and arrow sizes times `scale` (the object's length / 40:
+    piano_sim.lengths.scale_factor)."""
     if not (width > 0 and height > 0):
         raise ValueError(f"a world of {width:g} x {height:g} has no extent to look at")
+    if not scale > 0:
+        raise ValueError(f"the lines' scale must be positive, got {scale:g}")
     out = copy.deepcopy(layout)
     distance = VIEW_OVER_SIDE * max(width, height)
     for panel_id, config in out["configById"].items():
@@ -43,14 +50,19 @@ def layout_for_world(layout: dict, origin_x: float, origin_y: float, width: floa
         camera["distance"] = distance
         camera["near"] = NEAR_OVER_DISTANCE * distance
         camera["far"] = FAR_OVER_DISTANCE * distance
+        for settings in config.get("topics", {}).values():
+            if "lineWidth" in settings:
+                settings["lineWidth"] = settings["lineWidth"] * scale
+            if "arrowScale" in settings:
+                settings["arrowScale"] = [size * scale for size in settings["arrowScale"]]
     return out
 
 
-def write_layout(path: str | Path, world, layout: dict | None = None) -> Path:
+def write_layout(path: str | Path, world, scale: float = 1.0, layout: dict | None = None) -> Path:
     """The layout (default: the shipped one) on `world` (an OccupancyMap: origin_x, origin_y, width,
-    height), written to path; returns the path."""
+    height), its lines times `scale`, written to path; returns the path."""
     path = Path(path)
     chosen = layout_for_world(layout if layout is not None else shipped_layout(), world.origin_x,
-                              world.origin_y, world.width, world.height)
+                              world.origin_y, world.width, world.height, scale)
     path.write_text(json.dumps(chosen, indent=2) + "\n")
     return path

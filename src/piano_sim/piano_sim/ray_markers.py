@@ -58,9 +58,12 @@ def ray_vertices(corners, theta: float, ranges, range_max: float) -> tuple[np.nd
     return vertices, np.repeat(levels, 2, axis=1)
 
 
-def make_marker_array(z: float = RAYS_Z) -> MarkerArray:
+RAY_WIDTH = 0.8  # world units, for the paper's 40 x 20 object (the viz node scales it with the object)
+
+
+def make_marker_array(z: float = RAYS_Z, width: float = RAY_WIDTH) -> MarkerArray:
     """The message's fixed part: one LINE_LIST per corner in frame map, namespace "rays", drawn at
-    height z (the marker's pose; the points' own z is 0)."""
+    height z (the marker's pose; the points' own z is 0), lines `width` wide."""
     markers = MarkerArray()
     for i in range(CORNERS):
         m = Marker()
@@ -68,7 +71,7 @@ def make_marker_array(z: float = RAYS_Z) -> MarkerArray:
         m.ns, m.id, m.type, m.action = "rays", i, Marker.LINE_LIST, Marker.ADD
         m.pose.position.z = float(z)
         m.pose.orientation.w = 1.0
-        m.scale.x = 0.8
+        m.scale.x = float(width)
         m.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
         m.frame_locked = False
         m.lifetime = Duration()
@@ -83,8 +86,8 @@ def _sentinel(base: int, kind: int, i: int, j: int, field: int) -> float:
     return float(base + kind * 100_000 + i * 1_000 + j * 10 + field)
 
 
-def _sentinel_template(base: int, z: float = RAYS_Z) -> bytes:
-    message = make_marker_array(z)
+def _sentinel_template(base: int, z: float = RAYS_Z, width: float = RAY_WIDTH) -> bytes:
+    message = make_marker_array(z, width)
     for i, m in enumerate(message.markers):
         m.header.stamp.sec = int(_sentinel(base, 0, i, 0, 0))
         m.header.stamp.nanosec = int(_sentinel(base, 0, i, 0, 1))
@@ -98,10 +101,10 @@ def _sentinel_template(base: int, z: float = RAYS_Z) -> bytes:
 class RayMarkerBytes:
     """The serialized rays message; fill() writes one observation's rays into it and returns bytes."""
 
-    def __init__(self, z: float = RAYS_Z) -> None:
+    def __init__(self, z: float = RAYS_Z, width: float = RAY_WIDTH) -> None:
         # Two bases, multiples of 250,000 below 2**24 - 250,000: each set of sentinels spans < 210,000.
         bases = [int(b) * 250_000 for b in np.random.default_rng().choice(np.arange(1, 66), 2, replace=False)]
-        first, second = (_sentinel_template(b, z) for b in bases)
+        first, second = (_sentinel_template(b, z, width) for b in bases)
         if len(first) != len(second):
             raise RuntimeError("rays template: two serializations of the message differ in length")
         order = "<" if first[1] == 1 else ">"  # CDR encapsulation: 0x0001 little endian, 0x0000 big

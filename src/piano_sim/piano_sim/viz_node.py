@@ -58,10 +58,12 @@ from piano_contract import codec, health, names, runtime
 from piano_contract.batching import TakenByTimer, take_in_order
 from piano_interfaces.msg import Direction, EpisodeStats, Observation
 
-from .ray_markers import RayMarkerBytes, ray_vertices
+from .lengths import scale_factor
+from .ray_markers import RAY_WIDTH, RayMarkerBytes, ray_vertices
 
 BIG = 2**31 - 1
 # Height above the map (z = 0, drawn opaque) of each thing drawn, world units: later ones on top.
+GOAL_WIDTH = 2.0  # world units, for the paper's object, as RAY_WIDTH
 LAYERS = {"goal": 0.1, "path": 0.2, "footprint": 0.3, "rays": 0.4, "pose": 0.5, "direction": 0.5}
 RECENT = 64  # observations whose centre is kept for a direction still to come (and directions early)
 
@@ -77,8 +79,9 @@ class VizNode(Node):
                             "observations' copy field).", int_range=(0, codec.MAX_COPIES))
         self.path_period = d(self, "path_period", 50, "Publish the path every this many observations "
                              "(and at each episode's end).", int_range=(1, BIG))
-        self.path_spacing = d(self, "path_spacing", 1.0, "Add a path point when the centre moved at least "
-                              "this far (world units).", float_range=(0.0, 1e6))
+        self.path_spacing = d(self, "path_spacing", 0.0, "Add a path point when the centre moved at least "
+                              "this far (world units); 0: the object's length / 40 (1 for the paper's "
+                              "object).", float_range=(0.0, 1e6))
         self.path_max_points = d(self, "path_max_points", 300, "Past this many points, every other "
                                  "point of the path is dropped.", int_range=(2, BIG))
         take_period = d(self, "take_period", 0.05, "Take the queued input messages every this many "
@@ -90,6 +93,7 @@ class VizNode(Node):
         # The object's body-frame corners, from the scenario: with the observation's pose they give
         # the footprint and where the rays start.
         self._body_corners: np.ndarray | None = None
+        self._line_scale = 1.0  # the drawn lines' widths follow the object (1 for the paper's 40 x 20)
         world = None
         if scenario:
             from .physics import corner_positions
@@ -100,6 +104,9 @@ class VizNode(Node):
             except WorldError as exc:
                 raise runtime.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
             self._body_corners = np.asarray(corner_positions(world.object), dtype=np.float64)
+            self._line_scale = scale_factor(world.object)
+        if self.path_spacing == 0.0:
+            self.path_spacing = self._line_scale
         else:
             self.get_logger().info("no scenario parameter: the object's shape is unknown, so no footprint "
                                    f"({names.FOOTPRINT_TOPIC}) and no rays ({names.RAYS_TOPIC}) are drawn")
@@ -132,7 +139,7 @@ class VizNode(Node):
         self._heading = _pose_message(LAYERS["direction"])
         self._footprint = PolygonStamped()
         self._footprint.header.frame_id = names.MAP_FRAME
-        self._rays = RayMarkerBytes(z=LAYERS["rays"])
+        self._rays = RayMarkerBytes(z=LAYERS["rays"], width=RAY_WIDTH * self._line_scale)
         self._path = Path()
         self._path.header.frame_id = names.MAP_FRAME
         self._episode = -1
@@ -280,7 +287,7 @@ class VizNode(Node):
         m.ns, m.id, m.type, m.action = "goal", 0, Marker.LINE_STRIP, Marker.ADD
         m.pose.position.z = LAYERS["goal"]
         m.pose.orientation.w = 1.0
-        m.scale.x = 2.0
+        m.scale.x = GOAL_WIDTH * self._line_scale
         m.color = ColorRGBA(r=1.0, g=0.1, b=0.1, a=1.0)
         h = float(goal.half_size)
         corners = [(-h, -h), (h, -h), (h, h), (-h, h), (-h, -h)]
