@@ -164,11 +164,23 @@ def spin_slice(executor, seconds: float) -> None:
 def spin(executor, context=None, stop: StopSignals | None = None) -> None:
     """Spin until the context shuts down (or `stop` is requested), in slices of 0.2 s (spin_slice). Not
     spin(): on this machine's Jazzy wheels EventsExecutor.spin() busy-waits (~50% of a core when idle)
-    and ignores SIGINT/SIGTERM, while a slice sleeps when idle and returns within its timeout."""
+    and ignores SIGINT/SIGTERM, while a slice sleeps when idle and returns within its timeout.
+
+    A context shut down while the executor builds its wait set (rclpy's own signal handler, in a process
+    without `stop`, between the check above and the wait) makes rclpy raise RCLError ("the given
+    context is not valid"): that is the ExternalShutdownException it is, and the caller's shutdown path
+    runs (the recorder, on SIGTERM, once exited 1 with that traceback instead of finishing its bag)."""
     import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.impl.implementation_singleton import rclpy_implementation
 
     while rclpy.ok(context=context) and not (stop is not None and stop.requested):
-        spin_slice(executor, 0.2)
+        try:
+            spin_slice(executor, 0.2)
+        except rclpy_implementation.RCLError:
+            if rclpy.ok(context=context):
+                raise
+            raise ExternalShutdownException() from None
 
 
 SHUTDOWN_DEADLINE = 2.0  # s from the end of the spin (tables saved) to the process's exit, at most
