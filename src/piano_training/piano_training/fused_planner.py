@@ -59,6 +59,7 @@ def _fused_steps(world, motion, corners, planner, heading, active, state, stats,
     scratch = np.empty((m, n_actions), dtype=np.bool_)
     masks = np.empty((m, n_actions), dtype=np.bool_)
     sort_keys = np.empty((m, n_actions, 3))
+    geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs = heading
     for made in range(limit):
         for n in numba.prange(m):  # the corners' proposals
             _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
@@ -67,9 +68,10 @@ def _fused_steps(world, motion, corners, planner, heading, active, state, stats,
             c = active[n]
             directions[n] = _indicate(planner, c, state, stats, flags, learning, prev_x, prev_y)
             _observe(heading, c, state, stats, flags, learning, last_joint)
-        for n in range(m):  # the heading agent's choice (parallel loops cannot take its tuples of arrays)
-            joints[n] = _choose(heading, active[n], state, flags, learning, directions[n], rows[n],
-                                last_joint, scratch[n], masks[n], best[n], sort_keys[n])
+        for n in numba.prange(m):  # the heading agent's choice: each copy's own state, the tables read only
+            joints[n] = _choose_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs,
+                                      active[n], state, flags, learning, directions[n], rows[n], last_joint,
+                                      scratch[n], masks[n], best[n], sort_keys[n])
         _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, flags,
                learning, prev_state, prev_action, armed)
         over = _mark_ended(active, flags, ended)
@@ -122,6 +124,13 @@ def _observe(heading, c, state, stats, flags, learning, last_joint):
 
 
 @numba.njit(cache=True, nogil=True)
+def _choose_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs, c, state, flags,
+                  learning, direction, rows, last_joint, scratch, mask, best, sort_keys):
+    return _choose((geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs), c, state, flags,
+                   learning, direction, rows, last_joint, scratch, mask, best, sort_keys)
+
+
+@numba.njit(cache=True, nogil=True)
 def _choose(heading, c, state, flags, learning, direction, rows, last_joint, scratch, mask, best, sort_keys):
     """Copy c's heading agent's joint action; 0 when the episode has ended."""
     if flags[c, 3] or flags[c, 4]:
@@ -140,8 +149,9 @@ def _choose(heading, c, state, flags, learning, direction, rows, last_joint, scr
     return joint
 
 
-# Parallel over the copies: the corners' proposals and the simulator's step (the heading agent's choice
-# stays serial: numba's parallel loops cannot take its tuples of arrays).
+# Parallel over the copies: the corners' proposals, the heading agent's choice and the simulator's step.
+# The choice's loop takes the heading tuple's parts (_choose_parts): numba's parallel loops do not take
+# the nested tuple itself.
 fused_steps, fused_steps_parallel = compiled_twice(_fused_steps, "_fused_planner_steps")
 
 
