@@ -62,8 +62,8 @@ from .lengths import scale_factor
 from .ray_markers import RAY_WIDTH, RayMarkerBytes, ray_vertices
 
 BIG = 2**31 - 1
+GOAL_WIDTH = 2.0  # the goal square's line, world units for the paper's object (scaled as RAY_WIDTH)
 # Height above the map (z = 0, drawn opaque) of each thing drawn, world units: later ones on top.
-GOAL_WIDTH = 2.0  # world units, for the paper's object, as RAY_WIDTH
 LAYERS = {"goal": 0.1, "path": 0.2, "footprint": 0.3, "rays": 0.4, "pose": 0.5, "direction": 0.5}
 RECENT = 64  # observations whose centre is kept for a direction still to come (and directions early)
 
