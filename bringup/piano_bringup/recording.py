@@ -82,8 +82,7 @@ class Recording:
         self.viz_copy = 0 if self.copies == ALL_COPIES else self.copies[0]  # the copy the viz node draws
         self.launch: Launcher | None = None
         self.viz: NodeSpec | None = None  # the viz node's parameters (it runs in the recorder's process)
-        self.world = None  # the run's map: the Foxglove layout written beside the run looks at it
-        self.line_scale = 1.0  # and draws its lines for the run's object (its length / 40)
+        self.scenario = None  # the run's: the Foxglove layout written beside the run looks at its world
 
     @classmethod
     def prepare(cls, options, plan, scenario):
@@ -109,8 +108,7 @@ class Recording:
         folder.parent.mkdir(parents=True, exist_ok=True)
         recording = cls(folder, options.record_every, options.record_drain, copies)
         recording.envs = max([int(spec.parameters.get("envs", 1)) for spec in plan.nodes] or [1])
-        recording.world = scenario.map
-        recording.line_scale = scale_factor(scenario.object)
+        recording.scenario = scenario
         # No sim time: its stamps are the observations', and it needs no /clock.
         recording.viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
                                  {"scenario": str(scenario.path), "use_sim_time": False,
@@ -125,10 +123,11 @@ class Recording:
         """The recorder and the viz node (one process, recording_process.py), before any other node (so
         that the recorder sees the latched map as it is published); `cpus`: the CPUs it runs on
         (affinity.py), None: any. Writes the run's Foxglove layout (LAYOUT_FILE in `out`) first."""
-        if self.world is not None:
+        if self.scenario is not None:
             from piano_recorder.layout import write_layout
 
-            write_layout(out / LAYOUT_FILE, self.world, self.line_scale)
+            # its lines drawn for the run's object (its length / 40)
+            write_layout(out / LAYOUT_FILE, self.scenario.map, scale_factor(self.scenario.object))
         spec = NodeSpec(names.RECORDER_NODE, RECORDING_PACKAGE, RECORDING_EXECUTABLE, self.parameters())
         # The viz node is not a process of its own: its section of the params file is all it needs.
         self.launch = Launcher([spec], out, env=env, grace=grace, params_file=out / "recorder_params.yaml",

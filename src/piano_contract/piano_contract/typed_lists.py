@@ -29,9 +29,6 @@ def _append(items, item):
     items.append(item)
 
 
-@numba.njit(cache=True, nogil=True)
-def _set(items, index, item):
-    items[index] = item
 
 
 def typed_list(items: Iterable) -> List:
@@ -48,7 +45,8 @@ def typed_list(items: Iterable) -> List:
     return out
 
 
-def set_item(items: List, index: int, item) -> None:
-    """items[index] = item, by a cached kernel (List.__setitem__ from Python compiles in every process;
+@numba.njit(cache=True, nogil=True)
+def set_item(items, index, item):
+    """items[index] = item, as a cached kernel (List.__setitem__ from Python compiles in every process;
     so does len(items)); IndexError outside the list, as there."""
-    _set(items, index, item)
+    items[index] = item
