@@ -374,3 +374,25 @@ def test_papers_pure_rotation_example():
         for direction in DIRECTIONS:
             for width in (math.pi / 4, math.pi / 2, math.pi):
                 assert not agent.in_sector(direction, theta, width)[joint]
+
+
+@pytest.mark.parametrize("silent", [(), (2,), (0, 3)])
+def test_proposal_rows_pick_each_corners_row_by_its_peers_bits(silent):
+    """The intermediate agent's inputs from four proposals (the paper's rule: a corner's state holds the OR
+    of its peers' bits); a silent corner tells bit 0 and gives zeros. Against the rule written in numpy."""
+    from intermediate_agent.batch import proposal_rows
+
+    rng = np.random.default_rng(len(silent))
+    n = 9
+    bits = rng.integers(0, 2, (4, n)).astype(np.uint8)
+    clear, dear = rng.random((4, n, 4)), rng.random((4, n, 4))
+    proposals = [None if i in silent else (bits[i] if i % 2 else bits[i].astype(bool), clear[i], dear[i])
+                 for i in range(4)]
+    near, rows = proposal_rows(n, proposals)
+    told = bits.T.astype(bool).copy()
+    told[:, list(silent)] = False
+    heard = (told.sum(axis=1, keepdims=True) - told) > 0
+    want = np.where(heard[:, :, None], dear.transpose(1, 0, 2), clear.transpose(1, 0, 2))
+    want[:, list(silent)] = 0.0
+    np.testing.assert_array_equal(near, told)
+    np.testing.assert_array_equal(rows, want)

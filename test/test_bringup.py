@@ -236,6 +236,32 @@ def test_follower_follows_each_copy_of_a_batch():
     assert follower.successes == 1 and follower.total_steps == 4
 
 
+def test_follower_without_trace_keeps_copy_0s_paths_and_skips_a_repeated_observation():
+    """What the bringup follows by default: copy 0's kept paths (path_every) and every copy's results; an
+    observation delivered twice (the same stamp and steps) changes nothing."""
+    from piano_training.follower import RunFollower
+    from piano_training.trainer import RunConfig
+
+    follower = RunFollower(RunConfig(episodes=2, eval_episodes=0, max_steps=2, path_every=2), 2)
+    follower.on_observation(_obs([0, 1], [0, 0], [0, 0], [1.0, 7.0]), 0)
+    follower.on_command(0, [0, 1], [5, 6])
+    follower.on_observation(_obs([0, 1], [0, 0], [1, 1], [2.0, 8.0]), 10)
+    follower.on_observation(_obs([0, 1], [0, 0], [1, 1], [2.0, 8.0]), 10)  # again
+    follower.on_command(10, [0, 1], [7, 8])
+    follower.on_observation(_obs([0, 1], [0, 0], [2, 2], [3.0, 9.0], truncated=[0, 1]), 20)
+    follower.on_observation(_obs([0, 1], [1, 1], [0, 0], [1.0, 7.0]), 30)
+    follower.on_command(30, [0, 1], [1, 2])
+    follower.on_observation(_obs([0, 1], [1, 1], [1, 1], [4.0, 9.0], terminated=[0, 1], reached=[1],
+                                 done=True), 40)
+    assert follower.done and follower.complete and follower.finish() is None
+    assert [(r.copy, r.episode, r.steps, r.reached) for r in follower.results] == [
+        (0, 0, 2, False), (1, 0, 2, False), (0, 1, 1, False), (1, 1, 1, True)]
+    first, second = follower.results[0], follower.results[2]
+    assert first.path.tolist() == [[1.0, 2.0, 0.5], [2.0, 4.0, 0.5], [3.0, 6.0, 0.5]]
+    assert first.actions.tolist() == [5, 7] and second.actions.tolist() == [1]  # the last: kept too
+    assert follower.results[1].path is None and follower.total_steps == 6 and follower.successes == 1
+
+
 def test_follower_names_lost_observations():
     from piano_training.follower import FollowError, RunFollower
     from piano_training.trainer import RunConfig

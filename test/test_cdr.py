@@ -116,6 +116,45 @@ def test_encode_is_the_filled_message(n):
         command.fill(7, copy, push, near)
 
 
+def test_writers_reuse_their_frames_without_stale_values():
+    """Each writer keeps one frame per batch size and refills it: messages of sizes that come and go, with
+    new values every time, are each the filled message, and bytes given out earlier stay as they were."""
+    rng = np.random.default_rng(7)
+    observations, proposals = codec.ObservationWriter(range_max=55.0), codec.ProposalWriter(1)
+    directions, commands = codec.DirectionWriter(), codec.CommandWriter(force=0.5)
+    given = []
+    for n in (3, 1, 3, 64, 3, 1):
+        batch = _batch(n, rng)
+        copy = np.sort(rng.choice(100, n, replace=False))
+        bits, q, angles = rng.integers(0, 2, n), rng.random((2, n, 4)), rng.random(n)
+        push, near = rng.integers(0, 4, (n, 4)), rng.integers(0, 2, (n, 4))
+        stamp = int(rng.integers(0, 10**12))
+        for data, msg_class, filled in (
+                (observations.encode(batch), Observation, observations.fill(batch)),
+                (proposals.encode(stamp, copy, bits, q[0], q[1]), Proposal,
+                 proposals.fill(stamp, copy, bits, q[0], q[1])),
+                (directions.encode(stamp, copy, angles), Direction, directions.fill(stamp, copy, angles)),
+                (commands.encode(stamp, copy, push, near), Command, commands.fill(stamp, copy, push, near))):
+            assert deserialize_message(data, msg_class) == filled
+            given.append((data, bytes(data), msg_class))
+    for data, copied, _ in given:
+        assert data == copied
+
+
+def test_a_frame_is_the_serialized_message_and_its_fields_write_in_place():
+    slots = cdr.layout(Proposal)
+    values = {"header.stamp.sec": 3, "header.stamp.nanosec": 4, "header.frame_id": "corner_1", "corner": 1,
+              "copy": np.arange(2), "obstacle_near": np.array([1, 0]), "q_clear": np.arange(8.0),
+              "q_near": -np.arange(8.0)}
+    frame = cdr.Writer(slots).frame(values)
+    assert frame.tobytes() == cdr.write(cdr._nest(values), slots)
+    assert frame["q_clear"].flags.aligned and frame["q_clear"].flags.writeable
+    frame["q_near"][3] = 9.5
+    frame["header.stamp.sec"][()] = 11
+    msg = deserialize_message(frame.tobytes(), Proposal)
+    assert msg.q_near[3] == 9.5 and msg.header.stamp.sec == 11 and list(msg.q_clear) == list(range(8))
+
+
 @pytest.mark.parametrize("n", [1, 64])
 def test_decoders_read_bytes_as_they_read_messages(n):
     rng = np.random.default_rng(10 + n)

@@ -547,14 +547,15 @@ def test_intermediate_node_command_equals_the_agent():
     h.close()
 
 
-def test_intermediate_node_batch_equals_intermediate_batch():
+@pytest.mark.parametrize("mode", ["tabu", "paper"])  # paper: IntermediateBatch.decide's one kernel
+def test_intermediate_node_batch_equals_intermediate_batch(mode):
     from intermediate_agent.batch import IntermediateBatch
     from intermediate_agent.intermediate_node import IntermediateNode
     from intermediate_agent.params import IntermediateParams
     from piano_sim.physics import joint_action_table
 
     node = IntermediateNode(parameter_overrides=[P("seed", value=2), P("envs", value=3),
-                                                 P("mode", value="tabu")])
+                                                 P("mode", value=mode)])
     h = Harness(node)
     commands = h.listen(Command, names.COMMAND_TOPIC)
     prop_pubs = [h.publisher(Proposal, names.proposal_topic(i)) for i in range(4)]
@@ -562,7 +563,7 @@ def test_intermediate_node_batch_equals_intermediate_batch():
     obs_pub = h.publisher(Observation, names.OBSERVATION_TOPIC)
     h.wait_matched([*prop_pubs, dir_pub, obs_pub])
     assert h.spin_until(lambda: node.command_pub.get_subscription_count() >= 1)
-    ref = IntermediateBatch("tabu", joint_action_table(), IntermediateParams(), 2, 3)
+    ref = IntermediateBatch(mode, joint_action_table(), IntermediateParams(), 2, 3)
     rng = np.random.default_rng(4)
     steps = np.zeros(3, np.int64)
     copy = np.arange(3)

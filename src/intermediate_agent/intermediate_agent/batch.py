@@ -71,6 +71,66 @@ def choose_copies(proposals, rows, actions, ux, uy, translates, moves, copies, d
                                                    levels, last_joint, rngs[copies[n]], best)
 
 
+@numba.njit(cache=True, nogil=True)
+def _gather(present, bits, clears, nears, near_out, rows_out):
+    """The corners' proposals of N copies -> near_out (N, 4) the bits told and rows_out (N, 4, 4) each
+    corner's Q-values in its state, picked by the OR of its peers' bits (a silent corner: bit 0, zeros)."""
+    for k in range(near_out.shape[0]):
+        told = 0
+        for i in range(4):
+            near_out[k, i] = present[i] and bits[i][k]
+            told += near_out[k, i]
+        for i in range(4):
+            if not present[i]:
+                rows_out[k, i, :] = 0.0
+                continue
+            row = nears[i][k] if told - near_out[k, i] > 0 else clears[i][k]
+            for a in range(4):
+                rows_out[k, i, a] = row[a]
+
+
+@numba.njit(cache=True, nogil=True)
+def decide_copies(copies, step, moved, learning, theta, final, direction, present, bits, clears, nears,
+                  rows, actions, ux, uy, translates, moves, cos_narrow, cos_wide, widen_after, any_after,
+                  deadlock, still, tried, levels, last_joint, agent_learning, rngs, best, corner_actions,
+                  near_out, rows_out, joints, pushes):
+    """The paper's agent on one observation of N copies, as IntermediateBatch.observe, proposal_rows,
+    choose and pushes do it one after the other: the outcome of the last joint action, the corners' rows,
+    the joint actions and each corner's push (0 where the episode ended)."""
+    observe_copies(copies, step, moved, learning, deadlock, still, tried, last_joint, agent_learning)
+    _gather(present, bits, clears, nears, near_out, rows_out)
+    choose_copies(rows_out, rows, actions, ux, uy, translates, moves, copies, direction, theta, final, still,
+                  tried, cos_narrow, cos_wide, widen_after, any_after, deadlock, levels, last_joint, rngs,
+                  best, joints)
+    for n in range(copies.shape[0]):
+        for i in range(4):
+            pushes[n, i] = 0 if final[n] else corner_actions[joints[n], i]
+
+
+def _proposal_args(n: int, proposals) -> tuple:
+    """(present, bits, clears, nears) as _gather takes them: tuples of one type each, zeros for a silent
+    corner."""
+    present = np.array([p is not None for p in proposals], dtype=np.bool_)
+    if not present.all():
+        dummy = (np.zeros(n, dtype=np.bool_), np.zeros((n, 4)), np.zeros((n, 4)))
+        proposals = [dummy if p is None else (np.asarray(p[0], dtype=np.bool_), p[1], p[2])
+                     for p in proposals]
+    bits, clears, nears = zip(*proposals, strict=True)
+    if len({b.dtype for b in bits}) > 1:
+        bits = tuple(np.asarray(b, dtype=np.bool_) for b in bits)
+    return (present, tuple(bits), tuple(np.ascontiguousarray(c, dtype=np.float64) for c in clears),
+            tuple(np.ascontiguousarray(q, dtype=np.float64) for q in nears))
+
+
+def proposal_rows(n: int, proposals) -> tuple[np.ndarray, np.ndarray]:
+    """Per corner (its bits (N,), Q-values with the peers' bit 0 and 1, each (N, 4)), None for a silent
+    one -> (the bits told (N, 4) bool, each corner's row (N, 4, 4)): what the intermediate agent chooses
+    from (a corner's state is its levels and the OR of its peers' bits)."""
+    near, rows = np.empty((n, 4), dtype=np.bool_), np.empty((n, 4, 4))
+    _gather(*_proposal_args(n, proposals), near, rows)
+    return near, rows
+
+
 class IntermediateBatch:
     def __init__(self, mode: str, table, params: IntermediateParams = IntermediateParams(), seed: int = 0,
                  copies: int = 1):
@@ -145,6 +205,31 @@ class IntermediateBatch:
                       np.asarray(theta, dtype=np.float64), np.asarray(final, dtype=np.bool_), self.still,
                       self.tried, *self._rule, self.levels, self.last_joint, self._rngs, self._best, joints)
         return joints
+
+    def decide(self, copy, step, moved, x, y, theta, final, learning, proposals, direction
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One observation from start to end: `observe`, the rows of the corners' proposals (as
+        proposal_rows takes them), `choose`, and the pushes, 0 for a copy whose episode ended. Returns
+        (the bits told (N, 4) bool, the joint actions (N,), the pushes (N, 4)); the paper's agent in one
+        kernel."""
+        n = len(copy)
+        if not self.compiled:
+            self.observe(copy, step, moved, x, y, theta, final, learning)
+            near, rows = proposal_rows(n, proposals)
+            joints = self.choose(copy, rows, direction, theta, final)
+            pushes = self.pushes(joints)
+            pushes[np.asarray(final, dtype=np.bool_)] = 0
+            return near, joints, pushes
+        b = np.bool_
+        near, rows = np.empty((n, 4), dtype=b), np.empty((n, 4, 4))
+        joints, pushes = np.empty(n, dtype=np.int64), np.empty((n, 4), dtype=np.int64)
+        decide_copies(np.asarray(copy, dtype=np.int64), np.asarray(step, dtype=np.int64),
+                      np.asarray(moved, dtype=b), np.asarray(learning, dtype=b),
+                      np.asarray(theta, dtype=np.float64), np.asarray(final, dtype=b),
+                      np.asarray(direction, dtype=np.float64), *_proposal_args(n, proposals), *self._geometry,
+                      *self._rule, self.still, self.tried, self.levels, self.last_joint, self._learning,
+                      self._rngs, self._best, self.corner_actions, near, rows, joints, pushes)
+        return near, joints, pushes
 
     def pushes(self, joints: np.ndarray) -> np.ndarray:
         """(N,) joint actions -> (N, 4) each corner's push."""

@@ -13,7 +13,6 @@ import sys
 import time
 from dataclasses import replace
 
-import numpy as np
 from rclpy.node import Node
 
 from piano_contract import codec, health, names, runtime
@@ -181,22 +180,10 @@ class IntermediateNode(Node):
             self._decide(o, direction, proposals)
 
     def _decide(self, o: codec.ObservationBatch, direction: codec.DirectionBatch, proposals: list) -> None:
-        final = o.final
-        self.batch.observe(o.copy, o.step, o.moved, o.x, o.y, o.theta, final, o.learning)
-        n = len(o.copy)
         # A silent corner: bit 0 and all-equal Q-values, its push chosen by the others.
-        near = np.zeros((n, 4), dtype=bool)
-        for c, p in enumerate(proposals):
-            if p is not None:
-                near[:, c] = p.obstacle_near
-        heard = (near.sum(axis=1, keepdims=True) - near) > 0
-        rows = np.zeros((n, 4, 4))
-        for c, p in enumerate(proposals):
-            if p is not None:
-                rows[:, c, :] = p.rows(heard[:, c])
-        joints = self.batch.choose(o.copy, rows, direction.direction, o.theta, final)
-        pushes = self.batch.pushes(joints)
-        pushes[final] = 0
+        near, _, pushes = self.batch.decide(o.copy, o.step, o.moved, o.x, o.y, o.theta, o.final, o.learning,
+                                            [None if p is None else (p.obstacle_near, p.q_clear, p.q_near)
+                                             for p in proposals], direction.direction)
         self.command_pub.publish(self._command.encode(o.stamp, o.copy, pushes, near))
         if o.done:
             self.save()

@@ -363,11 +363,40 @@ def _write(out: bytearray, values, slots) -> None:
             out += array.tobytes()
 
 
+class Frame:
+    """One message of one shape (its sequences' lengths and its strings) in a reusable buffer: every
+    number field a writable numpy view of it (`frame[path]`: a sequence or an array flat, a scalar
+    0-d), aligned for its type, so that a kernel can write a field in place. Fill the fields, then
+    `tobytes()` is the serialized message; fields not written keep their last values."""
+
+    __slots__ = ("_buffer", "fields")
+
+    def __init__(self, data: bytes, slots: tuple[Slot, ...]) -> None:
+        order, entries = walk(data, slots)
+        if order != "<":
+            raise ValueError("a frame is little endian")
+        # 4 bytes before the data (numpy allocates on 16-byte boundaries): CDR counts alignment from the
+        # end of the 4-byte encapsulation header, so every field is then aligned in memory.
+        self._buffer = np.zeros(len(data) + 4, dtype=np.uint8)
+        self._buffer[4:] = np.frombuffer(data, dtype=np.uint8)
+        self.fields = {e.path: self._view(e) for e in entries if e.kind != STRING}
+
+    def _view(self, e: Entry) -> np.ndarray:
+        start = e.offset + 4
+        view = self._buffer[start:start + e.count * int(e.dtype[1])].view("<" + e.dtype)
+        return view.reshape(()) if e.kind == SCALAR else view
+
+    def __getitem__(self, path: str) -> np.ndarray:
+        return self.fields[path]
+
+    def tobytes(self) -> bytes:
+        return self._buffer[4:].tobytes()
+
+
 class Writer:
     """Writes the messages of one type fast when their shape repeats: the first message of a shape (its
-    sequences' lengths and its strings) is written by `write` and cut into its fixed bytes (the
-    encapsulation, length words, strings, padding) and its numbers; the next ones are those fixed bytes
-    joined with their own numbers' bytes.
+    sequences' lengths and its strings) is written by `write` into a Frame; the next ones are its
+    numbers written into that frame's fields.
 
     `values` maps each field's dotted path ("header.stamp.sec", "copy") to its value: sequences and
     arrays as anything numpy takes (flattened in C order), strings as str."""
@@ -377,45 +406,33 @@ class Writer:
     def __init__(self, slots: tuple[Slot, ...]) -> None:
         self.slots = slots
         leaves = list(_leaves(slots, ""))
-        self._sequences = tuple((path, np.dtype("<" + slot.dtype)) for path, slot in leaves
-                                if slot.kind in (SEQUENCE, ARRAY))
+        self._numbers = tuple((path, slot.kind == SCALAR) for path, slot in leaves if slot.kind != STRING)
+        self._sequences = tuple(path for path, slot in leaves if slot.kind in (SEQUENCE, ARRAY))
         self._strings = tuple(path for path, slot in leaves if slot.kind == STRING)
-        self._scalars = {path: struct.Struct("<" + _STRUCT[slot.dtype]) for path, slot in leaves
-                         if slot.kind == SCALAR}
-        self._plans: dict[tuple, list] = {}
+        self._frames: dict[tuple, Frame] = {}
+
+    def frame(self, values: dict[str, Any]) -> Frame:
+        """A new frame of the message `values` holds, the caller's own: it writes only the fields that
+        change from message to message."""
+        return Frame(write(_nest(values), self.slots), self.slots)
 
     def write(self, values: dict[str, Any]) -> bytes:
-        arrays = [np.asarray(values[path], dtype=dtype).tobytes() for path, dtype in self._sequences]
-        key = tuple(map(len, arrays)) + tuple(values[path] for path in self._strings)
-        plan = self._plans.get(key)
-        if plan is None:
-            plan = self._learn(key, values)
-        return b"".join([piece if type(piece) is bytes else
-                         arrays[piece] if type(piece) is int else piece[1].pack(values[piece[0]])
-                         for piece in plan])
-
-    def _learn(self, key: tuple, values: dict[str, Any]) -> list:
-        """The pieces of a shape's messages, in order: fixed bytes, the index of a sequence (its bytes)
-        or (path, struct) of a scalar."""
-        data = write(_nest(values), self.slots)
-        sequence_index = {path: i for i, (path, _) in enumerate(self._sequences)}
-        plan: list = []
-        pos = 0
-        for entry in walk(data, self.slots)[1]:
-            if entry.kind == STRING:
-                continue  # in the fixed bytes: the key holds it
-            plan.append(data[pos:entry.offset])
-            if entry.kind == SCALAR:
-                plan.append((entry.path, self._scalars[entry.path]))
+        """Every number of `values` into the frame of their shape (one per shape, shared by the callers
+        of this writer: each write rewrites all of them)."""
+        key = tuple(np.size(values[path]) for path in self._sequences) + tuple(
+            values[path] for path in self._strings)
+        frame = self._frames.get(key)
+        if frame is None:
+            if len(self._frames) >= self.MAX_SHAPES:
+                self._frames.clear()
+            frame = self._frames[key] = self.frame(values)
+        fields = frame.fields
+        for path, scalar in self._numbers:
+            if scalar:
+                fields[path][()] = values[path]
             else:
-                plan.append(sequence_index[entry.path])
-            pos = entry.offset + entry.count * int(entry.dtype[1])
-        plan.append(data[pos:])
-        plan = [piece for piece in plan if piece != b""]
-        if len(self._plans) >= self.MAX_SHAPES:
-            self._plans.clear()
-        self._plans[key] = plan
-        return plan
+                fields[path][:] = np.ravel(values[path])
+        return frame.tobytes()
 
 
 def _leaves(slots: tuple[Slot, ...], prefix: str):

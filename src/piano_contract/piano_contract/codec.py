@@ -197,6 +197,33 @@ def _header_values(ns: int, frame_id: str) -> dict:
     return {"header.stamp.sec": sec, "header.stamp.nanosec": nanosec, "header.frame_id": frame_id}
 
 
+class _Frames:
+    """A writer's own frames by batch size: the serialized message of n copies kept in a cdr.Frame,
+    refilled field by field (numpy copies into its views, no bytes joined), as a step topic's messages keep
+    their shape; what `first(n)` holds and no encode writes (frame_id, corner, force) stays. `fields(n)`
+    gives the frame and its views of `paths` in that order, the stamp's two first."""
+
+    MAX = 64
+
+    def __init__(self, writer: cdr.Writer, first, paths: tuple[str, ...]) -> None:
+        self._writer, self._first, self._paths = writer, first, ("header.stamp.sec", "header.stamp.nanosec",
+                                                                 *paths)
+        self._by_size: dict[int, tuple] = {}
+
+    def fields(self, n: int) -> tuple:
+        got = self._by_size.get(n)
+        if got is None:
+            if len(self._by_size) >= self.MAX:
+                self._by_size.clear()
+            frame = self._writer.frame(self._first(n))
+            got = self._by_size[n] = (frame, *(frame[path] for path in self._paths))
+        return got
+
+
+def _put_stamp(sec: np.ndarray, nanosec: np.ndarray, ns: int) -> None:
+    sec[()], nanosec[()] = divmod(int(ns), 1_000_000_000)
+
+
 def _refuse_flags(record: cdr.Record, names: tuple[str, ...]) -> None:
     """Raise for the first of these 0/1 fields holding another value (called when one does)."""
     for name in names:
@@ -275,6 +302,10 @@ class ObservationWriter:
         self.msg = Observation()
         self.msg.header.frame_id = names.MAP_FRAME
         self.msg.range_max = float(range_max)
+        self._frames = _Frames(_OBSERVATION_OUT, self._first,
+                               ("done", "copy", "episode", "step", "x", "y", "theta", "collided", "moved",
+                                "reached", "terminated", "truncated", "learning", "path_length", "collisions",
+                                "ranges"))
 
     def fill(self, batch: ObservationBatch) -> Observation:
         m = self.msg
@@ -296,12 +327,19 @@ class ObservationWriter:
     def encode(self, batch: ObservationBatch) -> bytes:
         """The Observation `fill` makes, serialized (to publish as it is)."""
         b = batch
-        return _OBSERVATION_OUT.write({
-            **_header_values(b.stamp, names.MAP_FRAME), "done": bool(b.done), "copy": b.copy,
-            "episode": b.episode, "step": b.step, "x": b.x, "y": b.y, "theta": b.theta,
-            "collided": b.collided, "moved": b.moved, "reached": b.reached, "terminated": b.terminated,
-            "truncated": b.truncated, "learning": b.learning, "path_length": b.path_length,
-            "collisions": b.collisions, "range_max": self.msg.range_max, "ranges": b.ranges})
+        frame, sec, nanosec, done, *fields = self._frames.fields(len(b.copy))
+        _put_stamp(sec, nanosec, b.stamp)
+        done[()] = bool(b.done)
+        for field, values in zip(fields, (b.copy, b.episode, b.step, b.x, b.y, b.theta, b.collided, b.moved,
+                                          b.reached, b.terminated, b.truncated, b.learning, b.path_length,
+                                          b.collisions, np.ravel(b.ranges)), strict=True):
+            field[:] = values
+        return frame.tobytes()
+
+    def _first(self, n: int) -> dict:
+        per_copy = {name: np.zeros(n) for name in _OBSERVATION_PER_COPY}
+        return {**_header_values(0, names.MAP_FRAME), "done": False, "copy": np.zeros(n, dtype=np.uint16),
+                **per_copy, "range_max": self.msg.range_max, "ranges": np.zeros(n * RAYS)}
 
 
 _OBSERVATION_FLAGS = ("collided", "moved", "reached", "terminated", "truncated", "learning")
@@ -367,6 +405,7 @@ class ProposalWriter:
         self.msg = Proposal()
         self.msg.header.frame_id = names.corner_frame(corner)
         self.msg.corner = int(corner)
+        self._frames = _Frames(_PROPOSAL_OUT, self._first, ("copy", "obstacle_near", "q_clear", "q_near"))
 
     def fill(self, ns: int, copy: np.ndarray, obstacle_near: np.ndarray, q_clear: np.ndarray,
              q_near: np.ndarray) -> Proposal:
@@ -381,9 +420,19 @@ class ProposalWriter:
     def encode(self, ns: int, copy: np.ndarray, obstacle_near: np.ndarray, q_clear: np.ndarray,
                q_near: np.ndarray) -> bytes:
         """The Proposal `fill` makes, serialized."""
-        return _PROPOSAL_OUT.write({**_header_values(ns, self.msg.header.frame_id), "corner": self.msg.corner,
-                                    "copy": copy, "obstacle_near": obstacle_near, "q_clear": q_clear,
-                                    "q_near": q_near})
+        frame, sec, nanosec, copies, near, clear, dear = self._frames.fields(len(copy))
+        _put_stamp(sec, nanosec, ns)
+        copies[:] = copy
+        near[:] = obstacle_near
+        clear[:] = np.ravel(q_clear)
+        dear[:] = np.ravel(q_near)
+        return frame.tobytes()
+
+    def _first(self, n: int) -> dict:
+        z = np.zeros(n * N_ACTIONS)
+        return {**_header_values(0, self.msg.header.frame_id), "corner": self.msg.corner,
+                "copy": np.zeros(n, dtype=np.uint16), "obstacle_near": np.zeros(n, dtype=np.uint8),
+                "q_clear": z, "q_near": z}
 
 
 _PROPOSAL = _checked_reader(Proposal, {"obstacle_near": 1, "q_clear": N_ACTIONS, "q_near": N_ACTIONS},
@@ -420,6 +469,7 @@ class DirectionWriter:
     def __init__(self) -> None:
         self.msg = Direction()
         self.msg.header.frame_id = names.MAP_FRAME
+        self._frames = _Frames(_DIRECTION_OUT, self._first, ("copy", "direction"))
 
     def fill(self, ns: int, copy: np.ndarray, direction: np.ndarray) -> Direction:
         set_stamp(self.msg.header.stamp, ns)
@@ -429,8 +479,16 @@ class DirectionWriter:
 
     def encode(self, ns: int, copy: np.ndarray, direction: np.ndarray) -> bytes:
         """The Direction `fill` makes, serialized."""
-        return _DIRECTION_OUT.write({**_header_values(ns, names.MAP_FRAME), "copy": copy,
-                                     "direction": direction})
+        frame, sec, nanosec, copies, directions = self._frames.fields(len(copy))
+        _put_stamp(sec, nanosec, ns)
+        copies[:] = copy
+        directions[:] = direction
+        return frame.tobytes()
+
+    @staticmethod
+    def _first(n: int) -> dict:
+        return {**_header_values(0, names.MAP_FRAME), "copy": np.zeros(n, dtype=np.uint16),
+                "direction": np.zeros(n)}
 
 
 _DIRECTION = _checked_reader(Direction, {"direction": 1})
@@ -471,6 +529,7 @@ class CommandWriter:
         self.msg = Command()
         self.msg.header.frame_id = names.MAP_FRAME
         self.msg.force = float(force)
+        self._frames = _Frames(_COMMAND_OUT, self._first, ("copy", "push", "obstacle_near"))
 
     def fill(self, ns: int, copy: np.ndarray, push: np.ndarray, obstacle_near: np.ndarray) -> Command:
         set_stamp(self.msg.header.stamp, ns)
@@ -481,8 +540,17 @@ class CommandWriter:
 
     def encode(self, ns: int, copy: np.ndarray, push: np.ndarray, obstacle_near: np.ndarray) -> bytes:
         """The Command `fill` makes, serialized."""
-        return _COMMAND_OUT.write({**_header_values(ns, names.MAP_FRAME), "copy": copy, "push": push,
-                                   "obstacle_near": obstacle_near, "force": self.msg.force})
+        frame, sec, nanosec, copies, pushes, near = self._frames.fields(len(copy))
+        _put_stamp(sec, nanosec, ns)
+        copies[:] = copy
+        pushes[:] = np.ravel(push)
+        near[:] = np.ravel(obstacle_near)
+        return frame.tobytes()
+
+    def _first(self, n: int) -> dict:
+        z = np.zeros(n * N_CORNERS, dtype=np.uint8)
+        return {**_header_values(0, names.MAP_FRAME), "copy": np.zeros(n, dtype=np.uint16), "push": z,
+                "obstacle_near": z, "force": self.msg.force}
 
 
 _COMMAND = _checked_reader(Command, {"push": N_CORNERS, "obstacle_near": N_CORNERS})

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from intermediate_agent.batch import IntermediateBatch
-from learning_agents.batch import CornerBatch, peer_bits
+from learning_agents.batch import CornerBatch
 from learning_agents.qlearning import CornerLearner
 from piano_sim.vec_env import VecPianoEnv
 from piano_sim.world import Scenario
@@ -120,18 +120,12 @@ class BatchRun:
             final = obs.final
             observed = [corner.observe(obs.copy, obs.ranges, p.sensor_range, obs.step, obs.collided,
                                        obs.moved) for corner in self.corners]
-            bits = np.stack([own for own, _, _ in observed], axis=1)
-            proposals = [(clear, near) for _, clear, near in observed]
             directions = self.training.step(obs.copy, obs.step, obs.x, obs.y, obs.reached, obs.collided,
                                             obs.moved, final, obs.learning)
-            self.intermediate.observe(obs.copy, obs.step, obs.moved, obs.x, obs.y, obs.theta, final,
-                                      obs.learning)
-            heard = peer_bits(bits)
-            rows = np.empty((len(obs), 4, 4))
-            for i, (clear, near) in enumerate(proposals):
-                rows[:, i, :] = np.where(heard[:, i, None] > 0, near, clear)
-            joints = self.intermediate.choose(obs.copy, rows, directions, obs.theta, final)
-            pushes = self.intermediate.pushes(joints)
+            near, joints, pushes = self.intermediate.decide(obs.copy, obs.step, obs.moved, obs.x, obs.y,
+                                                            obs.theta, final, obs.learning, observed,
+                                                            directions)
+            heard = (near.sum(axis=1, keepdims=True) - near) > 0
             for i, corner in enumerate(self.corners):
                 corner.command(pushes[:, i], heard[:, i], obs.learning, final)
             follower.on_command(k, obs.copy, joints)

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from .options import RunConfig
@@ -73,7 +74,10 @@ class RunFollower:
     # commands
     def on_command(self, stamp: int, copy, joints) -> None:
         copy = np.asarray(copy)
-        rows = range(len(copy)) if self.trace else np.flatnonzero(copy == 0).tolist()
+        if self.trace:
+            rows = range(len(copy))
+        else:  # copy 0 alone: the first row when the batch holds it (copies ascend)
+            rows = (0,) if len(copy) and copy[0] == 0 else ()
         for n in rows:
             c, joint = int(copy[n]), int(joints[n])
             if not self._followed(c) and (stamp, c) not in self._waiting:
@@ -100,26 +104,24 @@ class RunFollower:
         copy = np.asarray(obs.copy, dtype=np.int64)
         if len(copy) and copy[-1] >= self.copies:
             raise FollowError(f"observation of copy {int(copy[-1])}, but the run has {self.copies} copies")
-        episode, step = np.asarray(obs.episode), np.asarray(obs.step)
-        final = np.asarray(obs.terminated | obs.truncated)
-        starts = episode != self._episode[copy]
-        repeated = ~starts & (step == self._last_step[copy]) & (stamp == self._last_stamp[copy])
-        going = ~starts & ~repeated
-        wrong = going & (step != self._last_step[copy] + 1)
-        if wrong.any():
-            n = int(np.flatnonzero(wrong)[0])
-            raise FollowError(f"copy {int(copy[n])}, episode {int(episode[n])}: step {int(step[n])} after "
-                              "step "
-                              f"{int(self._last_step[copy[n]])} (observations lost?)")
-        for n in np.flatnonzero(starts).tolist():
+        step = np.asarray(obs.step, dtype=np.int64)
+        wrong, starts, going, fresh, ended, before = _schedule(
+            copy, np.asarray(obs.episode, dtype=np.int64), step, np.asarray(obs.final, dtype=np.bool_), stamp,
+            self._episode, self._last_step, self._last_stamp)
+        if wrong >= 0:
+            n = wrong
+            raise FollowError(f"copy {int(copy[n])}, episode {int(obs.episode[n])}: step {int(step[n])} "
+                              f"after step {int(before[n])} (observations lost?)")
+        for n in starts.tolist():
             self._start(obs, n, int(copy[n]), now)
-        for n in np.flatnonzero(going).tolist() if self.trace else \
-                [n for n in np.flatnonzero(going & (copy == 0)).tolist() if self._followed(0)]:
+        if self.trace:
+            rows = going.tolist()
+        else:  # copy 0 alone: the first row when the batch holds it (copies ascend)
+            rows = [0] if len(going) and going[0] == 0 and copy[0] == 0 and self._followed(0) else []
+        for n in rows:
             self._row(obs, n, int(copy[n]))
-        fresh = ~repeated
-        self._last_step[copy[fresh]] = step[fresh]
-        self._last_stamp[copy[fresh]] = stamp
-        for n in np.flatnonzero(final & fresh).tolist():
+        _advance_schedule(copy, step, stamp, fresh, self._last_step, self._last_stamp)
+        for n in ended.tolist():
             self._end_episode(self._current[int(copy[n])], obs, n, now)
         if obs.done:
             if len(self.results) != self._expected:
@@ -230,3 +232,43 @@ class RunFollower:
         if not self.trace:
             return None
         return [tuple(row) for _, row in sorted(self._rows.items())]
+
+
+@numba.njit(cache=True, nogil=True)
+def _schedule(copy, episode, step, final, stamp, current, last_step, last_stamp):
+    """One observation against each copy's schedule: (the first row whose step does not follow its
+    copy's last, -1 if none; the rows that start an episode, those that go on from the last step, both
+    in row order, those whose episode ends here; each row's copy's last step before). A row repeating its
+    copy's last step and stamp (the same observation again) is none of them."""
+    n = copy.shape[0]
+    starts, going, fresh = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    ended, before = np.empty(n, np.int64), np.empty(n, np.int64)
+    s = g = f = e = 0
+    for k in range(n):
+        c = copy[k]
+        before[k] = last_step[c]
+        if episode[k] != current[c]:
+            starts[s] = k
+            s += 1
+        elif step[k] == last_step[c] and stamp == last_stamp[c]:
+            continue
+        elif step[k] != last_step[c] + 1:
+            return k, starts[:0], going[:0], fresh[:0], ended[:0], before
+        else:
+            going[g] = k
+            g += 1
+        fresh[f] = k
+        f += 1
+        if final[k]:
+            ended[e] = k
+            e += 1
+    return -1, starts[:s], going[:g], fresh[:f], ended[:e], before
+
+
+@numba.njit(cache=True, nogil=True)
+def _advance_schedule(copy, step, stamp, fresh, last_step, last_stamp):
+    """The rows that started an episode or went on become their copies' last step."""
+    for k in fresh:
+        c = copy[k]
+        last_step[c] = step[k]
+        last_stamp[c] = stamp
