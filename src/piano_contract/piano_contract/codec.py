@@ -587,8 +587,10 @@ def same_copies(a: np.ndarray, b: np.ndarray) -> bool:
 
 def joint_actions(push: np.ndarray) -> np.ndarray:
     """(N, 4) corner actions -> (N,) joint action indices sum a_i 4^i (piano_sim.physics)."""
-    push = np.asarray(push, dtype=np.int64)
-    return push[:, 0] + 4 * push[:, 1] + 16 * push[:, 2] + 64 * push[:, 3]
+    return np.asarray(push, dtype=np.int64) @ _JOINT_DIGITS
+
+
+_JOINT_DIGITS = np.array([1, 4, 16, 64], dtype=np.int64)
 
 
 # -- episode statistics ----------------------------------------------------------------------------

@@ -222,14 +222,15 @@ class VecPianoEnv:
     def _observe(self, copies: np.ndarray, flags: np.ndarray, ranges: np.ndarray | None = None) -> Batch:
         if ranges is None:
             ranges = np.stack([self._reset_ranges[c] for c in copies.tolist()])
-        state, stats = self.state[copies], self.stats[copies]
-        learning = self.episode[copies] < self.episodes
-        final = flags[:, 3] | flags[:, 4]
-        done = bool(final.all()) and not any(self._more(c) for c in copies.tolist()) and \
+        # Gathered field-major: each field one contiguous row of a new array (fewer numpy calls a step).
+        x, y, theta = self.state[copies].T.copy()
+        steps, collisions, path_length = self.stats[copies].T.copy()
+        collided, moved, reached, terminated, truncated = flags.T.copy()
+        episode = self.episode[copies]
+        learning = episode < self.episodes
+        done = bool((terminated | truncated).all()) and not any(self._more(c) for c in copies.tolist()) and \
             (self.evaluating or self.eval_episodes == 0)
-        self._last = Batch(copies, self.episode[copies].copy(), stats[:, 0].astype(np.int64), state[:,
-                                                                                                    0].copy(),
-                           state[:, 1].copy(), state[:, 2].copy(), *(flags[:, i].copy() for i in range(5)),
-                           learning, stats[:, 2].copy(), stats[:, 1].astype(np.int64),
+        self._last = Batch(copies, episode, steps.astype(np.int64), x, y, theta, collided, moved, reached,
+                           terminated, truncated, learning, path_length, collisions.astype(np.int64),
                            ranges.astype(np.float32), done)
         return self._last
