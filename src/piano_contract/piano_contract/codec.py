@@ -21,6 +21,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from nav_msgs.msg import OccupancyGrid
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -587,10 +588,18 @@ def same_copies(a: np.ndarray, b: np.ndarray) -> bool:
 
 def joint_actions(push: np.ndarray) -> np.ndarray:
     """(N, 4) corner actions -> (N,) joint action indices sum a_i 4^i (piano_sim.physics)."""
-    return np.asarray(push, dtype=np.int64) @ _JOINT_DIGITS
+    push = np.ascontiguousarray(push, dtype=np.int64)
+    if push.ndim != 2 or push.shape[1] != N_CORNERS:
+        raise ValueError(f"pushes of shape {push.shape}, not (N, {N_CORNERS})")
+    return _joint_actions(push)
 
 
-_JOINT_DIGITS = np.array([1, 4, 16, 64], dtype=np.int64)
+@numba.njit(cache=True, nogil=True)
+def _joint_actions(push):
+    out = np.empty(push.shape[0], dtype=np.int64)
+    for n in range(push.shape[0]):
+        out[n] = push[n, 0] + 4 * push[n, 1] + 16 * push[n, 2] + 64 * push[n, 3]
+    return out
 
 
 # -- episode statistics ----------------------------------------------------------------------------

@@ -54,6 +54,24 @@ class Batch:
 
 
 @numba.njit(cache=True, nogil=True)
+def _gather(copies, state, stats, flags, episode, episodes, floats, ints, bools):
+    """The observation of `copies` into floats (x, y, theta, path length), ints (episode, steps,
+    collisions) and bools (collided, moved, reached, terminated, truncated, learning), one row per field;
+    True when every copy's episode ended."""
+    all_final = True
+    for n in range(copies.shape[0]):
+        c = copies[n]
+        floats[0, n], floats[1, n], floats[2, n] = state[c, 0], state[c, 1], state[c, 2]
+        floats[3, n] = stats[c, 2]
+        ints[0, n], ints[1, n], ints[2, n] = episode[c], np.int64(stats[c, 0]), np.int64(stats[c, 1])
+        for i in range(5):
+            bools[i, n] = flags[n, i]
+        bools[5, n] = episode[c] < episodes
+        all_final = all_final and (flags[n, 3] or flags[n, 4])
+    return all_final
+
+
+@numba.njit(cache=True, nogil=True)
 def step_copy(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
               ray_angles, sensor_range, chunks, tx, ty, rotation, moves, goal, max_steps, c, j, state, stats,
               flags, ranges):
@@ -222,15 +240,17 @@ class VecPianoEnv:
     def _observe(self, copies: np.ndarray, flags: np.ndarray, ranges: np.ndarray | None = None) -> Batch:
         if ranges is None:
             ranges = np.stack([self._reset_ranges[c] for c in copies.tolist()])
-        # Gathered field-major: each field one contiguous row of a new array (fewer numpy calls a step).
-        x, y, theta = self.state[copies].T.copy()
-        steps, collisions, path_length = self.stats[copies].T.copy()
-        collided, moved, reached, terminated, truncated = flags.T.copy()
-        episode = self.episode[copies]
-        learning = episode < self.episodes
-        done = bool((terminated | truncated).all()) and not any(self._more(c) for c in copies.tolist()) and \
+        # Gathered field-major by one kernel: each field one contiguous row of three new arrays.
+        n = len(copies)
+        floats, ints = np.empty((4, n)), np.empty((3, n), dtype=np.int64)
+        bools = np.empty((6, n), dtype=np.bool_)
+        all_final = _gather(copies, self.state, self.stats, flags, self.episode, self.episodes, floats, ints,
+                            bools)
+        done = all_final and not any(self._more(c) for c in copies.tolist()) and \
             (self.evaluating or self.eval_episodes == 0)
-        self._last = Batch(copies, episode, steps.astype(np.int64), x, y, theta, collided, moved, reached,
-                           terminated, truncated, learning, path_length, collisions.astype(np.int64),
-                           ranges.astype(np.float32), done)
+        x, y, theta, path_length = floats
+        episode, steps, collisions = ints
+        collided, moved, reached, terminated, truncated, learning = bools
+        self._last = Batch(copies, episode, steps, x, y, theta, collided, moved, reached, terminated,
+                           truncated, learning, path_length, collisions, ranges.astype(np.float32), done)
         return self._last
