@@ -139,6 +139,11 @@ def test_writers_reuse_their_frames_without_stale_values():
             given.append((data, bytes(data), msg_class))
     for data, copied, _ in given:
         assert data == copied
+    for n in (2, 5, 2):  # a corner node's path: its kernel writes the fields in place
+        copy, bits, q = np.arange(n), rng.integers(0, 2, n), rng.random((2, n, 4))
+        near, clear, dear = proposals.fields(n)
+        near[:], clear[:], dear[:] = bits, q[0], q[1]
+        assert proposals.encode_fields(3, copy) == proposals.encode(3, copy, bits, q[0], q[1])
 
 
 def test_a_frame_is_the_serialized_message_and_its_fields_write_in_place():

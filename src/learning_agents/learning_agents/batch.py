@@ -129,15 +129,18 @@ class CornerBatch:
             _warm_up()
 
     def observe(self, copy: np.ndarray, ranges: np.ndarray, sensor_range: float, step: np.ndarray,
-                collided: np.ndarray, moved: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                collided: np.ndarray, moved: np.ndarray, out: tuple | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """An observation's ranges (N, 4, 5) (this corner reads its own five) -> its bits (N,) uint8 and
-        its proposal rows (q_clear, q_near), each (N, 4)."""
+        its proposal rows (q_clear, q_near), each (N, 4); into `out` (those three arrays) when given (the
+        corner node: the fields of the Proposal it publishes)."""
         n = len(copy)
         p = self.learner.params
-        levels, bits = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.uint8)
+        levels = np.empty(n, dtype=np.int64)
         pending = np.empty(n, dtype=np.bool_)
         prev_state, prev_action = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        clear, near = np.empty((n, 4)), np.empty((n, 4))
+        bits, clear, near = out if out is not None else (np.empty(n, dtype=np.uint8), np.empty((n, 4)),
+                                                         np.empty((n, 4)))
         copy = np.asarray(copy, dtype=np.int64)
         collided, moved = np.asarray(collided, dtype=np.bool_), np.asarray(moved, dtype=np.bool_)
         observe_corner(self.learner.q, np.asarray(ranges, dtype=np.float32), self.learner.corner,

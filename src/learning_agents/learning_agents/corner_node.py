@@ -136,9 +136,9 @@ class CornerNode(Node):
         if self.proposed is not None or not self.queue:
             return
         obs = self.queue.pop(0)
-        bits, clear, near = self.batch.observe(obs.copy, obs.ranges, self.sensor_range or obs.range_max,
-                                               obs.step, obs.collided, obs.moved)
-        self.proposal_pub.publish(self._proposal.encode(obs.stamp, obs.copy, bits, clear, near))
+        self.batch.observe(obs.copy, obs.ranges, self.sensor_range or obs.range_max, obs.step, obs.collided,
+                           obs.moved, out=self._proposal.fields(len(obs.copy)))
+        self.proposal_pub.publish(self._proposal.encode_fields(obs.stamp, obs.copy))
         self.proposed, self.last_stamp = obs, obs.stamp
         self.waiting_since = time.monotonic_ns()
 

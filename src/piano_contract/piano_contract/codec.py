@@ -418,6 +418,19 @@ class ProposalWriter:
         m.q_near = _put(q_near, np.float64, "d")
         return m
 
+    def fields(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The obstacle_near (N,) uint8, q_clear and q_near (N, 4) fields of this writer's message of n
+        copies, to write in place; then `encode_fields`."""
+        _, _, _, _, near, clear, dear = self._frames.fields(n)
+        return near, clear.reshape(n, N_ACTIONS), dear.reshape(n, N_ACTIONS)
+
+    def encode_fields(self, ns: int, copy: np.ndarray) -> bytes:
+        """The Proposal of these copies with the fields written in place (`fields`), serialized."""
+        frame, sec, nanosec, copies, *_ = self._frames.fields(len(copy))
+        _put_stamp(sec, nanosec, ns)
+        copies[:] = copy
+        return frame.tobytes()
+
     def encode(self, ns: int, copy: np.ndarray, obstacle_near: np.ndarray, q_clear: np.ndarray,
                q_near: np.ndarray) -> bytes:
         """The Proposal `fill` makes, serialized."""
