@@ -10,6 +10,7 @@ import pytest
 
 from intermediate_agent.params import IntermediateParams
 from learning_agents.params import LearnerParams
+from piano_contract import parallel
 from piano_sim.world import load
 from piano_training import fused
 from piano_training.batch_run import BatchRun
@@ -98,8 +99,8 @@ def batch(world: str, config: RunConfig, compiled: bool):
 @pytest.mark.parametrize("envs, parallel_from", [(3, 8), (12, 8), (12, 100)])
 def test_copies_equal_the_step_by_step_batch(envs, parallel_from, monkeypatch):
     """Serial and parallel (numba threads over the copies) simulator steps alike."""
-    monkeypatch.setattr(fused, "PARALLEL_FROM", parallel_from)
-    monkeypatch.setattr(fused, "THREADS", 2)  # as NUMBA_NUM_THREADS=2 asks
+    monkeypatch.setattr(parallel, "PARALLEL_FROM", parallel_from)
+    monkeypatch.setattr(parallel, "THREADS", 2)  # as NUMBA_NUM_THREADS=2 asks
     config = RunConfig(episodes=3, eval_episodes=2, max_steps=400, seed=3, envs=envs)
     reference, ref_follower = batch("room", config, compiled=False)
     run, follower = batch("room", config, compiled=True)
@@ -182,6 +183,28 @@ def test_the_serial_and_parallel_kernels_have_cache_files_of_their_own():
 
 
 def test_threads_are_asked_for_not_numbas_default():
-    assert fused.asked_threads({}) == 1
-    assert fused.asked_threads({"NUMBA_NUM_THREADS": "2"}) == 2
-    assert fused.asked_threads({"NUMBA_NUM_THREADS": "many"}) == 1
+    assert parallel.asked_threads({}) == 1
+    assert parallel.asked_threads({"NUMBA_NUM_THREADS": "2"}) == 2
+    assert parallel.asked_threads({"NUMBA_NUM_THREADS": "many"}) == 1
+
+
+def test_the_simulators_batch_step_is_the_same_on_numbas_threads():
+    """vec_env's step_copies and its parallel twin (piano_contract.parallel.kernel_for picks it when threads
+    are asked for): the same poses, statistics, flags and ranges, step after step."""
+    from piano_sim.params import SimParams
+    from piano_sim.vec_env import VecPianoEnv, step_copies, step_copies_parallel
+
+    vec = VecPianoEnv(load("room"), SimParams(max_steps=50), 16, 1, 0)
+    vec.start()
+    copies = np.arange(16, dtype=np.int64)
+    state, stats = vec.state.copy(), vec.stats.copy()
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        joints = rng.integers(0, 256, 16)
+        out = []
+        for kernel, s, t in ((step_copies, vec.state, vec.stats), (step_copies_parallel, state, stats)):
+            flags, ranges = np.zeros((16, 5), dtype=np.bool_), np.empty((16, 4, 5))
+            kernel(*vec._world, *vec._motion, copies, joints, s, t, flags, ranges)  # noqa: SLF001
+            out.append((flags, ranges))
+        assert np.array_equal(vec.state, state) and np.array_equal(vec.stats, stats)
+        assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])

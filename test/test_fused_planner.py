@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from piano_contract import parallel
 from piano_sim.world import load
 from piano_training import fused, fused_planner
 from piano_training.batch_run import BatchRun
@@ -113,8 +114,8 @@ def batch(world: str, config: RunConfig, compiled: bool):
 def test_copies_equal_the_step_by_step_batch(world, envs, threads, monkeypatch):
     """Shared planner and heading tables, a copy replanning when another found the goal; the corners'
     proposals and the simulator's steps serial, or on numba's threads (as NUMBA_NUM_THREADS=2 asks)."""
-    monkeypatch.setattr(fused, "THREADS", threads)  # fused.kernel_for's rule, which this loop uses too
-    monkeypatch.setattr(fused, "PARALLEL_FROM", 2)
+    monkeypatch.setattr(parallel, "THREADS", threads)  # piano_contract.parallel's rule
+    monkeypatch.setattr(parallel, "PARALLEL_FROM", 2)
     config = replace(CONFIG, episodes=2, eval_episodes=2, max_steps=400, seed=3, envs=envs)
     reference, ref_follower = batch(world, config, compiled=False)
     run, follower = batch(world, config, compiled=True)

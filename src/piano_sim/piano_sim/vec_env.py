@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from piano_contract.parallel import compiled_twice, kernel_for
+
 from . import collision
 from .env import PianoEnv
 from .params import SimParams
@@ -105,17 +107,20 @@ def step_copy(occupied, clearance, resolution, origin_x, origin_y, boundary, rea
                         sensor_range, ranges)
 
 
-@numba.njit(cache=True, nogil=True)
-def step_copies(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
-                ray_angles, sensor_range, chunks, tx, ty, rotation, moves, goal, max_steps, copies, joints,
-                state, stats, flags, ranges):
-    """step_copy of every copy in `copies` with its joint action; flags (n, 5), ranges (n, 4, 5) out."""
-    for n in range(copies.shape[0]):
+def _step_copies(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
+                 ray_angles, sensor_range, chunks, tx, ty, rotation, moves, goal, max_steps, copies, joints,
+                 state, stats, flags, ranges):
+    """step_copy of every copy in `copies` with its joint action; flags (n, 5), ranges (n, 4, 5) out. The
+    copies share nothing: on numba's threads in the parallel twin."""
+    for n in numba.prange(copies.shape[0]):
         step_copy(occupied, clearance, resolution, origin_x, origin_y, boundary, reach, spacing, corners,
                   ray_angles, sensor_range, chunks, tx, ty, rotation, moves, goal, max_steps, copies[n],
                   joints[n], state, stats, flags[n], ranges[n])
 
 
+
+
+step_copies, step_copies_parallel = compiled_twice(_step_copies, "_step_copies")
 
 
 def kernel_args(env: PianoEnv) -> tuple[tuple, tuple]:
@@ -204,9 +209,9 @@ class VecPianoEnv:
             moving = copies[stepped]
             out_flags = np.zeros((len(moving), 5), dtype=np.bool_)
             out_ranges = np.empty((len(moving), 4, 5))
-            step_copies(*self._world, *self._motion, moving, self._joints_of(last, joints, moving),
-                        self.state,
-                        self.stats, out_flags, out_ranges)
+            step = kernel_for(len(moving), step_copies, step_copies_parallel)
+            step(*self._world, *self._motion, moving, self._joints_of(last, joints, moving), self.state,
+                 self.stats, out_flags, out_ranges)
             flags[stepped] = out_flags
             ranges[stepped] = out_ranges
         for k in np.flatnonzero(~stepped):
@@ -217,7 +222,8 @@ class VecPianoEnv:
     def _step_all(self, copies: np.ndarray, joints: np.ndarray) -> Batch:
         flags = np.zeros((len(copies), 5), dtype=np.bool_)
         ranges = np.empty((len(copies), 4, 5))
-        step_copies(*self._world, *self._motion, copies, joints, self.state, self.stats, flags, ranges)
+        step = kernel_for(len(copies), step_copies, step_copies_parallel)
+        step(*self._world, *self._motion, copies, joints, self.state, self.stats, flags, ranges)
         return self._observe(copies, flags, ranges)
 
     @staticmethod

@@ -21,8 +21,6 @@ corners of equal parameters. Anything else takes the step-by-step loops.
 from __future__ import annotations
 
 import math
-import os
-import types
 
 import numba
 import numpy as np
@@ -30,31 +28,11 @@ import numpy as np
 from intermediate_agent.selector import _ROWS, IntermediateAgent, _choose_kernel
 from learning_agents.batch import _tentative
 from learning_agents.qlearning import _update, corner_states
+from piano_contract.parallel import compiled_twice, kernel_for
 from piano_contract.typed_lists import typed_list
 from piano_sim.vec_env import step_copy
 from training_agent.batch import ANGLES, STEP_COLS, STEP_ROWS
 from training_agent.td import TDTrainingAgent, _best_neighbours, _td_update
-
-PARALLEL_FROM = 8  # copies from which the simulator's step runs on numba's threads, when asked for
-
-
-def asked_threads(environ=os.environ) -> int:
-    """numba threads the user asked for with NUMBA_NUM_THREADS; 1 (the serial kernel) when unset. Not
-    numba's own default (every core): a parallel step waits for its slowest thread every step, so
-    another busy process on one core made it 10x slower than the serial kernel (docs/BENCHMARKS.md,
-    "Training speed: fused loop"); on cores that are otherwise idle it pays, and the user says so."""
-    try:
-        return max(1, int(environ.get("NUMBA_NUM_THREADS", "1")))
-    except ValueError:
-        return 1  # numba itself refuses such a value when it starts its threads
-
-
-THREADS = asked_threads()
-
-
-def kernel_for(copies: int, serial, parallel):
-    """The parallel variant when threads were asked for and there are enough copies to share out."""
-    return parallel if THREADS > 1 and copies >= PARALLEL_FROM else serial
 
 
 def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alpha, gamma, penalty,
@@ -201,17 +179,6 @@ def _choose(geometry, rule, c, state, flags, direction, rows, still, tried, last
     joint = best[0] if count == 1 else best[i_rngs[c].integers(0, count)]
     last_joint[c] = joint
     return joint
-
-
-def compiled_twice(py_func, name: str):
-    """(serial, parallel) numba functions of py_func. numba's cache names a function's file by its
-    qualified name, so the parallel one gets a name of its own: with one name, whichever variant was
-    compiled first would be loaded from the cache for both."""
-    twin = types.FunctionType(py_func.__code__, py_func.__globals__, f"{name}_parallel", py_func.__defaults__,
-                              py_func.__closure__)
-    twin.__qualname__ = f"{name}_parallel"
-    serial = numba.njit(cache=True, nogil=True)(py_func)
-    return serial, numba.njit(cache=True, nogil=True, parallel=True)(twin)
 
 
 fused_steps, fused_steps_parallel = compiled_twice(_fused_steps, "_fused_steps")

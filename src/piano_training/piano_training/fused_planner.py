@@ -33,12 +33,13 @@ import numpy as np
 from intermediate_agent import heading_kernels as hk
 from intermediate_agent.heading import HeadingIntermediateAgent
 from intermediate_agent.selector import _ROWS
+from piano_contract.parallel import compiled_twice, kernel_for
 from piano_contract.typed_lists import set_item, typed_list
 from piano_sim.vec_env import kernel_args, step_copy
 from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
 
-from .fused import _learn, _mark_ended, _propose, compiled_twice, kernel_for
+from .fused import _learn, _mark_ended, _propose
 from .results import EpisodeResult
 
 
