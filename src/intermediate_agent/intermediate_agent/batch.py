@@ -109,17 +109,21 @@ def decide_copies(copies, step, moved, learning, theta, final, direction, presen
 
 def _proposal_args(n: int, proposals) -> tuple:
     """(present, bits, clears, nears) as _gather takes them: tuples of one type each, zeros for a silent
-    corner."""
-    present = np.array([p is not None for p in proposals], dtype=np.bool_)
-    if not present.all():
+    corner. The Q-values as the corners give them (float64 (N, 4), C order: the decoder's and CornerBatch's)
+    are passed as they are: converting each costs more than the step's kernel at small batches."""
+    present = tuple(p is not None for p in proposals)
+    if not all(present):
         dummy = (np.zeros(n, dtype=np.bool_), np.zeros((n, 4)), np.zeros((n, 4)))
         proposals = [dummy if p is None else (np.asarray(p[0], dtype=np.bool_), p[1], p[2])
                      for p in proposals]
     bits, clears, nears = zip(*proposals, strict=True)
-    if len({b.dtype for b in bits}) > 1:
+    if not bits[0].dtype == bits[1].dtype == bits[2].dtype == bits[3].dtype:
         bits = tuple(np.asarray(b, dtype=np.bool_) for b in bits)
-    return (present, tuple(bits), tuple(np.ascontiguousarray(c, dtype=np.float64) for c in clears),
-            tuple(np.ascontiguousarray(q, dtype=np.float64) for q in nears))
+    if not all(type(q) is np.ndarray and q.dtype == np.float64 and q.flags.c_contiguous
+               for q in (*clears, *nears)):
+        clears = tuple(np.ascontiguousarray(c, dtype=np.float64) for c in clears)
+        nears = tuple(np.ascontiguousarray(q, dtype=np.float64) for q in nears)
+    return present, bits, clears, nears
 
 
 def proposal_rows(n: int, proposals) -> tuple[np.ndarray, np.ndarray]:
