@@ -74,3 +74,10 @@ def test_bag_info_lists_the_observations(tmp_path, capsys):
     assert "/piano/observation" in out and "piano_interfaces/msg/Observation" in out and "4 msgs" in out
     assert bag_cli.cmd_bag(argparse.Namespace(bag_command="repair", folder=tmp_path / "nothing")) == 1
     assert capsys.readouterr().err.startswith("piano bag repair: error:")
+    # the run's output folder, not its bag: one line that says where the bag is, nothing written there
+    for command in ("info", "repair"):
+        assert bag_cli.cmd_bag(argparse.Namespace(bag_command=command, folder=tmp_path)) == 1
+        err = capsys.readouterr().err
+        assert err == (f"piano bag {command}: error: {tmp_path} is not a bag folder: no metadata.yaml and no "
+                       f".mcap file (the run's bag is {tmp_path / 'bag'})\n")
+    assert not (tmp_path / "metadata.yaml").exists()

@@ -8,16 +8,28 @@ from pathlib import Path
 
 from .bag import BagError
 from .metadata import METADATA_FILE, read_metadata
-from .repair import read_bag_stats, repair_bag
+from .repair import bag_files, read_bag_stats, repair_bag
 
 
 def _fmt_ns(ns: int) -> str:
     return f"{ns / 1e9:.3f} s"
 
 
-def info(folder: Path) -> str:
+def _check_bag_folder(folder: Path) -> None:
+    """A folder with a metadata.yaml or an .mcap file; else one line saying so (and where a run's bag
+    is, for the run's output folder)."""
     if not folder.is_dir():
         raise BagError(f"{folder} is not a bag folder")
+    if (folder / METADATA_FILE).exists() or bag_files(folder):
+        return
+    inner = folder / "bag"
+    hint = f" (the run's bag is {inner})" if inner.is_dir() and ((inner / METADATA_FILE).exists()
+                                                                 or bag_files(inner)) else ""
+    raise BagError(f"{folder} is not a bag folder: no {METADATA_FILE} and no .mcap file{hint}")
+
+
+def info(folder: Path) -> str:
+    _check_bag_folder(folder)
     if (folder / METADATA_FILE).exists():
         data = read_metadata(folder)
         source = METADATA_FILE
@@ -44,6 +56,7 @@ def info(folder: Path) -> str:
 
 
 def repair(folder: Path) -> str:
+    _check_bag_folder(folder)
     report = repair_bag(folder)
     lines = []
     for f in report.files:
