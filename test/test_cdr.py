@@ -268,3 +268,23 @@ def test_a_composed_graphs_nodes_share_one_decode_and_each_refuses_a_bad_message
     batch.x[0] = 1.0
     other = codec.decode_observation(writer.encode(batch))
     assert other is not first and other.x[0] == 1.0
+
+
+def test_an_encode_of_arrays_that_do_not_fit_the_copies_is_the_message_they_make():
+    """A malformed batch (a test's, a client's) is encoded as it is, as fill makes it, so that its receivers
+    refuse it with their reason; the writer's next message of the right shape is whole again."""
+    proposals, commands = codec.ProposalWriter(0), codec.CommandWriter()
+    good = proposals.encode(1, np.arange(2), np.zeros(2), np.ones((2, 4)), np.ones((2, 4)))
+    bad = proposals.encode(2, np.arange(2), np.zeros(3), np.ones((2, 4)), np.ones((2, 3)))
+    assert deserialize_message(bad, Proposal) == proposals.fill(2, np.arange(2), np.zeros(3), np.ones((2, 4)),
+                                                                np.ones((2, 3)))
+    with pytest.raises(codec.CodecError):
+        codec.decode_proposal(bad)
+    assert proposals.encode(1, np.arange(2), np.zeros(2), np.ones((2, 4)), np.ones((2, 4))) == good
+    bad = commands.encode(3, np.arange(2), np.zeros((2, 3)), np.zeros((2, 4)))
+    with pytest.raises(codec.CodecError):
+        codec.decode_command(bad)
+    batch = _batch(2, np.random.default_rng(1))
+    batch.ranges = np.zeros((2, 4, 4), dtype=np.float32)
+    with pytest.raises(codec.CodecError):
+        codec.decode_observation(codec.ObservationWriter().encode(batch))

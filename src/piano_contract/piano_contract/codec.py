@@ -202,7 +202,9 @@ class _Frames:
     """A writer's own frames by batch size: the serialized message of n copies kept in a cdr.Frame,
     refilled field by field (numpy copies into its views, no bytes joined), as a step topic's messages keep
     their shape; what `first(n)` holds and no encode writes (frame_id, corner, force) stays. `fields(n)`
-    gives the frame and its views of `paths` in that order, the stamp's two first."""
+    gives the frame and its views of `paths` in that order, the stamp's two first. An encode whose arrays
+    do not all fit the copies' count (a test's malformed message, a client's bug) is written as it is by
+    the writer's general path, as `fill` would: its receivers refuse it with a reason."""
 
     MAX = 64
 
@@ -329,12 +331,20 @@ class ObservationWriter:
         """The Observation `fill` makes, serialized (to publish as it is)."""
         b = batch
         frame, sec, nanosec, done, *fields = self._frames.fields(len(b.copy))
+        try:
+            for field, values in zip(fields, (b.copy, b.episode, b.step, b.x, b.y, b.theta, b.collided,
+                                              b.moved, b.reached, b.terminated, b.truncated, b.learning,
+                                              b.path_length, b.collisions, np.ravel(b.ranges)), strict=True):
+                field[:] = values
+        except ValueError:  # (see _Frames)
+            return _OBSERVATION_OUT.write({
+                **_header_values(b.stamp, names.MAP_FRAME), "done": bool(b.done), "copy": b.copy,
+                "episode": b.episode, "step": b.step, "x": b.x, "y": b.y, "theta": b.theta,
+                "collided": b.collided, "moved": b.moved, "reached": b.reached, "terminated": b.terminated,
+                "truncated": b.truncated, "learning": b.learning, "path_length": b.path_length,
+                "collisions": b.collisions, "range_max": self.msg.range_max, "ranges": b.ranges})
         _put_stamp(sec, nanosec, b.stamp)
         done[()] = bool(b.done)
-        for field, values in zip(fields, (b.copy, b.episode, b.step, b.x, b.y, b.theta, b.collided, b.moved,
-                                          b.reached, b.terminated, b.truncated, b.learning, b.path_length,
-                                          b.collisions, np.ravel(b.ranges)), strict=True):
-            field[:] = values
         return frame.tobytes()
 
     def _first(self, n: int) -> dict:
@@ -435,11 +445,16 @@ class ProposalWriter:
                q_near: np.ndarray) -> bytes:
         """The Proposal `fill` makes, serialized."""
         frame, sec, nanosec, copies, near, clear, dear = self._frames.fields(len(copy))
+        try:
+            near[:] = obstacle_near
+            clear[:] = np.ravel(q_clear)
+            dear[:] = np.ravel(q_near)
+        except ValueError:  # (see _Frames)
+            return _PROPOSAL_OUT.write({**_header_values(ns, self.msg.header.frame_id),
+                                        "corner": self.msg.corner, "copy": copy,
+                                        "obstacle_near": obstacle_near, "q_clear": q_clear, "q_near": q_near})
         _put_stamp(sec, nanosec, ns)
         copies[:] = copy
-        near[:] = obstacle_near
-        clear[:] = np.ravel(q_clear)
-        dear[:] = np.ravel(q_near)
         return frame.tobytes()
 
     def _first(self, n: int) -> dict:
@@ -494,9 +509,13 @@ class DirectionWriter:
     def encode(self, ns: int, copy: np.ndarray, direction: np.ndarray) -> bytes:
         """The Direction `fill` makes, serialized."""
         frame, sec, nanosec, copies, directions = self._frames.fields(len(copy))
+        try:
+            directions[:] = direction
+        except ValueError:  # (see _Frames)
+            return _DIRECTION_OUT.write({**_header_values(ns, names.MAP_FRAME), "copy": copy,
+                                         "direction": direction})
         _put_stamp(sec, nanosec, ns)
         copies[:] = copy
-        directions[:] = direction
         return frame.tobytes()
 
     @staticmethod
@@ -555,10 +574,14 @@ class CommandWriter:
     def encode(self, ns: int, copy: np.ndarray, push: np.ndarray, obstacle_near: np.ndarray) -> bytes:
         """The Command `fill` makes, serialized."""
         frame, sec, nanosec, copies, pushes, near = self._frames.fields(len(copy))
+        try:
+            pushes[:] = np.ravel(push)
+            near[:] = np.ravel(obstacle_near)
+        except ValueError:  # (see _Frames)
+            return _COMMAND_OUT.write({**_header_values(ns, names.MAP_FRAME), "copy": copy, "push": push,
+                                       "obstacle_near": obstacle_near, "force": self.msg.force})
         _put_stamp(sec, nanosec, ns)
         copies[:] = copy
-        pushes[:] = np.ravel(push)
-        near[:] = np.ravel(obstacle_near)
         return frame.tobytes()
 
     def _first(self, n: int) -> dict:
