@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from intermediate_agent.batch import IntermediateBatch
-from learning_agents.batch import CornerBatch
+from learning_agents.batch import CornerBatch, peer_bits
 from learning_agents.qlearning import CornerLearner
 from piano_sim.vec_env import VecPianoEnv
 from piano_sim.world import Scenario
@@ -125,7 +125,7 @@ class BatchRun:
             near, joints, pushes = self.intermediate.decide(obs.copy, obs.step, obs.moved, obs.x, obs.y,
                                                             obs.theta, final, obs.learning, observed,
                                                             directions)
-            heard = (near.sum(axis=1, keepdims=True) - near) > 0
+            heard = peer_bits(near)
             for i, corner in enumerate(self.corners):
                 corner.command(pushes[:, i], heard[:, i], obs.learning, final)
             follower.on_command(k, obs.copy, joints)
