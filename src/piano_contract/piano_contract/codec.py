@@ -444,18 +444,16 @@ class ProposalWriter:
     def encode(self, ns: int, copy: np.ndarray, obstacle_near: np.ndarray, q_clear: np.ndarray,
                q_near: np.ndarray) -> bytes:
         """The Proposal `fill` makes, serialized."""
-        frame, sec, nanosec, copies, near, clear, dear = self._frames.fields(len(copy))
+        near, clear, dear = self.fields(len(copy))
         try:
             near[:] = obstacle_near
-            clear[:] = np.ravel(q_clear)
-            dear[:] = np.ravel(q_near)
+            clear.ravel()[:] = np.ravel(q_clear)  # (views of the frame: any shape of 4 values a copy)
+            dear.ravel()[:] = np.ravel(q_near)
         except ValueError:  # (see _Frames)
             return _PROPOSAL_OUT.write({**_header_values(ns, self.msg.header.frame_id),
                                         "corner": self.msg.corner, "copy": copy,
                                         "obstacle_near": obstacle_near, "q_clear": q_clear, "q_near": q_near})
-        _put_stamp(sec, nanosec, ns)
-        copies[:] = copy
-        return frame.tobytes()
+        return self.encode_fields(ns, copy)
 
     def _first(self, n: int) -> dict:
         z = np.zeros(n * N_ACTIONS)
