@@ -17,9 +17,10 @@ OBSERVATION_TOPIC = "/piano/observation"
 
 def is_bag(folder: Path) -> bool:
     """A rosbag2 bag folder (metadata.yaml or .mcap files) that is not a run's output folder."""
+    from piano_recorder.cli import holds_bag
+
     folder = Path(folder)
-    return folder.is_dir() and not (folder / "summary.json").exists() and (
-        (folder / "metadata.yaml").exists() or any(folder.glob("*.mcap")))
+    return holds_bag(folder) and not (folder / "summary.json").exists()
 
 
 def bag_scenario_name(folder: Path) -> str | None:

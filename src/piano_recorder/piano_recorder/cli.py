@@ -15,16 +15,19 @@ def _fmt_ns(ns: int) -> str:
     return f"{ns / 1e9:.3f} s"
 
 
+def holds_bag(folder: Path) -> bool:
+    """A folder with a metadata.yaml or an .mcap file: a bag's (rosbag2's layout)."""
+    return folder.is_dir() and ((folder / METADATA_FILE).exists() or bool(bag_files(folder)))
+
+
 def _check_bag_folder(folder: Path) -> None:
-    """A folder with a metadata.yaml or an .mcap file; else one line saying so (and where a run's bag
-    is, for the run's output folder)."""
+    """A bag's folder; else one line saying so (and where a run's bag is, for the run's output folder)."""
     if not folder.is_dir():
         raise BagError(f"{folder} is not a bag folder")
-    if (folder / METADATA_FILE).exists() or bag_files(folder):
+    if holds_bag(folder):
         return
     inner = folder / "bag"
-    hint = f" (the run's bag is {inner})" if inner.is_dir() and ((inner / METADATA_FILE).exists()
-                                                                 or bag_files(inner)) else ""
+    hint = f" (the run's bag is {inner})" if holds_bag(inner) else ""
     raise BagError(f"{folder} is not a bag folder: no {METADATA_FILE} and no .mcap file{hint}")
 
 
