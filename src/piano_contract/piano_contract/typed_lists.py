@@ -29,8 +29,6 @@ def _append(items, item):
     items.append(item)
 
 
-
-
 def typed_list(items: Iterable) -> List:
     """A numba typed List of the items (all of one numba type), in order; ValueError when there are none
     (an empty list has no item type)."""
