@@ -19,8 +19,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from piano_gym import PianoMoverVectorEnv
-from piano_gym.baseline_rl import CSV_FIELDS, EPISODE_FIELDS, OMPL_LENGTHS, add_commands, main
+from piano_gym import PianoMoverVectorEnv, baseline_grid
+from piano_gym.baseline_rl import (
+    CSV_FIELDS,
+    EPISODE_FIELDS,
+    OMPL_LENGTHS,
+    _Parser,
+    add_commands,
+    hyperparameters,
+    main,
+    settings_from,
+)
 
 EXTRA = "the deep-RL extra is not installed (.venv/bin/pip install -r requirements-rl.txt)"
 
@@ -134,7 +143,49 @@ def _read(folder: Path):
     return tuple(reader.fieldnames), rows, json.loads((folder / "summary.json").read_text())
 
 
-@pytest.mark.parametrize("algo, envs", [("ppo", 2), ("dqn", 1)])
+def _settings(*argv: str):
+    parser = _Parser(prog="baseline_rl")
+    add_commands(parser.add_subparsers(dest="command"))
+    return settings_from(parser.parse_args(["baseline-rl", *argv]))
+
+
+def test_dqn_keeps_one_gradient_step_per_four_env_steps_at_any_copies():
+    """SB3 counts train_freq in steps of the vector env: N copies need N gradient steps a round."""
+    for envs in (1, 2, 8):
+        params = hyperparameters(_settings("room", "--algo", "dqn", "--envs", str(envs)))
+        assert params["train_freq"] == 4 and params["gradient_steps"] == envs
+    assert _settings("room", "--algo", "dqn").envs == 1 and _settings("room").envs == 8  # the defaults
+
+
+def test_grid_passes_the_copies_and_keeps_only_runs_that_match(tmp_path, monkeypatch):
+    def summary(folder: Path, **fields) -> None:
+        folder.mkdir(parents=True)
+        (folder / "summary.json").write_text(json.dumps({"steps_budget": 1000, "reward": "dense", **fields}))
+
+    summary(tmp_path / "open-dqn-s0", envs=8)  # finished with these copies: kept
+    summary(tmp_path / "room-dqn-s0", envs=1)  # finished with other copies: run again
+    assert baseline_grid.done(tmp_path / "open-dqn-s0", 1000, "dense", 8)
+    assert not baseline_grid.done(tmp_path / "room-dqn-s0", 1000, "dense", 8)
+    assert baseline_grid.done(tmp_path / "room-dqn-s0", 1000, "dense")  # copies not asked: any
+    assert not baseline_grid.done(tmp_path / "open-dqn-s0", 2000, "dense", 8)
+    commands = []
+
+    def run(command, check):
+        commands.append(command)
+        return subprocess.CompletedProcess(command, 0)
+
+    monkeypatch.setattr(baseline_grid.subprocess, "run", run)
+    args = argparse.Namespace(seeds=[0], worlds=["open", "room"], algos=["dqn"], steps=1000, reward="dense",
+                              envs=8, root=tmp_path)
+    assert baseline_grid.run_grid(args) == 0
+    assert len(commands) == 1 and commands[0][commands[0].index("-m") + 2] == "room"
+    assert commands[0][-2:] == ["--envs", "8"] and "room-dqn-s0" in commands[0][commands[0].index("-o") + 1]
+    commands.clear()
+    assert baseline_grid.run_grid(argparse.Namespace(**{**vars(args), "envs": None})) == 0
+    assert commands == []  # both finished, copies not asked
+
+
+@pytest.mark.parametrize("algo, envs", [("ppo", 2), ("dqn", 1), ("dqn", 2)])
 def test_tiny_run_trains_and_writes_its_outputs(algo, envs, tmp_path, capsys):
     _sb3()
     out = tmp_path / f"open-{algo}"
@@ -168,6 +219,9 @@ def test_tiny_run_trains_and_writes_its_outputs(algo, envs, tmp_path, capsys):
     assert "progress" in summary["reward_meaning"]
     assert set(summary["versions"]) >= {"stable_baselines3", "torch", "gymnasium"}
     assert summary["hyperparameters"]["policy"] == "MlpPolicy"
+    if algo == "dqn":  # one gradient step per 4 env steps after learning_starts, with any copies
+        learned = summary["env_steps"] - summary["hyperparameters"]["learning_starts"]
+        assert abs(summary["gradient_updates"] - learned / 4) <= envs
     assert set(summary["evaluation_sampled"]) == set(summary["evaluation"])
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "model.zip").stat().st_size > 0

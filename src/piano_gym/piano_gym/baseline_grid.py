@@ -2,11 +2,13 @@
 time, then one results table and one combined learning-curve figure.
 
   python -m piano_gym.baseline_grid [--worlds open room mouse] [--algos ppo dqn] [--seeds 0 1 2]
-                                    [--steps N] [--reward dense] [--root runs/baseline_rl] [--table-only]
+                                    [--steps N] [--reward dense] [--envs N] [--root runs/baseline_rl]
+                                    [--table-only]
 
-Each run is `python -m piano_gym.baseline_rl WORLD --algo A --seed S --steps N --reward R -o
-ROOT/<world>-<algo>-s<seed>` in a child process (the same command a reader reruns one with). A run
-whose summary.json already holds the same budget and reward is kept, so the grid resumes. Writes
+Each run is `python -m piano_gym.baseline_rl WORLD --algo A --seed S --steps N --reward R [--envs N] -o
+ROOT/<world>-<algo>-s<seed>` in a child process (the same command a reader reruns one with; without
+--envs, baseline_rl's default copies per algo). A run whose summary.json already holds the same budget,
+reward and copies is kept, so the grid resumes. Writes
 ROOT/results.md (the table) and ROOT/curves.png (every run's moving averages).
 """
 
@@ -30,12 +32,14 @@ def run_folder(root: Path, world: str, algo: str, seed: int) -> Path:
     return root / f"{world}-{algo}-s{seed}"
 
 
-def done(folder: Path, steps: int, reward: str) -> bool:
+def done(folder: Path, steps: int, reward: str, envs: int | None = None) -> bool:
+    """Whether the run in `folder` is finished with this budget and reward (and copies, when given)."""
     try:
         summary = json.loads((folder / "summary.json").read_text())
     except (OSError, ValueError):
         return False
-    return summary.get("steps_budget") == steps and summary.get("reward") == reward
+    return (summary.get("steps_budget") == steps and summary.get("reward") == reward
+            and (envs is None or summary.get("envs") == envs))
 
 
 def run_grid(args: argparse.Namespace) -> int:
@@ -44,11 +48,13 @@ def run_grid(args: argparse.Namespace) -> int:
         for world in args.worlds:
             for algo in args.algos:
                 folder = run_folder(args.root, world, algo, seed)
-                if done(folder, args.steps, args.reward):
+                if done(folder, args.steps, args.reward, args.envs):
                     print(f"{folder.name}: kept", flush=True)
                     continue
                 command = [sys.executable, "-m", "piano_gym.baseline_rl", world, "--algo", algo, "--seed",
                            str(seed), "--steps", str(args.steps), "--reward", args.reward, "-o", str(folder)]
+                if args.envs is not None:
+                    command += ["--envs", str(args.envs)]
                 result = subprocess.run(command, check=False)
                 if result.returncode != 0:
                     failed.append(folder.name)
@@ -201,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=_whole(0), default=[0, 1, 2])
     parser.add_argument("--steps", type=_whole(1), default=163_840)
     parser.add_argument("--reward", choices=REWARDS, default="dense")
+    parser.add_argument("--envs", type=_whole(1), default=None,
+                        help="copies per run (default: baseline_rl's, 8 for PPO and 1 for DQN)")
     parser.add_argument("--root", type=Path, default=Path("runs/baseline_rl"))
     parser.add_argument("--table-only", action="store_true", help="no training: table and figure only")
     parser.add_argument("--compare", type=Path, default=None,

@@ -69,6 +69,7 @@ PPO_EPOCHS = 4             # SB3 default 10
 PPO_ENT_COEF = 0.01        # SB3 default 0.0: keeps the 256-way policy exploring
 DQN_LEARNING_STARTS = 1000  # SB3 default 100
 DQN_EXPLORATION = 0.2      # fraction of the budget over which epsilon falls from 1 to 0.05 (SB3 default 0.1)
+DQN_TRAIN_FREQ = 4         # SB3 default: a training round every 4 steps of the (vector) env
 
 
 class BaselineError(Exception):
@@ -218,7 +219,11 @@ def hyperparameters(settings: Settings) -> dict[str, Any]:
     return {"policy": "MlpPolicy", "buffer_size": min(1_000_000, settings.steps),
             "learning_starts": min(DQN_LEARNING_STARTS, max(1, settings.steps // 10)),
             "exploration_fraction": DQN_EXPLORATION, "gamma": 0.99, "learning_rate": 1e-4,
-            "train_freq": 4, "batch_size": 32, "target_update_interval": 10_000}
+            "train_freq": DQN_TRAIN_FREQ, "batch_size": 32, "target_update_interval": 10_000,
+            # SB3 counts train_freq in steps of the vector env: with N copies a round comes every 4N env
+            # steps, so N gradient steps keep SB3's single-env ratio (one per 4 env steps); the target
+            # update, learning_starts and epsilon are counted in env steps by SB3 itself
+            "gradient_steps": settings.envs}
 
 
 def train(settings: Settings) -> dict[str, Any]:
@@ -274,6 +279,7 @@ def train(settings: Settings) -> dict[str, Any]:
         "world": scenario_name, "algo": settings.algo, "seed": settings.seed, "reward": settings.reward,
         "reward_meaning": REWARD_MEANING[settings.reward],
         "steps_budget": settings.steps, "env_steps": env_steps, "envs": settings.envs,
+        "gradient_updates": int(model._n_updates),  # SB3's train/n_updates (a resumed run counts on)
         "max_episode_steps": settings.max_steps,
         "train_episodes": len(episodes), "train_successes": len(successes),
         "train_success_rate": len(successes) / len(episodes) if episodes else None,
