@@ -137,8 +137,8 @@ def proposal_rows(n: int, proposals) -> tuple[np.ndarray, np.ndarray]:
 
 class IntermediateBatch:
     def __init__(self, mode: str, table, params: IntermediateParams = IntermediateParams(), seed: int = 0,
-                 copies: int = 1):
-        """table: piano_sim's JointActionTable."""
+                 copies: int = 1, *, warm_up: bool = True):
+        """table: piano_sim's JointActionTable. warm_up: compile the paper agent's kernel now (_warm_up)."""
         if copies < 1:
             raise ValueError(f"copies must be at least 1, got {copies}")
         self.agents = [make_intermediate_agent(mode, table, params, seed) for _ in range(copies)]
@@ -165,6 +165,8 @@ class IntermediateBatch:
             # each copy's own generator (the agents'), drawn from in the kernel
             self._rngs = typed_list(agent.rng for agent in self.agents)
             self._best = np.empty(len(self.corner_actions), dtype=np.int64)
+            if warm_up:
+                _warm_up(table, params)
 
     @property
     def agent(self):
@@ -247,3 +249,13 @@ class IntermediateBatch:
         for agent in self.agents[1:]:
             if hasattr(agent, "crossings"):
                 agent.crossings, agent.hard = self.agent.crossings, self.agent.hard
+
+
+def _warm_up(table, params: IntermediateParams) -> None:
+    """Compile (or load from numba's cache) the paper agent's decision kernel now: a node's first command
+    must not wait for it (seconds on a busy machine with a cold cache). A throwaway batch of one copy, with
+    its own generator, makes the call a node makes; the batch being built is left untouched."""
+    batch = IntermediateBatch("paper", table, params, 0, 1, warm_up=False)
+    one, no, zero = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_), np.zeros(1)
+    proposal = (no, np.zeros((1, 4)), np.zeros((1, 4)))
+    batch.decide(one, one, no, zero, zero, zero, no, no, [proposal] * 4, zero)

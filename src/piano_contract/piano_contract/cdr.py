@@ -209,10 +209,9 @@ class Shape:
     """One shape of a message type (every sequence and string of a given length): where each field lies,
     as a numpy structured dtype over the message's bytes, and how to tell that other bytes have it."""
 
-    __slots__ = ("size", "dtype", "native", "counts", "strings", "_lengths", "_expected", "problem",
-                 "_groups")
+    __slots__ = ("size", "dtype", "native", "counts", "strings", "_lengths", "_expected", "problem")
 
-    def __init__(self, data, order: str, entries: list[Entry], check, groups) -> None:
+    def __init__(self, data, order: str, entries: list[Entry], check) -> None:
         self.size = len(data)
         # A record reads a copy of the bytes 4 bytes in (Python allocates buffers on 16-byte boundaries),
         # so that the data after the encapsulation header, from which CDR counts alignment, starts on an
@@ -242,15 +241,6 @@ class Shape:
         self._lengths = struct.Struct(order + "".join(spec))
         self._expected = tuple(count for _, count in lengths)
         self.problem = check(self.counts) if check else None
-        self._groups = {}
-        for name, paths in groups.items():
-            chosen = [e for e in fields if e.path in paths]
-            dtype = {e.dtype for e in chosen}
-            if len(dtype) != 1:
-                raise ValueError(f"group {name}: its fields must share one type, got {sorted(dtype)}")
-            size = int(chosen[0].dtype[1])
-            index = np.concatenate([(e.offset + 4) // size + np.arange(e.count) for e in chosen])
-            self._groups[name] = (np.dtype(order + chosen[0].dtype), index)
 
     def fits(self, data) -> bool:
         return self._lengths.unpack_from(data) == self._expected
@@ -259,7 +249,7 @@ class Shape:
 class Record:
     """A message read by a Reader: `record[path]` is a field, an aligned, writable numpy view of this
     record's own copy of the bytes (an array for a sequence, a 0-d array for a scalar: int(), float()
-    and bool() read it); `record.group(name)` every value of a group of fields at once, for checks."""
+    and bool() read it)."""
 
     __slots__ = ("shape", "_buffer", "_values")
 
@@ -271,10 +261,6 @@ class Record:
     def __getitem__(self, path: str):
         return self._values[path]
 
-    def group(self, name: str) -> np.ndarray:
-        dtype, index = self.shape._groups[name]
-        return np.ndarray((len(self._buffer) // dtype.itemsize,), dtype, self._buffer)[index]
-
 
 class Reader:
     """Reads the messages of one type fast when their shape repeats, as a step topic's do (the same
@@ -282,14 +268,13 @@ class Reader:
     recognised by their length words (one struct call) and read through the shape's structured dtype.
 
     `check(counts)`, optional, judges a shape once (counts: field path -> its number of elements) and
-    returns a one-line problem or None; `groups` names sets of fields of one type that `Record.group`
-    gathers. Bytes in the other byte order than the machine's are converted as they are read."""
+    returns a one-line problem or None. Bytes in the other byte order than the machine's are converted as
+    they are read."""
 
     MAX_SHAPES = 256  # a publisher sending ever new shapes must not grow the cache without bound
 
-    def __init__(self, slots: tuple[Slot, ...], check=None, groups: dict[str, tuple[str, ...]] | None = None
-                 ) -> None:
-        self.slots, self._check, self._group_paths = slots, check, groups or {}
+    def __init__(self, slots: tuple[Slot, ...], check=None) -> None:
+        self.slots, self._check = slots, check
         self._shapes: dict[tuple[int, int], list[Shape]] = {}
 
     def read(self, data) -> Record:
@@ -302,7 +287,7 @@ class Reader:
 
     def _learn(self, key, data) -> Shape:
         order, entries = walk(data, self.slots)
-        shape = Shape(data, order, entries, self._check, self._group_paths)
+        shape = Shape(data, order, entries, self._check)
         if sum(map(len, self._shapes.values())) >= self.MAX_SHAPES:
             self._shapes.clear()
         self._shapes.setdefault(key, []).append(shape)

@@ -165,8 +165,8 @@ def _lengths_problem(counts: dict[str, int], per_copy: dict[str, int]) -> str | 
     return None
 
 
-def _checked_reader(msg_class, per_copy: dict[str, int], **groups: tuple[str, ...]) -> cdr.Reader:
-    return cdr.Reader(_layout(msg_class), lambda counts: _lengths_problem(counts, per_copy), groups)
+def _checked_reader(msg_class, per_copy: dict[str, int]) -> cdr.Reader:
+    return cdr.Reader(_layout(msg_class), lambda counts: _lengths_problem(counts, per_copy))
 
 
 def _shared(decode):
@@ -259,6 +259,66 @@ def _copies(record: cdr.Record) -> np.ndarray:
         raise CodecError("copy must be strictly ascending")
     _last_copies = (key, copy)  # one assignment: a reader in another thread sees a matching pair
     return copy
+
+
+# -- value checks ----------------------------------------------------------------------------------
+# One compiled pass over a message's fields instead of a numpy reduction per group of fields (each costs
+# a few microseconds at a step's sizes, more than the values' reading). A problem found, the decoder asks
+# the record again for the reason's words (_refuse_flags, _refuse_not_finite), as a rare path.
+_FLAGS, _NOT_FINITE, _RANGES, _PUSHES = 1, 2, 3, 4
+
+
+@numba.njit(cache=True, nogil=True)
+def _over_one(flags) -> bool:
+    for v in flags:
+        if v > 1:
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def _not_finite(values) -> bool:
+    for v in values:
+        if not np.isfinite(v):
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def _observation_problem(collided, moved, reached, terminated, truncated, learning, x, y, theta, path_length,
+                         ranges) -> int:
+    if (_over_one(collided) or _over_one(moved) or _over_one(reached) or _over_one(terminated)
+            or _over_one(truncated) or _over_one(learning)):
+        return _FLAGS
+    if _not_finite(x) or _not_finite(y) or _not_finite(theta) or _not_finite(path_length):
+        return _NOT_FINITE
+    for v in ranges:
+        if not v >= 0:  # NaN fails the comparison too; inf is allowed (nothing within range)
+            return _RANGES
+    return 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _proposal_problem(near, q_clear, q_near) -> int:
+    if _not_finite(q_clear) or _not_finite(q_near):
+        return _NOT_FINITE
+    return _FLAGS if _over_one(near) else 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _command_problem(push, near, actions) -> int:
+    for v in push:
+        if v >= actions:
+            return _PUSHES
+    return _FLAGS if _over_one(near) else 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _any_infinite(values) -> bool:
+    for v in values:
+        if np.isinf(v):
+            return True
+    return False
 
 
 # -- observation -----------------------------------------------------------------------------------
@@ -356,8 +416,7 @@ class ObservationWriter:
 _OBSERVATION_FLAGS = ("collided", "moved", "reached", "terminated", "truncated", "learning")
 _OBSERVATION_FINITE = ("x", "y", "theta", "path_length")
 _OBSERVATION_PER_COPY = ("episode", "step", *_OBSERVATION_FINITE, *_OBSERVATION_FLAGS, "collisions")
-_OBSERVATION = _checked_reader(Observation, {**dict.fromkeys(_OBSERVATION_PER_COPY, 1), "ranges": RAYS},
-                               flags=_OBSERVATION_FLAGS, finite=_OBSERVATION_FINITE)
+_OBSERVATION = _checked_reader(Observation, {**dict.fromkeys(_OBSERVATION_PER_COPY, 1), "ranges": RAYS})
 _OBSERVATION_OUT = cdr.Writer(_layout(Observation))
 
 
@@ -366,23 +425,27 @@ def decode_observation(msg: Observation | bytes) -> ObservationBatch:
     r = _record(msg, Observation, _OBSERVATION)
     copy = _copies(r)
     n = len(copy)
-    if r.group("flags").max() > 1:
+    field = r.__getitem__
+    collided, moved, reached, terminated, truncated, learning = map(field, _OBSERVATION_FLAGS)
+    x, y, theta, path_length = map(field, _OBSERVATION_FINITE)
+    ranges = field("ranges")
+    problem = _observation_problem(collided, moved, reached, terminated, truncated, learning, x, y, theta,
+                                   path_length, ranges)
+    if problem == _FLAGS:
         _refuse_flags(r, _OBSERVATION_FLAGS)
-    if not math.isfinite(float(r.group("finite").sum())):
+    if problem == _NOT_FINITE:
         _refuse_not_finite(r, _OBSERVATION_FINITE)
-    ranges = r["ranges"]
-    if not ranges.min() >= 0:  # NaN fails the comparison too
+    if problem == _RANGES:
         raise CodecError("ranges holds NaN or negative values")
-    range_max = float(r["range_max"])
+    range_max = float(field("range_max"))
     if not (math.isfinite(range_max) and range_max > 0):
         raise CodecError(f"range_max must be a positive number, got {range_max:g}")
-    flag = r.__getitem__
+    b = np.bool_
     return ObservationBatch(
-        _stamp(r), bool(r["done"]), copy, r["episode"].astype(np.int64), r["step"].astype(np.int64),
-        r["x"], r["y"], r["theta"], flag("collided").view(np.bool_), flag("moved").view(np.bool_),
-        flag("reached").view(np.bool_), flag("terminated").view(np.bool_), flag("truncated").view(np.bool_),
-        flag("learning").view(np.bool_), path_length=r["path_length"],
-        collisions=r["collisions"].astype(np.int64), ranges=ranges.reshape(n, N_CORNERS, RAYS_PER_CORNER),
+        _stamp(r), bool(field("done")), copy, field("episode").astype(np.int64),
+        field("step").astype(np.int64), x, y, theta, collided.view(b), moved.view(b), reached.view(b),
+        terminated.view(b), truncated.view(b), learning.view(b), path_length=path_length,
+        collisions=field("collisions").astype(np.int64), ranges=ranges.reshape(n, N_CORNERS, RAYS_PER_CORNER),
         range_max=range_max)
 
 
@@ -462,8 +525,7 @@ class ProposalWriter:
                 "q_clear": z, "q_near": z}
 
 
-_PROPOSAL = _checked_reader(Proposal, {"obstacle_near": 1, "q_clear": N_ACTIONS, "q_near": N_ACTIONS},
-                            finite=("q_clear", "q_near"))
+_PROPOSAL = _checked_reader(Proposal, {"obstacle_near": 1, "q_clear": N_ACTIONS, "q_near": N_ACTIONS})
 _PROPOSAL_OUT = cdr.Writer(_layout(Proposal))
 
 
@@ -475,13 +537,14 @@ def decode_proposal(msg: Proposal | bytes) -> ProposalBatch:
         raise CodecError(f"corner must be 0, 1, 2 or 3, got {corner}")
     copy = _copies(r)
     n = len(copy)
-    if not math.isfinite(float(r.group("finite").sum())):
+    near, q_clear, q_near = r["obstacle_near"], r["q_clear"], r["q_near"]
+    problem = _proposal_problem(near, q_clear, q_near)
+    if problem == _NOT_FINITE:
         _refuse_not_finite(r, ("q_clear", "q_near"))
-    near = r["obstacle_near"]
-    if near.max() > 1:
+    if problem == _FLAGS:
         _refuse_flags(r, ("obstacle_near",))
-    return ProposalBatch(_stamp(r), corner, copy, near.view(np.bool_), r["q_clear"].reshape(n, N_ACTIONS),
-                         r["q_near"].reshape(n, N_ACTIONS))
+    return ProposalBatch(_stamp(r), corner, copy, near.view(np.bool_), q_clear.reshape(n, N_ACTIONS),
+                         q_near.reshape(n, N_ACTIONS))
 
 
 # -- direction -------------------------------------------------------------------------------------
@@ -531,7 +594,7 @@ def decode_direction(msg: Direction | bytes) -> DirectionBatch:
     r = _record(msg, Direction, _DIRECTION)
     copy = _copies(r)
     direction = r["direction"]
-    if np.isinf(direction).any():
+    if _any_infinite(direction):
         raise CodecError("direction holds infinite values")
     return DirectionBatch(_stamp(r), copy, direction)
 
@@ -597,19 +660,34 @@ def decode_command(msg: Command | bytes) -> CommandBatch:
     r = _record(msg, Command, _COMMAND)
     copy = _copies(r)
     n = len(copy)
-    raw_push = r["push"]
-    if raw_push.max() >= N_ACTIONS:
+    raw_push, near = r["push"], r["obstacle_near"]
+    problem = _command_problem(raw_push, near, N_ACTIONS)
+    if problem == _PUSHES:
         bad = int(np.flatnonzero(raw_push >= N_ACTIONS)[0])
         raise CodecError(f"push of corner {bad % N_CORNERS} (copy {int(copy[bad // N_CORNERS])}) must be "
                          f"0, 1, 2 or 3, got {int(raw_push[bad])}")
-    near = r["obstacle_near"]
-    if near.max() > 1:
+    if problem == _FLAGS:
         _refuse_flags(r, ("obstacle_near",))
     force = float(r["force"])
     if not math.isfinite(force) or force < 0:
         raise CodecError(f"force must be a finite number >= 0, got {force:g}")
     return CommandBatch(_stamp(r), copy, raw_push.astype(np.int64).reshape(n, N_CORNERS),
                         near.view(np.bool_).reshape(n, N_CORNERS), force)
+
+
+def _warm_up() -> None:
+    """Compile (or load from numba's cache) the value checks when the codec is imported, before any node
+    runs: a node's first message must not wait for them (a corner's late first proposal would be decided
+    without). The arrays are of the types a record's fields have (1-d, contiguous)."""
+    flag, number = np.zeros(1, dtype=np.uint8), np.zeros(1)
+    _observation_problem(flag, flag, flag, flag, flag, flag, number, number, number, number,
+                         np.zeros(RAYS, dtype=np.float32))
+    _proposal_problem(flag, np.zeros(N_ACTIONS), np.zeros(N_ACTIONS))
+    _command_problem(np.zeros(N_CORNERS, dtype=np.uint8), np.zeros(N_CORNERS, dtype=np.uint8), N_ACTIONS)
+    _any_infinite(number)
+
+
+_warm_up()
 
 
 def same_copies(a: np.ndarray, b: np.ndarray) -> bool:
