@@ -94,6 +94,26 @@ def test_q_update_sequence_of_transitions():
     assert learner.q[0, 0] == pytest.approx(0.375 + 0.5 * (-0.1 + 0.375))
 
 
+def test_corner_batch_takes_its_push_and_hears_the_or_of_the_other_three_bits():
+    """The command as it travels (every corner's push and bit, (N, 4)): each corner's state after it is its
+    levels plus the peers' digit when any other corner told 1, its own bit aside; its action its own push."""
+    from learning_agents.batch import CornerBatch
+
+    told = np.array(list(itertools.product([0, 1], repeat=4)), dtype=np.uint8)  # every pattern, a copy each
+    n = len(told)
+    pushes = np.random.default_rng(0).integers(0, 4, (n, 4))
+    far = np.full((n, 4, 5), np.inf, dtype=np.float32)  # every level the top one: own bit 0
+    no = np.zeros(n, dtype=bool)
+    for corner in range(4):
+        batch = CornerBatch(CornerLearner(corner), n)
+        top = batch.bit_digit - 1  # the five top levels' index
+        batch.observe(np.arange(n), far, 30.0, np.zeros(n, dtype=np.int64), no, no)
+        batch.command(pushes, told, np.ones(n, dtype=bool), no)
+        heard = [any(row[j] for j in range(4) if j != corner) for row in told.tolist()]
+        assert batch.prev_state.tolist() == [top + batch.bit_digit * h for h in heard]
+        assert batch.prev_action.tolist() == pushes[:, corner].tolist() and batch.armed.all()
+
+
 def test_learner_rejects_bad_corner_and_table():
     with pytest.raises(ValueError):
         CornerLearner(4)

@@ -124,7 +124,7 @@ def test_direction_round_trip_keeps_nan():
     np.testing.assert_array_equal(got.direction, direction)  # NaN: the copy's episode ended
 
 
-def test_command_round_trip_peer_bits_and_joint_actions():
+def test_command_round_trip_and_joint_actions():
     push = np.array([[0, 1, 2, 3], [3, 3, 0, 0]])
     near = np.array([[1, 0, 0, 0], [1, 1, 0, 0]], dtype=bool)
     msg = wire(codec.CommandWriter(force=2.0).fill(5, np.array([0, 6]), push, near))
@@ -133,8 +133,6 @@ def test_command_round_trip_peer_bits_and_joint_actions():
     assert got.stamp == 5 and got.copy.tolist() == [0, 6] and got.force == 2.0
     np.testing.assert_array_equal(got.push, push)
     np.testing.assert_array_equal(got.obstacle_near, near)
-    # what each corner heard: the OR of the other three's bits
-    assert got.peer_bits().tolist() == [[False, True, True, True], [True, True, True, True]]
     assert codec.joint_actions(push).tolist() == [0 + 4 + 32 + 192, 3 + 12]
 
 

@@ -341,8 +341,7 @@ def test_corner_node_batch_equals_corner_batch():
         told = rng.integers(0, 2, (n, 4))
         told[:, 2] = bits[:, 2]
         cmd_pub.publish(command(k * PERIOD, copy, push, told))
-        cb = codec.decode_command(command(k * PERIOD, copy, push, told))
-        ref.command(push[:, 2], cb.peer_bits()[:, 2], np.full(n, k < 6), final)
+        ref.command(push, told, np.full(n, k < 6), final)
         assert h.spin_until(lambda: node.proposed is None)
     np.testing.assert_array_equal(node.learner.q, learner.q)
     assert (node.learner.q != q0).any()

@@ -92,19 +92,25 @@ def observe_corner(q, ranges32, corner, scale, levels_count, bit_digit, copies, 
 
 
 @numba.njit(cache=True, nogil=True)
-def command_corner(q, bit_digit, copies, levels, pending, prev_state_in, prev_action_in, collided, moved,
-                   push, peer_bit, learning, final, alpha, gamma, penalty, prev_state, prev_action, armed):
-    """The command of the observed copies: each copy's state (its levels and the OR of its peers' bits), its
-    pending update made in copy order into the one table, and this step remembered (learned from next
-    time unless the episode ended or does not learn)."""
+def command_corner(q, bit_digit, corner, copies, levels, pending, prev_state_in, prev_action_in, collided,
+                   moved, pushes, told, learning, final, alpha, gamma, penalty, prev_state, prev_action,
+                   armed):
+    """The command of the observed copies (pushes, told: (N, corners), every corner's push and bit): each
+    copy's state (this corner's levels and the OR of its peers' bits), its pending update made in copy
+    order into the one table, and this step remembered (learned from next time unless the episode ended
+    or does not learn)."""
     for n in range(copies.shape[0]):
-        state = levels[n] + (bit_digit if peer_bit[n] else 0)
+        heard = False
+        for j in range(told.shape[1]):
+            if j != corner and told[n, j]:
+                heard = True
+        state = levels[n] + (bit_digit if heard else 0)
         if pending[n]:
             _update(q, prev_state_in[n], prev_action_in[n], state, collided[n], moved[n], alpha, gamma,
                     penalty)
         c = copies[n]
         prev_state[c] = state
-        prev_action[c] = push[n]
+        prev_action[c] = pushes[n, corner]
         armed[c] = learning[n] and not final[n]
 
 
@@ -151,19 +157,20 @@ class CornerBatch:
         self._observed = (copy, levels, pending, prev_state, prev_action, collided, moved)
         return bits, clear, near
 
-    def command(self, push: np.ndarray, peer_bit: np.ndarray, learning: np.ndarray,
+    def command(self, pushes: np.ndarray, told: np.ndarray, learning: np.ndarray,
                 final: np.ndarray) -> None:
-        """The command of the last observation: this corner's pushes and peers' bits (N,), that
+        """The command of the last observation as it travels: every corner's push and the bit it told,
+        each (N, 4) (this corner takes its own push and hears the OR of the other three bits); that
         observation's learning and final flags. Makes the pending updates and remembers this step."""
         if self._observed is None:
             raise RuntimeError("command() before observe()")
         copy, levels, pending, prev_state, prev_action, collided, moved = self._observed
         self._observed = None
         b = np.bool_
-        command_corner(self.learner.q, self.bit_digit, copy, levels, pending, prev_state, prev_action,
-                       collided, moved, np.asarray(push, dtype=np.int64), np.asarray(peer_bit, dtype=b),
-                       np.asarray(learning, dtype=b), np.asarray(final, dtype=b), *self._args,
-                       self.prev_state, self.prev_action, self.armed)
+        command_corner(self.learner.q, self.bit_digit, self.learner.corner, copy, levels, pending, prev_state,
+                       prev_action, collided, moved, np.asarray(pushes, dtype=np.int64),
+                       np.asarray(told, dtype=b), np.asarray(learning, dtype=b), np.asarray(final, dtype=b),
+                       *self._args, self.prev_state, self.prev_action, self.armed)
 
     def forget(self) -> None:
         """No learning across a gap (a lost command): the next observation of every copy starts afresh."""
@@ -182,18 +189,12 @@ def corner_inputs(ranges: np.ndarray, sensor_range: float, levels_count: int) ->
     return index, bits
 
 
-def peer_bits(own_bits: np.ndarray) -> np.ndarray:
-    """(N, 4) own bits -> (N, 4): what each corner hears, the OR of the other three's bits."""
-    own = np.asarray(own_bits, dtype=np.int64)
-    return ((own.sum(axis=1, keepdims=True) - own) > 0).astype(np.uint8)
-
-
 def _warm_up() -> None:
     """Compile (or load from numba's cache) the kernels now: a node's first answer must not wait for it.
     A throwaway corner of one copy makes the calls a corner makes."""
     batch = CornerBatch(CornerLearner(0), 1, warm_up=False)
     one, false = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_)
     batch.observe(one, np.zeros((1, 4, 5), dtype=np.float32), 1.0, one, false, false)
-    batch.command(one, false, false, false)
+    batch.command(np.zeros((1, 4), dtype=np.int64), np.zeros((1, 4), dtype=np.bool_), false, false)
     levels_and_bits(np.zeros((1, 1, 1), dtype=np.float32), 1.0, 2, np.empty((1, 1), dtype=np.int64),
                     np.empty((1, 1), dtype=np.uint8))

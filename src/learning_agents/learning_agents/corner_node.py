@@ -106,8 +106,7 @@ class CornerNode(Node):
         if not codec.same_copies(command.copy, obs.copy):
             return self.rejects.reject(names.COMMAND_TOPIC, f"copies {command.copy.tolist()[:8]} are not "
                                        f"the observation's {obs.copy.tolist()[:8]}")
-        i = self.corner
-        self.batch.command(command.push[:, i], command.peer_bits()[:, i], obs.learning, obs.final)
+        self.batch.command(command.push, command.obstacle_near, obs.learning, obs.final)
         self.proposed, self.waiting_since = None, None
         self._after(obs)
         self._advance()

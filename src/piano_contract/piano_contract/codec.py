@@ -605,17 +605,8 @@ class CommandBatch:
     stamp: int
     copy: np.ndarray  # (N,) int64
     push: np.ndarray  # (N, 4) int64: each corner's action 0..3
-    obstacle_near: np.ndarray  # (N, 4) bool: the bit each corner told
+    obstacle_near: np.ndarray  # (N, 4) bool: the bit each corner told (a corner hears the other three's OR)
     force: float
-    _peer_bits: np.ndarray | None = None
-
-    def peer_bits(self) -> np.ndarray:
-        """(N, 4) bool: what each corner heard, the OR of the other three corners' bits (computed once: the
-        four corners of a composed graph share one decoded command)."""
-        if self._peer_bits is None:
-            near = self.obstacle_near.astype(np.int64)
-            self._peer_bits = (near.sum(axis=1, keepdims=True) - near) > 0
-        return self._peer_bits
 
 
 class CommandWriter:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from intermediate_agent.batch import IntermediateBatch
-from learning_agents.batch import CornerBatch, peer_bits
+from learning_agents.batch import CornerBatch
 from learning_agents.qlearning import CornerLearner
 from piano_sim.vec_env import VecPianoEnv
 from piano_sim.world import Scenario
@@ -125,9 +125,8 @@ class BatchRun:
             near, joints, pushes = self.intermediate.decide(obs.copy, obs.step, obs.moved, obs.x, obs.y,
                                                             obs.theta, final, obs.learning, observed,
                                                             directions)
-            heard = peer_bits(near)
-            for i, corner in enumerate(self.corners):
-                corner.command(pushes[:, i], heard[:, i], obs.learning, final)
+            for corner in self.corners:
+                corner.command(pushes, near, obs.learning, final)
             follower.on_command(k, obs.copy, joints)
             if obs.done:
                 return
