@@ -84,10 +84,14 @@ def run_mode(mode: str, envs: int, args: argparse.Namespace, out: Path) -> dict:
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     peaks: dict[str, int] = {}
     cpu: dict[str, float] = {}  # the last CPU seconds read of each process (start-up included)
+    labels: dict[int, str] = {}  # each process's label, read while it runs (an exited one's cmdline is empty)
     while process.poll() is None:
         for pid in [process.pid, *descendants(process.pid)]:
+            label = labels.get(pid) or ("bringup (piano)" if pid == process.pid else _label(pid))
+            if not label or label == str(pid):
+                continue  # gone, or a zombie not yet reaped, before it was ever seen running
+            labels[pid] = label
             hwm = _status_kib(pid, "VmHWM")
-            label = "bringup (piano)" if pid == process.pid else _label(pid)
             if hwm is not None:
                 peaks[label] = max(peaks.get(label, 0), hwm)
             seconds = cpu_seconds(pid)
