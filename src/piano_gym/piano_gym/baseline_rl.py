@@ -128,7 +128,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="dense (sparse plus progress toward the goal) or sparse (the paper's); "
                              "default dense")
     parser.add_argument("--envs", type=_whole(1), default=None,
-                        help="copies of the world stepped together (default 8 for ppo, 1 for dqn)")
+                        help="copies of the world stepped together (default 8 for ppo, 1 for dqn; dqn takes "
+                             "as many gradient steps a round, one per 4 env steps)")
     parser.add_argument("--max-steps", type=_whole(1), default=5000,
                         help="steps before an episode is truncated (default 5000, the paper's)")
     parser.add_argument("--ompl-length", type=_length, default=None,
