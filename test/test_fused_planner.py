@@ -166,3 +166,24 @@ def test_the_heading_tables_read_as_the_dictionaries_they_were():
                                         strict=True)}
     assert crossings and hard and dict(agent.crossings) == crossings and dict(agent.hard) == hard
     assert list(agent.crossings) == sorted(crossings)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_heading_problem_is_raised_from_the_serial_and_parallel_loops(threads, monkeypatch):
+    """The heading agent's observation runs inside a parallel region, where numba drops exceptions: the
+    loop reports its problem after the region. Here the agent's cells cover a corner of the map only, so
+    the first pose is outside them."""
+    monkeypatch.setattr(parallel, "THREADS", threads)
+    monkeypatch.setattr(parallel, "PARALLEL_FROM", 2)
+    config = replace(CONFIG, episodes=1, eval_episodes=0, max_steps=50, seed=0, envs=3)
+    run = BatchRun(load("open"), config)
+    world = run.scenario.map
+    loop = fused_planner.FusedPlannerLoop(run.vec._world, run.vec._motion, run.learners, run.training.agents,
+                                          run.intermediate.agents, config.envs, config.max_steps,
+                                          extent=(world.origin_x, world.origin_y, 1.0, 1.0))
+    first, _ = run.vec.env.reset(seed=0)
+    assert first.x > world.origin_x + 3.0 * run.intermediate.agents[0].params.heading_cell
+    for c in range(config.envs):
+        loop.reset(c, (first.x, first.y, first.theta), first.ranges, True)
+    with pytest.raises(RuntimeError, match="a pose outside the world's cells"):
+        loop.advance(np.arange(config.envs))

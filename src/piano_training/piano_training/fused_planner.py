@@ -6,15 +6,15 @@ with the planner (training_agent.shortest: update, then the indicated direction 
 tie-break) and the heading agent (intermediate_agent.heading_kernels: observe, set_pose, choose) in the
 places of the paper's training and intermediate agents. A step of every copy in `active`, in BatchRun's
 order:
-  1. per copy, in parallel: the corners' states and proposals;
-  2. per copy, in copy order (they learn into shared tables): the planner learns from the step that led
-     here (unless frozen without working memory), replans when another copy found the goal
-     (TrainingBatch._notice_goal, with N copies) and indicates; the heading agent observes the outcome
-     of its last joint action and takes the pose (its crossings are float sums: copy order);
-  3. per copy, in parallel: the heading agent's choice (a frozen copy reads the crossing headings from
+  1. two tasks at once (they share nothing): the planner of each copy, in copy order (the copies learn
+     into shared tables): it learns from the step that led here (unless frozen without working memory),
+     replans when another copy found the goal (TrainingBatch._notice_goal, with N copies) and
+     indicates; and, per copy, the corners' states and proposals and the heading agent's observation of
+     the outcome of its last joint action and of the pose (its crossings are float sums: copy order);
+  2. per copy, in parallel: the heading agent's choice (a frozen copy reads the crossing headings from
      HeadingTables.targets, computed when its episode starts: the crossings do not change while frozen,
      and BatchRun evaluates when every copy has trained);
-  4. the corners' updates, copy by copy; the simulator's step, in parallel.
+  3. the corners' updates, copy by copy; the simulator's step, in parallel.
 The kernels work on the agents' own arrays (the planner's work and state buffers, working failures,
 change logs and shared plan, the heading agent's state vectors, tried mask and tabu memory) and draw from
 their own generators, so the agents are left as the step-by-step loops leave them, and the results are
@@ -60,15 +60,28 @@ def _fused_steps(world, motion, corners, planner, heading, active, state, stats,
     scratch = np.empty((m, n_actions), dtype=np.bool_)
     masks = np.empty((m, n_actions), dtype=np.bool_)
     sort_keys = np.empty((m, n_actions, 3))
+    problem = np.zeros(1, dtype=np.int64)  # of the heading agent's observations (heading_kernels' statuses)
     geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs = heading
     for made in range(limit):
-        for n in numba.prange(m):  # the corners' proposals
-            _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
-                     ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
-        for n in range(m):  # the agents that learn into shared tables, copy by copy
-            c = active[n]
-            directions[n] = _indicate(planner, c, state, stats, flags, learning, prev_x, prev_y)
-            _observe(heading, c, state, stats, flags, learning, last_joint)
+        # Two tasks that share nothing, one per thread: the planner, copy by copy (most of a step); the
+        # corners' proposals and the heading agent's observations (copy by copy: its crossings are sums).
+        for task in numba.prange(2):
+            if task == 0:
+                for n in range(m):
+                    directions[n] = _indicate(planner, active[n], state, stats, flags, learning, prev_x,
+                                              prev_y)
+            else:
+                for n in range(m):
+                    _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
+                             ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
+                    if problem[0] == hk.OK:
+                        problem[0] = _observe_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks,
+                                                    slots, rngs, active[n], state, stats, flags, learning,
+                                                    last_joint)
+        if problem[0] == hk.FULL:
+            raise RuntimeError("heading intermediate agent: the tabu memory is full")
+        if problem[0] == hk.OUTSIDE:
+            raise RuntimeError("heading intermediate agent: a pose outside the world's cells")
         for n in numba.prange(m):  # the heading agent's choice: each copy's own state, the tables read only
             joints[n] = _choose_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs,
                                       active[n], state, flags, learning, directions[n], rows[n], last_joint,
@@ -110,18 +123,28 @@ def _indicate(planner, c, state, stats, flags, learning, prev_x, prev_y):
 
 @numba.njit(cache=True, nogil=True)
 def _observe(heading, c, state, stats, flags, learning, last_joint):
-    """Copy c's heading agent (IntermediateBatch.observe): the outcome of its last joint action, the pose."""
+    """Copy c's heading agent (IntermediateBatch.observe): the outcome of its last joint action, the pose.
+    Returns heading_kernels' OK or the problem (FULL, OUTSIDE): numba's parallel loops drop an exception
+    raised in them."""
     geometry, rule, tabu, store, hs, hf, tried, keys, masks, slots, rngs = heading
     pose_bin, heading_bin, size, while_learning, _ = tabu
     origin, stats_table, crossed, hard, tried_hard, _ = store
     if stats[c, 0] > 0:
         if hk.observe(last_joint[c], flags[c, 1], learning[c], while_learning, rule[4], hs[c], tried[c],
                       origin, hard, tried_hard, keys[c], masks[c], slots[c]) != hk.OK:
-            raise RuntimeError("heading intermediate agent: the tabu memory is full")
+            return hk.FULL
     if not (flags[c, 3] or flags[c, 4]):
         if hk.set_pose(state[c, 0], state[c, 1], state[c, 2], learning[c], hs[c], hf[c], pose_bin,
                        heading_bin, size, origin, stats_table, crossed) != hk.OK:
-            raise RuntimeError("heading intermediate agent: a pose outside the world's cells")
+            return hk.OUTSIDE
+    return hk.OK
+
+
+@numba.njit(cache=True, nogil=True)
+def _observe_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs, c, state, stats,
+                   flags, learning, last_joint):
+    return _observe((geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs), c, state, stats,
+                    flags, learning, last_joint)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -150,9 +173,10 @@ def _choose(heading, c, state, flags, learning, direction, rows, last_joint, scr
     return joint
 
 
-# Parallel over the copies: the corners' proposals, the heading agent's choice and the simulator's step.
-# The choice's loop takes the heading tuple's parts (_choose_parts): numba's parallel loops do not take
-# the nested tuple itself.
+# Parallel: the planner beside the proposals and observations, then over the copies the heading agent's
+# choice and the simulator's step.
+# The parallel loops take the heading tuple's parts (_observe_parts, _choose_parts): numba's parallel loops
+# do not take the nested tuple itself.
 fused_steps, fused_steps_parallel = compiled_twice(_fused_steps, "_fused_planner_steps")
 
 
