@@ -1,14 +1,18 @@
 """The paper's agents and the simulator in one compiled loop: `piano train` without Python per step.
 
 A step of the loop is a step of the node graph (docs/interfaces.md) for every copy of the world in the
-batch, in BatchRun's order:
-  1. per copy, in copy order: each corner's levels and bit, the OR of its peers' bits, and its proposal
-     in that state with the copy's pending Q update applied (learning_agents.batch); the training agent's
-     TD update and indication (training_agent.batch.indicate_copy); the intermediate agent's observation and
-     choice (intermediate_agent.batch); ties drawn from each copy's own generators, as numpy draws them;
-  2. the corners' pending updates, corner by corner in copy order (learning_agents.batch.command_corner);
-  3. the simulator steps every copy whose episode goes on (piano_sim.vec_env.step_copy), in parallel
-     over the copies when the batch is large (the copies share nothing there).
+batch, with BatchRun's results:
+  1. two tasks at once, one per thread (they share nothing): the training agent's TD update and
+     indication (training_agent.batch.indicate_copy), copy by copy, each learning into V before the next
+     reads it; and the corners' pending updates of the step before, corner by corner in copy order
+     (learning_agents.batch.command_corner), then per copy each corner's levels and bit, the OR of its
+     peers' bits, and its proposal in that state with the copy's pending Q update applied
+     (learning_agents.batch), and the intermediate agent's observation (intermediate_agent.batch);
+  2. per copy, in parallel over the copies when the batch is large (the copies share nothing there): the
+     intermediate agent's choice, and the simulator's step (piano_sim.vec_env.step_copy) unless its
+     episode has ended. Ties are drawn from each copy's own generators, as numpy draws them.
+The corners learn from a step one step late, where BatchRun learns before the simulator steps: nothing
+between reads their tables, and the loop learns before it returns, so the tables are the same.
 The loop returns to Python when an episode of some copy ends, so the schedule (resets, evaluation) and
 the results stay in Python, once per episode. The kernels are the ones the nodes and the reference loops
 run, so a fused run gives the same trace as InProcessRun's and BatchRun's step-by-step loops
@@ -54,29 +58,39 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alp
     directions = np.empty(m)
     joints = np.zeros(m, dtype=np.int64)
     best = np.empty((m, corner_actions.shape[0]), dtype=np.int64)
+    seen = np.empty_like(flags)  # each copy's outcome flags as its corners learn from them (_learn)
     for made in range(limit):
-        for n in numba.prange(m):  # the corners' proposals and the intermediate agent's observation
-            _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
-                     ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
-            _observe(active[n], stats, flags, still, tried, last_joint, rule[4])
-        for n in range(m):  # the training agent, copy by copy: each learns into V before the next reads it
-            directions[n] = _indicate(td, angles, step_rows, step_cols, active[n], state, stats, flags,
-                                      learning, prev_x, prev_y, t_learning, has_target, target, t_rngs,
-                                      best[n])
-        for n in numba.prange(m):  # the intermediate agent's choice
-            joints[n] = _choose(geometry, rule, active[n], state, flags, directions[n], rows[n], still,
-                                tried, last_joint, i_levels, i_rngs, best[n])
-        _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, flags,
-               learning, prev_state, prev_action, armed)
+        # Two tasks that share nothing, one per thread: the training agent, copy by copy (each learns
+        # into V before the next reads it); the corners' updates of the step before (corner by corner in
+        # copy order), then each copy's corners' proposals and its intermediate agent's observation.
+        for task in numba.prange(2):
+            if task == 0:
+                for n in range(m):
+                    directions[n] = _indicate(td, angles, step_rows, step_cols, active[n], state, stats,
+                                              flags, learning, prev_x, prev_y, t_learning, has_target, target,
+                                              t_rngs, best[n])
+            else:
+                if made > 0:
+                    _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints,
+                           seen, learning, prev_state, prev_action, armed)
+                for n in range(m):
+                    _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
+                             ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
+                    _observe(active[n], stats, flags, still, tried, last_joint, rule[4])
         over = _mark_ended(active, flags, ended)
-        for n in numba.prange(m):  # the simulator steps the copies whose episode goes on
+        for n in numba.prange(m):  # per copy: the intermediate agent's choice, the simulator's step
             c = active[n]
+            joints[n] = _choose(geometry, rule, c, state, flags, directions[n], rows[n], still, tried,
+                                last_joint, i_levels, i_rngs, best[n])
+            seen[c] = flags[c]
             if not ended[c]:
                 step_copy(*world, *motion, c, joints[n], state, stats, flags[c], ranges[c])
                 k = np.int64(stats[c, 0])
                 poses[c, k, 0], poses[c, k, 1], poses[c, k, 2] = state[c, 0], state[c, 1], state[c, 2]
                 actions[c, k] = joints[n]
-        if over:
+        if over or made + 1 == limit:  # the corners learn from this step before the loop returns
+            _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, seen,
+                   learning, prev_state, prev_action, armed)
             return made + 1
     return limit
 

@@ -6,15 +6,17 @@ with the planner (training_agent.shortest: update, then the indicated direction 
 tie-break) and the heading agent (intermediate_agent.heading_kernels: observe, set_pose, choose) in the
 places of the paper's training and intermediate agents. A step of every copy in `active`, in BatchRun's
 order:
-  1. two tasks at once (they share nothing): the planner of each copy, in copy order (the copies learn
-     into shared tables): it learns from the step that led here (unless frozen without working memory),
-     replans when another copy found the goal (TrainingBatch._notice_goal, with N copies) and
-     indicates; and, per copy, the corners' states and proposals and the heading agent's observation of
-     the outcome of its last joint action and of the pose (its crossings are float sums: copy order);
+  1. two tasks at once, one per thread (they share nothing): the planner of each copy, in copy order (the
+     copies learn into shared tables): it learns from the step that led here (unless frozen without
+     working memory), replans when another copy found the goal (TrainingBatch._notice_goal, with N
+     copies) and indicates; and the corners' updates of the step before (fused._learn), then, per copy,
+     the corners' states and proposals and the heading agent's observation of the outcome of its last
+     joint action and of the pose (its crossings are float sums: copy order);
   2. per copy, in parallel: the heading agent's choice (a frozen copy reads the crossing headings from
      HeadingTables.targets, computed when its episode starts: the crossings do not change while frozen,
-     and BatchRun evaluates when every copy has trained);
-  3. the corners' updates, copy by copy; the simulator's step, in parallel.
+     and BatchRun evaluates when every copy has trained), and the simulator's step unless the episode
+     has ended.
+The corners learn one step late, as in fused.py (the tables are the same).
 The kernels work on the agents' own arrays (the planner's work and state buffers, working failures,
 change logs and shared plan, the heading agent's state vectors, tried mask and tabu memory) and draw from
 their own generators, so the agents are left as the step-by-step loops leave them, and the results are
@@ -61,16 +63,21 @@ def _fused_steps(world, motion, corners, planner, heading, active, state, stats,
     masks = np.empty((m, n_actions), dtype=np.bool_)
     sort_keys = np.empty((m, n_actions, 3))
     problem = np.zeros(1, dtype=np.int64)  # of the heading agent's observations (heading_kernels' statuses)
+    seen = np.empty_like(flags)  # each copy's outcome flags as its corners learn from them (_learn)
     geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs = heading
     for made in range(limit):
         # Two tasks that share nothing, one per thread: the planner, copy by copy (most of a step); the
-        # corners' proposals and the heading agent's observations (copy by copy: its crossings are sums).
+        # corners' updates of the step before, then the corners' proposals and the heading agent's
+        # observations (copy by copy: its crossings are sums).
         for task in numba.prange(2):
             if task == 0:
                 for n in range(m):
                     directions[n] = _indicate(planner, active[n], state, stats, flags, learning, prev_x,
                                               prev_y)
             else:
+                if made > 0:
+                    _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints,
+                           seen, learning, prev_state, prev_action, armed)
                 for n in range(m):
                     _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
                              ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
@@ -82,21 +89,21 @@ def _fused_steps(world, motion, corners, planner, heading, active, state, stats,
             raise RuntimeError("heading intermediate agent: the tabu memory is full")
         if problem[0] == hk.OUTSIDE:
             raise RuntimeError("heading intermediate agent: a pose outside the world's cells")
-        for n in numba.prange(m):  # the heading agent's choice: each copy's own state, the tables read only
-            joints[n] = _choose_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs,
-                                      active[n], state, flags, learning, directions[n], rows[n], last_joint,
-                                      scratch[n], masks[n], best[n], sort_keys[n])
-        _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, flags,
-               learning, prev_state, prev_action, armed)
         over = _mark_ended(active, flags, ended)
-        for n in numba.prange(m):  # the simulator steps the copies whose episode goes on
+        for n in numba.prange(m):  # per copy: the heading agent's choice (the tables read only), the step
             c = active[n]
+            joints[n] = _choose_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs,
+                                      c, state, flags, learning, directions[n], rows[n], last_joint,
+                                      scratch[n], masks[n], best[n], sort_keys[n])
+            seen[c] = flags[c]
             if not ended[c]:
                 step_copy(*world, *motion, c, joints[n], state, stats, flags[c], ranges[c])
                 k = np.int64(stats[c, 0])
                 poses[c, k, 0], poses[c, k, 1], poses[c, k, 2] = state[c, 0], state[c, 1], state[c, 2]
                 actions[c, k] = joints[n]
-        if over:
+        if over or made + 1 == limit:  # the corners learn from this step before the loop returns
+            _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, seen,
+                   learning, prev_state, prev_action, armed)
             return made + 1
     return limit
 
@@ -173,8 +180,8 @@ def _choose(heading, c, state, flags, learning, direction, rows, last_joint, scr
     return joint
 
 
-# Parallel: the planner beside the proposals and observations, then over the copies the heading agent's
-# choice and the simulator's step.
+# Parallel: the planner beside the corners and the heading agent's observations, then over the copies the
+# heading agent's choice and the simulator's step.
 # The parallel loops take the heading tuple's parts (_observe_parts, _choose_parts): numba's parallel loops
 # do not take the nested tuple itself.
 fused_steps, fused_steps_parallel = compiled_twice(_fused_steps, "_fused_planner_steps")
