@@ -5,6 +5,7 @@ and without the planner's working memory), on every shipped world."""
 
 from dataclasses import replace
 
+import numba
 import numpy as np
 import pytest
 
@@ -137,11 +138,33 @@ def test_copies_that_found_the_goal_make_the_others_replan():
     assert_same_agents(run.training, reference.training, run.intermediate, reference.intermediate)
 
 
-def test_the_serial_and_parallel_kernels_have_cache_files_of_their_own():
-    serial, parallel = fused_planner.fused_steps, fused_planner.fused_steps_parallel
-    assert not serial.targetoptions.get("parallel") and parallel.targetoptions.get("parallel")
-    names = {k._cache._cache_file._index_name for k in (serial, parallel)}  # noqa: SLF001
-    assert len(names) == 2, names  # one name: the variant compiled first would be loaded for both
+def test_the_pipelined_kernel_runs_two_tasks_on_numbas_threads():
+    assert not fused_planner.fused_steps.targetoptions.get("parallel")
+    assert fused_planner._two_tasks.targetoptions.get("parallel")
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_pipelined_kernel_alone_or_on_two_threads_equals_the_serial_one(threads):
+    """With one of numba's threads the two tasks cannot run at once: the first runs every step alone."""
+    config = replace(CONFIG, episodes=2, eval_episodes=1, max_steps=300, seed=5, envs=4)
+    results = []
+    for kernel in (fused_planner.fused_steps, fused_planner.fused_steps_pipelined):
+        run = BatchRun(load("mouse"), config)
+        follower = RunFollower(config, config.envs, trace=True)
+        original = fused_planner.kernel_for
+        fused_planner.kernel_for = lambda copies, serial, parallel, kernel=kernel: kernel
+        numba.set_num_threads(threads)
+        try:
+            run.run(follower)
+        finally:
+            fused_planner.kernel_for = original
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        results.append((run, follower))
+    (reference, ref_follower), (run, follower) = results
+    assert follower.finish() == ref_follower.finish() and same_results(follower.results, ref_follower.results)
+    for x, y in zip(run.learners, reference.learners, strict=True):
+        assert np.array_equal(x.q, y.q)
+    assert_same_agents(run.training, reference.training, run.intermediate, reference.intermediate)
 
 
 def test_which_agents_the_loop_runs():

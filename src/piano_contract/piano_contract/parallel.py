@@ -13,6 +13,9 @@ import os
 import types
 
 import numba
+from numba.core import cgutils
+from numba.core import types as nbtypes
+from numba.core.extending import intrinsic
 
 PARALLEL_FROM = 8  # copies from which a batch's kernel runs on numba's threads, when asked for
 
@@ -43,3 +46,46 @@ def compiled_twice(py_func, name: str):
     twin.__qualname__ = f"{name}_parallel"
     serial = numba.njit(cache=True, nogil=True)(py_func)
     return serial, numba.njit(cache=True, nogil=True, parallel=True)(twin)
+
+
+# -- two tasks handing work over: atomic loads and stores of an int64 array's items --------------------
+# numba has no atomics on the CPU; a task waiting on an item another thread writes needs a load the
+# compiler cannot hoist out of its loop, and writes before a release seen by the other thread after its
+# acquire. These are LLVM's atomic instructions (acquire, release, compare-and-swap).
+
+
+def _item_pointer(context, builder, array_type, array, index):
+    return cgutils.get_item_pointer(context, builder, array_type, context.make_array(array_type)(
+        context, builder, array), [index])
+
+
+@intrinsic
+def load_acquire(typingctx, array, index):
+    """array[index], read with acquire ordering (what was written before its release is seen after)."""
+    def codegen(context, builder, signature, args):
+        pointer = _item_pointer(context, builder, signature.args[0], args[0], args[1])
+        return builder.load_atomic(pointer, "acquire", 8)
+    return array.dtype(array, index), codegen
+
+
+@intrinsic
+def store_release(typingctx, array, index, value):
+    """array[index] = value, with release ordering."""
+    def codegen(context, builder, signature, args):
+        pointer = _item_pointer(context, builder, signature.args[0], args[0], args[1])
+        builder.store_atomic(context.cast(builder, args[2], signature.args[2], signature.args[0].dtype),
+                             pointer, "release", 8)
+        return context.get_dummy_value()
+    return nbtypes.void(array, index, value), codegen
+
+
+@intrinsic
+def compare_swap(typingctx, array, index, expected, new):
+    """If array[index] == expected, set it to new, atomically; whether it did."""
+    def codegen(context, builder, signature, args):
+        dtype = signature.args[0].dtype
+        pointer = _item_pointer(context, builder, signature.args[0], args[0], args[1])
+        out = builder.cmpxchg(pointer, context.cast(builder, args[2], signature.args[2], dtype),
+                              context.cast(builder, args[3], signature.args[3], dtype), "acq_rel", "acquire")
+        return builder.extract_value(out, 1)
+    return nbtypes.boolean(array, index, expected, new), codegen

@@ -5,18 +5,19 @@ The same loop as piano_training.fused (read its docstring: the corners and the s
 with the planner (training_agent.shortest: update, then the indicated direction with its seeded
 tie-break) and the heading agent (intermediate_agent.heading_kernels: observe, set_pose, choose) in the
 places of the paper's training and intermediate agents. A step of every copy in `active`, in BatchRun's
-order:
-  1. two tasks at once, one per thread (they share nothing): the planner of each copy, in copy order (the
-     copies learn into shared tables): it learns from the step that led here (unless frozen without
-     working memory), replans when another copy found the goal (TrainingBatch._notice_goal, with N
-     copies) and indicates; and the corners' updates of the step before (fused._learn), then, per copy,
-     the corners' states and proposals and the heading agent's observation of the outcome of its last
-     joint action and of the pose (its crossings are float sums: copy order);
-  2. per copy, in parallel: the heading agent's choice (a frozen copy reads the crossing headings from
+order (fused_steps):
+  1. per copy: the corners' states and proposals;
+  2. per copy, in copy order (they learn into shared tables): the planner learns from the step that led
+     here (unless frozen without working memory), replans when another copy found the goal
+     (TrainingBatch._notice_goal, with N copies) and indicates; the heading agent observes the outcome
+     of its last joint action and takes the pose (its crossings are float sums: copy order);
+  3. per copy: the heading agent's choice (a frozen copy reads the crossing headings from
      HeadingTables.targets, computed when its episode starts: the crossings do not change while frozen,
-     and BatchRun evaluates when every copy has trained), and the simulator's step unless the episode
-     has ended.
-The corners learn one step late, as in fused.py (the tables are the same).
+     and BatchRun evaluates when every copy has trained);
+  4. the corners' updates, copy by copy; the simulator's step of each copy whose episode goes on.
+With numba's threads asked for (piano_contract.parallel), fused_steps_pipelined gives the same results
+on two threads: the planner, copy by copy, is most of a step, and the rest follows it copy by copy on the
+other thread instead of waiting for the whole batch (its docstring).
 The kernels work on the agents' own arrays (the planner's work and state buffers, working failures,
 change logs and shared plan, the heading agent's state vectors, tried mask and tabu memory) and draw from
 their own generators, so the agents are left as the step-by-step loops leave them, and the results are
@@ -35,7 +36,7 @@ import numpy as np
 from intermediate_agent import heading_kernels as hk
 from intermediate_agent.heading import HeadingIntermediateAgent
 from intermediate_agent.selector import _ROWS
-from piano_contract.parallel import compiled_twice, kernel_for
+from piano_contract.parallel import compare_swap, kernel_for, load_acquire, store_release
 from piano_contract.typed_lists import set_item, typed_list
 from piano_sim.vec_env import kernel_args, step_copy
 from training_agent import shortest as sp
@@ -45,67 +46,218 @@ from .fused import _learn, _mark_ended, _propose
 from .results import EpisodeResult
 
 
-def _fused_steps(world, motion, corners, planner, heading, active, state, stats, flags, ranges, learning,
-                 prev_state, prev_action, armed, prev_x, prev_y, last_joint, poses, actions, ended, limit):
-    """Steps of every copy in `active` (sorted) until an episode ends (ended[c] set) or `limit` steps;
-    returns the steps made. corners, planner, heading: FusedPlannerLoop's tuples (see there)."""
+@numba.njit(cache=True, nogil=True)
+def _serial_steps(world, motion, corners, planner, heading, active, state, stats, flags, ranges, learning,
+                  prev_state, prev_action, armed, prev_x, prev_y, last_joint, poses, actions, ended, limit,
+                  problem):
+    """Steps of every copy in `active` (sorted) until an episode ends (ended[c] set) or `limit` steps, in
+    BatchRun's order; returns the steps made. problem[0]: heading_kernels' status of the heading agent's
+    observations (not OK: the steps stopped there). corners, planner, heading: FusedPlannerLoop's tuples."""
     tables, corner_actions, levels_count, scale, alpha, gamma, penalty = corners
     m = active.shape[0]
-    n_corners = len(tables)
-    n_actions = corner_actions.shape[0]
-    states = np.empty((m, n_corners), dtype=np.int64)
-    pending = np.empty((m, n_corners), dtype=np.bool_)
-    rows = np.empty((m, n_corners, 4))
-    directions = np.empty(m)
-    joints = np.zeros(m, dtype=np.int64)
-    best = np.empty((m, n_actions), dtype=np.int64)
-    scratch = np.empty((m, n_actions), dtype=np.bool_)
-    masks = np.empty((m, n_actions), dtype=np.bool_)
-    sort_keys = np.empty((m, n_actions, 3))
-    problem = np.zeros(1, dtype=np.int64)  # of the heading agent's observations (heading_kernels' statuses)
-    seen = np.empty_like(flags)  # each copy's outcome flags as its corners learn from them (_learn)
-    geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs = heading
+    states, pending, rows, directions, joints, best, scratch, masks, sort_keys, _ = _buffers(
+        m, len(tables), corner_actions.shape[0], flags)
     for made in range(limit):
-        # Two tasks that share nothing, one per thread: the planner, copy by copy (most of a step); the
-        # corners' updates of the step before, then the corners' proposals and the heading agent's
-        # observations (copy by copy: its crossings are sums).
-        for task in numba.prange(2):
-            if task == 0:
-                for n in range(m):
-                    directions[n] = _indicate(planner, active[n], state, stats, flags, learning, prev_x,
-                                              prev_y)
-            else:
-                if made > 0:
-                    _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints,
-                           seen, learning, prev_state, prev_action, armed)
-                for n in range(m):
-                    _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
-                             ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
-                    if problem[0] == hk.OK:
-                        problem[0] = _observe_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks,
-                                                    slots, rngs, active[n], state, stats, flags, learning,
-                                                    last_joint)
-        if problem[0] == hk.FULL:
-            raise RuntimeError("heading intermediate agent: the tabu memory is full")
-        if problem[0] == hk.OUTSIDE:
-            raise RuntimeError("heading intermediate agent: a pose outside the world's cells")
+        for n in range(m):  # the corners' proposals
+            _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags,
+                     ranges, prev_state, prev_action, armed, states[n], pending[n], rows[n])
+        for n in range(m):  # the agents that learn into shared tables, copy by copy
+            directions[n] = _indicate(planner, active[n], state, stats, flags, learning, prev_x, prev_y)
+            problem[0] = _observe(heading, active[n], state, stats, flags, learning, last_joint)
+            if problem[0] != hk.OK:
+                return made
+        for n in range(m):
+            joints[n] = _choose(heading, active[n], state, flags, learning, directions[n], rows[n],
+                                last_joint, scratch[n], masks[n], best[n], sort_keys[n])
+        _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, flags,
+               learning, prev_state, prev_action, armed)
         over = _mark_ended(active, flags, ended)
-        for n in numba.prange(m):  # per copy: the heading agent's choice (the tables read only), the step
-            c = active[n]
-            joints[n] = _choose_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs,
-                                      c, state, flags, learning, directions[n], rows[n], last_joint,
-                                      scratch[n], masks[n], best[n], sort_keys[n])
-            seen[c] = flags[c]
-            if not ended[c]:
-                step_copy(*world, *motion, c, joints[n], state, stats, flags[c], ranges[c])
-                k = np.int64(stats[c, 0])
-                poses[c, k, 0], poses[c, k, 1], poses[c, k, 2] = state[c, 0], state[c, 1], state[c, 2]
-                actions[c, k] = joints[n]
-        if over or made + 1 == limit:  # the corners learn from this step before the loop returns
-            _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, seen,
-                   learning, prev_state, prev_action, armed)
+        for n in range(m):
+            _step(world, motion, active[n], joints[n], state, stats, flags, ranges, poses, actions, ended)
+        if over:
             return made + 1
     return limit
+
+
+@numba.njit(cache=True, nogil=True)
+def fused_steps(world, motion, corners, planner, heading, active, state, stats, flags, ranges, learning,
+                prev_state, prev_action, armed, prev_x, prev_y, last_joint, poses, actions, ended, limit):
+    """_serial_steps, raising the heading agent's problem."""
+    problem = np.zeros(1, dtype=np.int64)
+    made = _serial_steps(world, motion, corners, planner, heading, active, state, stats, flags, ranges,
+                         learning, prev_state, prev_action, armed, prev_x, prev_y, last_joint, poses, actions,
+                         ended, limit, problem)
+    _raise(problem[0])
+    return made
+
+
+# Two tasks on two threads (fused_steps_pipelined). The control words: the last step whose end the
+# world task decided (DECIDED, steps counted from 1), the step after which both stop (STOP), the heading
+# agent's problem, the tasks that arrived, how they run (MODE), the steps made.
+DECIDED, STOP, PROBLEM, ARRIVED, MODE, MADE = range(6)
+TOGETHER, ALONE, IDLE = 1, 2, 3
+PATIENCE = 1 << 22  # spins a task waits for the other to start (milliseconds); then it runs every step
+
+
+@numba.njit(cache=True, nogil=True)
+def fused_steps_pipelined(world, motion, corners, planner, heading, active, state, stats, flags, ranges,
+                          learning, prev_state, prev_action, armed, prev_x, prev_y, last_joint, poses,
+                          actions, ended, limit):
+    """fused_steps on two threads, with its results. The planner is most of a step and runs copy by copy
+    (shared tables), so instead of waiting for it, the rest of the step follows it copy by copy on the
+    other thread: task 0 indicates for copy n as soon as copy n has stepped; task 1 learns the corners
+    (one step late: nothing reads their tables between), proposes and observes for every copy, then
+    chooses and steps copy n as soon as its direction is there. They hand over through per-copy step
+    counts (atomic loads and stores, piano_contract.parallel). If the tasks do not run at once (numba's
+    threads busy or fewer than two), the first runs every step alone."""
+    tables, corner_actions, levels_count, scale, alpha, gamma, penalty = corners
+    geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs = heading
+    m = active.shape[0]
+    states, pending, rows, directions, joints, best, scratch, masks, sort_keys, seen = _buffers(
+        m, len(tables), corner_actions.shape[0], flags)
+    planned = np.zeros(m, dtype=np.int64)  # steps whose direction copy n has
+    stepped = np.zeros(m, dtype=np.int64)  # steps copy n made
+    control = np.zeros(6, dtype=np.int64)
+    control[STOP] = -1
+    _two_tasks(world, motion, tables, corner_actions, levels_count, scale, alpha, gamma, penalty, planner,
+               geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs, active, state, stats,
+               flags, ranges, learning, prev_state, prev_action, armed, prev_x, prev_y, last_joint, poses,
+               actions, ended, limit, states, pending, rows, directions, joints, best, scratch, masks,
+               sort_keys, seen, planned, stepped, control)
+    _raise(control[PROBLEM])
+    return control[MADE]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _two_tasks(world, motion, tables, corner_actions, levels_count, scale, alpha, gamma, penalty, planner,
+               geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs, active, state, stats,
+               flags, ranges, learning, prev_state, prev_action, armed, prev_x, prev_y, last_joint, poses,
+               actions, ended, limit, states, pending, rows, directions, joints, best, scratch, masks,
+               sort_keys, seen, planned, stepped, control):
+    # (numba's parallel loops take no nested tuples: the parts of the corners' and heading agent's)
+    for task in numba.prange(2):
+        mode = _meet(control)
+        if mode == ALONE:
+            problem = np.zeros(1, dtype=np.int64)
+            corners = (tables, corner_actions, levels_count, scale, alpha, gamma, penalty)
+            heading = (geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs)
+            control[MADE] = _serial_steps(world, motion, corners, planner, heading, active, state, stats,
+                                          flags, ranges, learning, prev_state, prev_action, armed, prev_x,
+                                          prev_y, last_joint, poses, actions, ended, limit, problem)
+            control[PROBLEM] = problem[0]
+        elif mode == TOGETHER and task == 0:
+            _planner_task(planner, active, state, stats, flags, learning, prev_x, prev_y, directions, planned,
+                          stepped, control, limit)
+        elif mode == TOGETHER:
+            heading = (geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs)
+            _world_task(world, motion, tables, corner_actions, levels_count, scale, alpha, gamma, penalty,
+                        heading, active, state, stats, flags, ranges, learning, prev_state, prev_action,
+                        armed, last_joint, poses, actions, ended, limit, states, pending, rows, directions,
+                        joints, best, scratch, masks, sort_keys, seen, planned, stepped, control)
+
+
+@numba.njit(cache=True, nogil=True)
+def _meet(control):
+    """TOGETHER when both tasks run at once; else ALONE for the first (after PATIENCE spins) and IDLE
+    for the one that starts after it."""
+    while True:
+        arrived = load_acquire(control, ARRIVED)
+        if compare_swap(control, ARRIVED, arrived, arrived + 1):
+            break
+    spins = 0
+    while load_acquire(control, ARRIVED) < 2 and spins < PATIENCE:
+        spins += 1
+    if load_acquire(control, ARRIVED) >= 2:
+        compare_swap(control, MODE, 0, TOGETHER)
+    elif compare_swap(control, MODE, 0, ALONE):
+        return ALONE
+    return TOGETHER if load_acquire(control, MODE) == TOGETHER else IDLE
+
+
+@numba.njit(cache=True, nogil=True)
+def _planner_task(planner, active, state, stats, flags, learning, prev_x, prev_y, directions, planned,
+                  stepped, control, limit):
+    """Task 0: each copy's planner, in copy order, once the copy has made the step before."""
+    for made in range(limit):
+        for n in range(active.shape[0]):
+            while load_acquire(stepped, n) < made:
+                if load_acquire(control, PROBLEM) != hk.OK:
+                    return
+            directions[n] = _indicate(planner, active[n], state, stats, flags, learning, prev_x, prev_y)
+            store_release(planned, n, made + 1)
+        while load_acquire(control, DECIDED) < made + 1:
+            if load_acquire(control, PROBLEM) != hk.OK:
+                return
+        if load_acquire(control, STOP) == made + 1:
+            return
+
+
+@numba.njit(cache=True, nogil=True)
+def _world_task(world, motion, tables, corner_actions, levels_count, scale, alpha, gamma, penalty, heading,
+                active, state, stats, flags, ranges, learning, prev_state, prev_action, armed, last_joint,
+                poses, actions, ended, limit, states, pending, rows, directions, joints, best, scratch, masks,
+                sort_keys, seen, planned, stepped, control):
+    """Task 1: the corners' updates of the step before, every copy's proposals and heading observation,
+    whether this step is the last; then each copy's choice and step once its direction is there."""
+    m = active.shape[0]
+    for made in range(limit):
+        if made > 0:
+            _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, seen,
+                   learning, prev_state, prev_action, armed)
+        for n in range(m):
+            _propose(tables, levels_count, scale, alpha, gamma, penalty, active[n], stats, flags, ranges,
+                     prev_state, prev_action, armed, states[n], pending[n], rows[n])
+            problem = _observe(heading, active[n], state, stats, flags, learning, last_joint)
+            if problem != hk.OK:
+                control[MADE] = made
+                store_release(control, PROBLEM, problem)
+                return
+        last = _mark_ended(active, flags, ended) or made + 1 == limit
+        if last:
+            control[STOP] = made + 1
+        store_release(control, DECIDED, made + 1)
+        for n in range(m):
+            while load_acquire(planned, n) < made + 1:
+                pass
+            c = active[n]
+            joints[n] = _choose(heading, c, state, flags, learning, directions[n], rows[n], last_joint,
+                                scratch[n], masks[n], best[n], sort_keys[n])
+            seen[c] = flags[c]
+            _step(world, motion, c, joints[n], state, stats, flags, ranges, poses, actions, ended)
+            store_release(stepped, n, made + 1)
+        if last:
+            _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, seen,
+                   learning, prev_state, prev_action, armed)
+            control[MADE] = made + 1
+            return
+
+
+@numba.njit(cache=True, nogil=True)
+def _buffers(m, n_corners, n_actions, flags):
+    """A step's working arrays for m copies: the corners' states, pending updates and proposal rows, the
+    directions, joint actions and the choice's scratch, and the flags the corners learn from."""
+    return (np.empty((m, n_corners), dtype=np.int64), np.empty((m, n_corners), dtype=np.bool_),
+            np.empty((m, n_corners, 4)), np.empty(m), np.zeros(m, dtype=np.int64),
+            np.empty((m, n_actions), dtype=np.int64), np.empty((m, n_actions), dtype=np.bool_),
+            np.empty((m, n_actions), dtype=np.bool_), np.empty((m, n_actions, 3)), np.empty_like(flags))
+
+
+@numba.njit(cache=True, nogil=True)
+def _step(world, motion, c, joint, state, stats, flags, ranges, poses, actions, ended):
+    """The simulator steps copy c unless its episode ended; its pose and action recorded."""
+    if not ended[c]:
+        step_copy(*world, *motion, c, joint, state, stats, flags[c], ranges[c])
+        k = np.int64(stats[c, 0])
+        poses[c, k, 0], poses[c, k, 1], poses[c, k, 2] = state[c, 0], state[c, 1], state[c, 2]
+        actions[c, k] = joint
+
+
+@numba.njit(cache=True, nogil=True)
+def _raise(problem):
+    if problem == hk.FULL:
+        raise RuntimeError("heading intermediate agent: the tabu memory is full")
+    if problem == hk.OUTSIDE:
+        raise RuntimeError("heading intermediate agent: a pose outside the world's cells")
 
 
 @numba.njit(cache=True, nogil=True)
@@ -148,20 +300,6 @@ def _observe(heading, c, state, stats, flags, learning, last_joint):
 
 
 @numba.njit(cache=True, nogil=True)
-def _observe_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs, c, state, stats,
-                   flags, learning, last_joint):
-    return _observe((geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs), c, state, stats,
-                    flags, learning, last_joint)
-
-
-@numba.njit(cache=True, nogil=True)
-def _choose_parts(geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs, c, state, flags,
-                  learning, direction, rows, last_joint, scratch, mask, best, sort_keys):
-    return _choose((geometry, rule, tabu, store, hs, hf, tried, keys, h_masks, slots, rngs), c, state, flags,
-                   learning, direction, rows, last_joint, scratch, mask, best, sort_keys)
-
-
-@numba.njit(cache=True, nogil=True)
 def _choose(heading, c, state, flags, learning, direction, rows, last_joint, scratch, mask, best, sort_keys):
     """Copy c's heading agent's joint action; 0 when the episode has ended."""
     if flags[c, 3] or flags[c, 4]:
@@ -178,13 +316,6 @@ def _choose(heading, c, state, flags, learning, direction, rows, last_joint, scr
                       best, sort_keys, rngs[c])
     last_joint[c] = joint
     return joint
-
-
-# Parallel: the planner beside the corners and the heading agent's observations, then over the copies the
-# heading agent's choice and the simulator's step.
-# The parallel loops take the heading tuple's parts (_observe_parts, _choose_parts): numba's parallel loops
-# do not take the nested tuple itself.
-fused_steps, fused_steps_parallel = compiled_twice(_fused_steps, "_fused_planner_steps")
 
 
 def can_fuse(learners, training, intermediate) -> bool:
@@ -297,7 +428,7 @@ class FusedPlannerLoop:
         frozen = ~self.learning[active]
         if frozen.any() and not frozen.all():  # a frozen copy reads crossings that learning copies change
             raise NotImplementedError("the fused loop runs frozen copies only when no copy learns")
-        kernel = kernel_for(len(active), fused_steps, fused_steps_parallel)
+        kernel = kernel_for(len(active), fused_steps, fused_steps_pipelined)
         kernel(self._world, self._motion, self._corners, self._planner(), self._heading(), active,
                self.state, self.stats, self.flags, self.ranges, self.learning, self.prev_state,
                self.prev_action, self.armed, self.prev_x, self.prev_y, self.last_joint, self.poses,
