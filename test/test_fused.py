@@ -5,6 +5,7 @@ does not run take the step-by-step loops."""
 
 from dataclasses import replace
 
+import numba
 import numpy as np
 import pytest
 
@@ -208,3 +209,16 @@ def test_the_simulators_batch_step_is_the_same_on_numbas_threads():
             out.append((flags, ranges))
         assert np.array_equal(vec.state, state) and np.array_equal(vec.stats, stats)
         assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+
+
+def test_the_atomic_hand_overs_read_write_and_swap_an_item():
+    @numba.njit
+    def use(items):
+        parallel.store_release(items, 1, 7)
+        first = parallel.compare_swap(items, 1, 7, 9)  # 7 there: swapped
+        second = parallel.compare_swap(items, 1, 7, 11)  # 9 there: left
+        return parallel.load_acquire(items, 1), first, second
+
+    items = np.zeros(3, dtype=np.int64)
+    assert use(items) == (9, True, False)
+    assert items.tolist() == [0, 9, 0]
