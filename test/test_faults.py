@@ -149,7 +149,12 @@ def test_killed_corner_run_completes(tmp_path, respawn):
         corner_log = (out / "logs" / "corner2.log").read_text()
         assert "respawned by the bringup" in corner_log and "starts from the Q table" in corner_log
         assert summary["faults"][0]["respawned"] == 1
-        assert len(proposed) > len({_stamp(m) for m in messages["/piano/corner0/proposal"]}) // 2
+        # Back in step for good: it answers every observation after its return, for more than a handful
+        # (how many steps go by while it restarts depends on the machine's load: 1,039 of 1,891 once
+        # beside the whole suite and a training job, so no share of the run is asserted).
+        back = sorted(s for s in proposed if s > max(_stamp(m) for m in without))
+        observed = sorted(_stamp(m) for m in messages["/piano/command"])
+        assert len(back) >= 20 and back == [s for s in observed if s >= back[0]], (len(back), len(observed))
     else:
         assert "the run goes on without it" in died[0]
         assert statuses[-1][0] == 2  # silent to the end
