@@ -210,3 +210,17 @@ def test_a_heading_problem_is_raised_from_the_serial_and_parallel_loops(threads,
         loop.reset(c, (first.x, first.y, first.theta), first.ranges, True)
     with pytest.raises(RuntimeError, match="a pose outside the world's cells"):
         loop.advance(np.arange(config.envs))
+
+
+def test_the_tasks_meet_or_the_first_runs_alone():
+    """fused_planner._meet, one task at a time as one thread runs them: the first waits, then takes every
+    step (ALONE), the one after it finds that and does nothing (IDLE); a task that finds the other
+    arrived runs its part (TOGETHER), and so does the other."""
+    control = np.zeros(6, dtype=np.int64)
+    assert fused_planner._meet(control) == fused_planner.ALONE
+    assert fused_planner._meet(control) == fused_planner.IDLE
+    control = np.zeros(6, dtype=np.int64)
+    control[fused_planner.ARRIVED] = 1  # the other task is there, waiting
+    assert fused_planner._meet(control) == fused_planner.TOGETHER
+    control[fused_planner.ARRIVED] -= 1  # (as the waiting one sees it, after its own arrival)
+    assert fused_planner._meet(control) == fused_planner.TOGETHER
