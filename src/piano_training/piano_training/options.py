@@ -168,7 +168,8 @@ class RunOptions:
                        parameters=(NodeParameter("sim", "seed"), NodeParameter("training", "seed"),
                                    NodeParameter("intermediate", "seed")))
     envs: int = option(1, "copies of the world stepped together, all learning into the same tables; each "
-                          "trains --episodes episodes, copy 0 then evaluates (default 1: the paper's piano)",
+                          "trains --episodes episodes, copy 0 then evaluates (default 1: the paper's piano); "
+                          "on two threads with NUMBA_NUM_THREADS=2 in the environment",
                        minimum=1, maximum=65535, experiment=False, parameters=ALL_NODES)
     output: Path | None = option(None, "output folder (default runs/<scenario>)", kind=Path,
                                  flags=("--output", "-o"), experiment=False)
