@@ -47,9 +47,10 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alp
     returns the steps made. Per copy c: state (x, y, theta), stats (steps, collisions, path length),
     flags (collided, moved, reached, terminated, truncated) and ranges (4, 5) are its observation;
     poses[c, k] and actions[c, k] record step k of its episode.
-    What a copy does alone (its corners' proposals, its intermediate agent, its simulator step) runs in
-    parallel over the copies (numba.prange, a plain range when compiled without parallel); what copies
-    share in order (the training agent's V, the corners' updates) runs copy by copy."""
+    What copies share in order (the training agent's V; the corners' tables, with their proposals, which
+    read them) runs copy by copy, the two beside each other; what a copy does alone (its intermediate
+    agent's choice, its simulator step) runs in parallel over the copies (numba.prange, a plain range
+    when compiled without parallel)."""
     m = active.shape[0]
     corners = len(tables)
     states = np.empty((m, corners), dtype=np.int64)
