@@ -153,7 +153,7 @@ def test_the_pipelined_kernel_alone_or_on_two_threads_equals_the_serial_one(thre
         follower = RunFollower(config, config.envs, trace=True)
         original = fused_planner.kernel_for
         fused_planner.kernel_for = lambda copies, serial, parallel, kernel=kernel: kernel
-        numba.set_num_threads(threads)
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # (a machine of one core: alone)
         try:
             run.run(follower)
         finally:
