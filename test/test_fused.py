@@ -222,29 +222,3 @@ def test_the_atomic_hand_overs_read_write_and_swap_an_item():
     items = np.zeros(3, dtype=np.int64)
     assert use(items) == (9, True, False)
     assert items.tolist() == [0, 9, 0]
-
-
-@pytest.mark.parametrize("threads", [1, 2])
-def test_a_loop_stopped_by_its_step_limit_has_learned_every_step(threads, monkeypatch):
-    """The corners learn one step late in the fused loop: a call that stops at its step limit learns its
-    last step before it returns, so three calls of 7 steps leave what one call of 21 does."""
-    monkeypatch.setattr(parallel, "THREADS", threads)
-    monkeypatch.setattr(parallel, "PARALLEL_FROM", 2)
-    config = RunConfig(episodes=1, eval_episodes=0, max_steps=300, seed=0, envs=3)
-    loops = []
-    for calls in ([7, 7, 7], [21]):
-        run = BatchRun(load("mouse"), config)
-        loop = fused.FusedLoop(run.vec._world, run.vec._motion, run.learners, run.training.agents,
-                               run.intermediate.agents, config.envs, config.max_steps)
-        first, _ = run.vec.env.reset(seed=0)
-        for c in range(config.envs):
-            loop.reset(c, (first.x, first.y, first.theta), first.ranges, True)
-        for limit in calls:
-            assert loop.advance(np.arange(config.envs), limit).size == 0
-        loops.append((run, loop))
-    (run, loop), (reference, whole) = loops
-    assert np.array_equal(loop.stats, whole.stats) and loop.stats[0, 0] == 21
-    assert np.array_equal(loop.poses, whole.poses) and np.array_equal(loop.actions, whole.actions)
-    for x, y in zip(run.learners, reference.learners, strict=True):
-        assert np.array_equal(x.q, y.q)
-    assert any((learner.q != learner.params.initial_q).any() for learner in run.learners)

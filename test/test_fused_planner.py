@@ -227,18 +227,22 @@ def test_the_tasks_meet_or_the_first_runs_alone():
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-def test_a_loop_stopped_by_its_step_limit_has_learned_every_step(threads, monkeypatch):
-    """The corners learn one step late in the pipelined kernel: a call that stops at its step limit learns
-    its last step before it returns, so three calls of 7 steps leave what one call of 21 does."""
+@pytest.mark.parametrize("agents", ["paper", "planner"])
+def test_a_loop_stopped_by_its_step_limit_has_learned_every_step(agents, threads, monkeypatch):
+    """The corners learn one step late in the fused loops (fused's parallel twin, fused_planner's pipelined
+    kernel): a call that stops at its step limit learns its last step before it returns, so three calls
+    of 7 steps leave what one call of 21 does."""
     monkeypatch.setattr(parallel, "THREADS", threads)
     monkeypatch.setattr(parallel, "PARALLEL_FROM", 2)
     config = replace(CONFIG, episodes=1, eval_episodes=0, max_steps=300, seed=0, envs=3)
+    if agents == "paper":
+        config = replace(config, training_agent="paper", intermediate_agent="paper")
+    loop_class = fused.FusedLoop if agents == "paper" else fused_planner.FusedPlannerLoop
     loops = []
     for calls in ([7, 7, 7], [21]):
         run = BatchRun(load("mouse"), config)
-        loop = fused_planner.FusedPlannerLoop(run.vec._world, run.vec._motion, run.learners,
-                                              run.training.agents, run.intermediate.agents, config.envs,
-                                              config.max_steps)
+        loop = loop_class(run.vec._world, run.vec._motion, run.learners, run.training.agents,
+                          run.intermediate.agents, config.envs, config.max_steps)
         first, _ = run.vec.env.reset(seed=0)
         for c in range(config.envs):
             loop.reset(c, (first.x, first.y, first.theta), first.ranges, True)
