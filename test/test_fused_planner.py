@@ -144,20 +144,19 @@ def test_the_pipelined_kernel_runs_two_tasks_on_numbas_threads():
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-def test_the_pipelined_kernel_alone_or_on_two_threads_equals_the_serial_one(threads):
+def test_the_pipelined_kernel_alone_or_on_two_threads_equals_the_serial_one(threads, monkeypatch):
     """With one of numba's threads the two tasks cannot run at once: the first runs every step alone."""
     config = replace(CONFIG, episodes=2, eval_episodes=1, max_steps=300, seed=5, envs=4)
     results = []
     for kernel in (fused_planner.fused_steps, fused_planner.fused_steps_pipelined):
         run = BatchRun(load("mouse"), config)
         follower = RunFollower(config, config.envs, trace=True)
-        original = fused_planner.kernel_for
-        fused_planner.kernel_for = lambda copies, serial, parallel, kernel=kernel: kernel
+        monkeypatch.setattr(fused_planner, "kernel_for",
+                            lambda copies, serial, parallel, kernel=kernel: kernel)
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # (a machine of one core: alone)
         try:
             run.run(follower)
         finally:
-            fused_planner.kernel_for = original
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
         results.append((run, follower))
     (reference, ref_follower), (run, follower) = results

@@ -84,11 +84,7 @@ def _fused_steps(world, motion, tables, corner_actions, levels_count, scale, alp
             joints[n] = _choose(geometry, rule, c, state, flags, directions[n], rows[n], still, tried,
                                 last_joint, i_levels, i_rngs, best[n])
             seen[c] = flags[c]
-            if not ended[c]:
-                step_copy(*world, *motion, c, joints[n], state, stats, flags[c], ranges[c])
-                k = np.int64(stats[c, 0])
-                poses[c, k, 0], poses[c, k, 1], poses[c, k, 2] = state[c, 0], state[c, 1], state[c, 2]
-                actions[c, k] = joints[n]
+            _step(world, motion, c, joints[n], state, stats, flags, ranges, poses, actions, ended)
         if over or made + 1 == limit:  # the corners learn from this step before the loop returns
             _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pending, joints, seen,
                    learning, prev_state, prev_action, armed)
@@ -109,6 +105,16 @@ def _learn(tables, corner_actions, alpha, gamma, penalty, active, states, pendin
             prev_state[i][c] = states[n, i]
             prev_action[i][c] = corner_actions[joints[n], i]
             armed[i][c] = learning[c] and not (flags[c, 3] or flags[c, 4])
+
+
+@numba.njit(cache=True, nogil=True)
+def _step(world, motion, c, joint, state, stats, flags, ranges, poses, actions, ended):
+    """The simulator steps copy c unless its episode ended; its pose and action recorded."""
+    if not ended[c]:
+        step_copy(*world, *motion, c, joint, state, stats, flags[c], ranges[c])
+        k = np.int64(stats[c, 0])
+        poses[c, k, 0], poses[c, k, 1], poses[c, k, 2] = state[c, 0], state[c, 1], state[c, 2]
+        actions[c, k] = joint
 
 
 @numba.njit(cache=True, nogil=True)

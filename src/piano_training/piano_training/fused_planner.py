@@ -38,11 +38,11 @@ from intermediate_agent.heading import HeadingIntermediateAgent
 from intermediate_agent.selector import _ROWS
 from piano_contract.parallel import compare_swap, kernel_for, load_acquire, store_release
 from piano_contract.typed_lists import set_item, typed_list
-from piano_sim.vec_env import kernel_args, step_copy
+from piano_sim.vec_env import kernel_args
 from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
 
-from .fused import _learn, _mark_ended, _propose
+from .fused import _learn, _mark_ended, _propose, _step
 from .results import EpisodeResult
 
 
@@ -240,16 +240,6 @@ def _buffers(m, n_corners, n_actions, flags):
             np.empty((m, n_corners, 4)), np.empty(m), np.zeros(m, dtype=np.int64),
             np.empty((m, n_actions), dtype=np.int64), np.empty((m, n_actions), dtype=np.bool_),
             np.empty((m, n_actions), dtype=np.bool_), np.empty((m, n_actions, 3)), np.empty_like(flags))
-
-
-@numba.njit(cache=True, nogil=True)
-def _step(world, motion, c, joint, state, stats, flags, ranges, poses, actions, ended):
-    """The simulator steps copy c unless its episode ended; its pose and action recorded."""
-    if not ended[c]:
-        step_copy(*world, *motion, c, joint, state, stats, flags[c], ranges[c])
-        k = np.int64(stats[c, 0])
-        poses[c, k, 0], poses[c, k, 1], poses[c, k, 2] = state[c, 0], state[c, 1], state[c, 2]
-        actions[c, k] = joint
 
 
 @numba.njit(cache=True, nogil=True)
