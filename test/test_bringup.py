@@ -262,6 +262,33 @@ def test_follower_without_trace_keeps_copy_0s_paths_and_skips_a_repeated_observa
     assert follower.results[1].path is None and follower.total_steps == 6 and follower.successes == 1
 
 
+def test_follower_keeps_a_command_that_comes_before_its_observation():
+    """The bringup reads commands and observations on two topics, whose samples can come in either order:
+    a command that comes before its observation, the first of a kept episode, is still used; one whose
+    observation turns out not to be followed is dropped, not kept to the end."""
+    from piano_training.follower import RunFollower
+    from piano_training.trainer import RunConfig
+
+    follower = RunFollower(RunConfig(episodes=3, eval_episodes=0, max_steps=2, path_every=2))
+    follower.on_observation(_obs([0], [0], [0], [1.0]), 0)
+    follower.on_command(0, [0], [5])
+    follower.on_observation(_obs([0], [0], [1], [2.0], truncated=[0]), 10)
+    follower.on_command(20, [0], [6])  # episode 1 (not kept): before its first observation
+    follower.on_observation(_obs([0], [1], [0], [1.0]), 20)
+    assert follower._commands == {}  # not followed: nothing waits for it
+    follower.on_observation(_obs([0], [1], [1], [2.0], truncated=[0]), 30)
+    follower.on_command(40, [0], [7])  # episode 2 (kept: path_every): before its first observation
+    follower.on_observation(_obs([0], [2], [0], [1.0]), 40)
+    follower.on_command(50, [0], [8])
+    follower.on_observation(_obs([0], [2], [1], [3.0]), 50)
+    follower.on_observation(_obs([0], [2], [2], [4.0], truncated=[0], done=True), 60)
+    assert follower.done and follower.complete, follower.missing_commands()
+    assert follower.finish() is None
+    assert [r.actions.tolist() if r.path is not None else None for r in follower.results] == [
+        [5], None, [7, 8]]
+    assert follower._commands == {}
+
+
 def test_follower_names_lost_observations():
     from piano_training.follower import FollowError, RunFollower
     from piano_training.trainer import RunConfig

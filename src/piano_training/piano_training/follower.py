@@ -80,13 +80,22 @@ class RunFollower:
             rows = (0,) if len(copy) and copy[0] == 0 else ()
         for n in rows:
             c, joint = int(copy[n]), int(joints[n])
-            if not self._followed(c) and (stamp, c) not in self._waiting:
-                continue
             waiting = self._waiting.pop((stamp, c), None)
-            if waiting is None:
-                self._commands[(stamp, c)] = joint
-            else:
+            if waiting is not None:
                 self._fill(*waiting, joint)
+            elif not self._needless(stamp, c):
+                # its observation is followed, or has not come yet (the two topics are not ordered)
+                self._commands[(stamp, c)] = joint
+
+    def _needless(self, stamp: int, c: int) -> bool:
+        """No row will ask for copy c's command of this stamp: its observation came before copy c's last
+        one, or is the last one and is not followed."""
+        last = int(self._last_stamp[c])
+        return stamp < last or (stamp == last and not self._followed(c))
+
+    def _forget_needless_commands(self) -> None:
+        for key in [key for key in self._commands if self._needless(*key)]:
+            del self._commands[key]
 
     def _fill(self, episode: _Episode | None, key: tuple, joint: int) -> None:
         if self.trace:
@@ -123,6 +132,8 @@ class RunFollower:
         _advance_schedule(copy, step, stamp, fresh, self._last_step, self._last_stamp)
         for n in ended.tolist():
             self._end_episode(self._current[int(copy[n])], obs, n, now)
+        if self._commands:
+            self._forget_needless_commands()
         if obs.done:
             if len(self.results) != self._expected:
                 raise FollowError(f"the simulator ended the run after {len(self.results)} of "
