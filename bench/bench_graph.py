@@ -28,7 +28,7 @@ from benchlib import DOC, ROOT, cpu_seconds, descendants, machine, piano, proven
 
 HEADING = "Node graph"
 SECTION = f"## {HEADING}"
-# env-steps/s the graph must reach (the issue "Typed messages and a lean, batched step"), by (mode, envs)
+# env-steps/s the graph is to reach (the targets of docs/BENCHMARKS.md), by (mode, envs)
 TARGETS = {("separate", 1): 1000.0, ("composed", 1): 2000.0, ("separate", 64): 20000.0,
            ("composed", 64): 50000.0}
 
@@ -194,7 +194,7 @@ def section(results: list[dict], args: argparse.Namespace, where: str, notes: st
         "last observation (graph start-up apart); training = the training phase alone (metrics.csv: every "
         "copy's training steps / the time until the last copy's training ended), without the evaluation on "
         "copy 0 alone that ends a batch run. The target is judged on the whole run and, for a batch, on the "
-        "training phase too: the evaluation runs one copy (the issue's design), at the one-copy speed. Peak "
+        "training phase too: the evaluation runs one copy (by design), at the one-copy speed. Peak "
         "memory = VmHWM of each process (sampled every 0.2 s).",
         "",
         "| mode | envs | env-steps/s | target | training env-steps/s | steps | run (s) | start-up (s) | "

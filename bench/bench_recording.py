@@ -26,7 +26,7 @@ from pathlib import Path
 from benchlib import cpu_seconds, descendants, machine, piano, provenance, thread_cpu_seconds, write_section
 
 SECTION = "Recording"
-LIMIT = 0.20  # the budget: recording may slow the graph by at most 20%
+LIMIT = 0.20  # the budget: recording may slow the graph by at most 20%
 SIDE_PROCESSES = ("piano_recorder",)  # its process holds the viz node too (recording_process.py)
 
 
@@ -164,7 +164,7 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
         "the run's own, the median "
         "of the repetitions. Slow-down: of the medians; paired: the median of each repetition's recorded "
         "run against its run without, just before it (the machine's drift during the benchmark falls on "
-        f"both sides of a pair), which decides. The issue's budget: at most {LIMIT:.0%} slower.",
+        f"both sides of a pair), which decides. The budget: at most {LIMIT:.0%} slower.",
         "",
         "| mode | N | without recording (steps/s) | with recording (steps/s) | slow-down | paired (each) | "
         "within 20% | bag (bytes) | bytes per step |",

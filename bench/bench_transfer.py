@@ -1,4 +1,4 @@
-"""Transfer, measured (issue 17 part 5): frozen tables drive the MuJoCo object through the robot driver.
+"""Transfer, measured: frozen tables drive the MuJoCo object through the robot driver.
 
     . scripts/setup.sh
     python bench/bench_transfer.py --worlds open room --agents planner paper -o runs/transfer

@@ -1,4 +1,4 @@
-"""The deep-RL baselines (issue 18 part 4): `piano baseline-rl` / `python -m piano_gym.baseline_rl`.
+"""The deep-RL baselines: `piano baseline-rl` / `python -m piano_gym.baseline_rl`.
 
 Always run: bad input is one line with exit status 2, checked before stable_baselines3 or torch is
 imported (so also without the deep-RL extra: a subprocess with both imports blocked); the vector env's

@@ -1,4 +1,4 @@
-"""Lengths that follow the object (issue 17, part 1; piano_sim.lengths, docs/worlds.md "Lengths").
+"""Lengths that follow the object (piano_sim.lengths, docs/worlds.md "Lengths").
 
 The paper's lengths (step 4, sensor range 30 with its six levels, training cell 10, heading cell 10, goal
 half size 20) are stated for its 40 x 20 object; a scenario's object scales them, a scenario may set them,

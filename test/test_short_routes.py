@@ -1,4 +1,4 @@
-"""Issue 8: the planner training agent learns short routes; the paper's mode is unchanged."""
+"""Short routes: the planner training agent learns short routes; the paper's mode is unchanged."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Transfer (issue 17 part 5): the whole chain on open, frozen tables reach the goal in the MuJoCo world.
+"""Transfer: the whole chain on open, frozen tables reach the goal in the MuJoCo world.
 
 Tables learned with `piano train open` (planner + heading, a short budget) drive the MuJoCo object
 (piano_mujoco's mujoco_node, standing in for the robots) through the robot driver (piano_driver's

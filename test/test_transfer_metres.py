@@ -1,4 +1,4 @@
-"""The world in metres of the transfer bench (issue 17 part 5): bench_transfer.metres_copy of a shipped world.
+"""The world in metres of the transfer bench: bench_transfer.metres_copy of a shipped world.
 
 `room@metres` is `room` scaled x 0.04 (a 1.6 x 0.8 m object), written as a nav2 map_server map and a
 scenario YAML: it loads and validates, has room's map cell for cell, its start and goal x 0.04, and its

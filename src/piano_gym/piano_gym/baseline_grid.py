@@ -1,4 +1,4 @@
-"""The deep-RL baselines' grid (issue 18 part 4): every (world, algo, seed) run of baseline_rl, one at a
+"""The deep-RL baselines' grid: every (world, algo, seed) run of baseline_rl, one at a
 time, then one results table and one combined learning-curve figure.
 
   python -m piano_gym.baseline_grid [--worlds open room mouse] [--algos ppo dqn] [--seeds 0 1 2]
