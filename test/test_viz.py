@@ -495,4 +495,3 @@ def test_lines_follow_the_object(viz, tmp_path):
         assert node.path_spacing == pytest.approx(scale)
     node, _ = viz(scenario=str(write_world(tmp_path / "given", 0.04)), path_spacing=0.5)
     assert node.path_spacing == 0.5  # a spacing given is kept
-
