@@ -1,5 +1,6 @@
-"""The graph's Fast DDS profile: the rule that puts it in a run's environment, and that Fast DDS
-reads the shipped file without complaint (a broken copy shows the check can fail)."""
+"""The graph's Fast DDS profile: the rule that puts it in a run's environment, that Fast DDS
+reads the shipped file without complaint (a broken copy shows the check can fail), and that a
+keep_all reader that falls behind holds more than Fast DDS's default 5,000 samples with it."""
 
 from __future__ import annotations
 
@@ -64,8 +65,13 @@ def test_piano_run_refuses_a_missing_profile_in_one_line(tmp_path):
     assert "Traceback" not in done.stderr
 
 
-def test_the_shipped_profile_sets_the_writers_timing_only():
+def test_the_shipped_profile_sets_the_writers_timing_and_the_readers_size_only():
     root = ET.parse(middleware.profile_path()).getroot()
+    readers = root.findall(f"{NS}data_reader")
+    assert [r.get("is_default_profile") for r in readers] == ["true"]
+    limits = readers[0].find(f"{NS}topic/{NS}resourceLimitsQos")
+    assert int(limits.findtext(f"{NS}max_samples")) == 20000
+    assert sorted(child.tag.removeprefix(NS) for child in readers[0]) == ["topic"]
     writers = root.findall(f"{NS}data_writer")
     assert [w.get("is_default_profile") for w in writers] == ["true"]
     times = writers[0].find(f"{NS}times")
@@ -94,3 +100,44 @@ def test_fast_dds_reads_the_shipped_profile_without_error(tmp_path):
     broken.write_text(middleware.profile_path().read_text().replace("<nanosec>", "<nanosecs>", 1))
     done = _run_with_profile(broken)
     assert "XMLPARSER" in done.stdout + done.stderr, "a malformed profile should be reported by Fast DDS"
+
+
+# A keep_all reader that takes nothing while 7,000 samples are published (reliable, keep_last 1000 as
+# the graph's writers), then takes what it holds.
+BEHIND = """
+import time
+import rclpy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import UInt32
+rclpy.init()
+node = rclpy.create_node("behind_check")
+writer = node.create_publisher(UInt32, "/behind_check", QoSProfile(depth=1000,
+                               reliability=ReliabilityPolicy.RELIABLE))
+reader = node.create_subscription(UInt32, "/behind_check", lambda m: None, QoSProfile(
+    history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE))
+while writer.get_subscription_count() < 1:
+    time.sleep(0.01)
+for i in range(7000):
+    writer.publish(UInt32(data=i))
+time.sleep(1.0)
+got = []
+while (taken := reader.handle.take_message(UInt32, False)) is not None:
+    got.append(taken[0].data)
+print(len(got), got == list(range(7000)))
+"""
+
+
+def test_a_reader_that_falls_behind_keeps_every_sample_with_the_profile(tmp_path):
+    """With the shipped profile a keep_all reader holds all 7,000 (the recorder's, the bringup's, the
+    viz node's: none loses what it has not taken yet); with Fast DDS's defaults it refuses past 5,000
+    and the writer drops what it refused (so the check can fail)."""
+    env = launcher.ros_environment()
+    with_profile = {**env, PROFILE_ENV: str(middleware.profile_path())}
+    shipped = subprocess.run([sys.executable, "-c", BEHIND], env=with_profile, capture_output=True, text=True,
+                             timeout=60)
+    assert shipped.stdout.split() == ["7000", "True"], shipped.stdout + shipped.stderr[-2000:]
+    defaults = {k: v for k, v in env.items() if k != PROFILE_ENV}
+    plain = subprocess.run([sys.executable, "-c", BEHIND], env=defaults, capture_output=True, text=True,
+                           timeout=60)
+    count, whole = plain.stdout.split()
+    assert int(count) < 7000 and whole == "False", plain.stdout + plain.stderr[-2000:]

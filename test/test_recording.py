@@ -347,6 +347,52 @@ def test_recorder_parameters_of_a_run(tmp_path):
     assert one.expected_counts(100, drawn=90)["/piano/footprint"] == 90
 
 
+@pytest.mark.parametrize("short", [True, False], ids=["recorder_short", "recorder_complete"])
+def test_a_recorder_short_of_messages_is_said(tmp_path, short):
+    """After the run the bringup asks the recorder's ~/status what it took; when it is still short at
+    the deadline (its queues overflowed), catch_up says of what, and the run says so in one line."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_srvs.srv import Trigger
+
+    from piano_bringup.graph_run import short_bag_line
+    from piano_bringup.recording import Recording
+    from piano_contract import names
+
+    recording = Recording(tmp_path / "bag", 1, 1.0)
+    taken = {topic: 10 for topic in recording.expected_counts(10)}
+    if short:
+        taken["/piano/observation"] = 7
+        del taken["/piano/viz/rays"]
+
+    def status(_request, response):
+        response.success, response.message = True, json.dumps(taken)
+        return response
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        recorder = rclpy.create_node(names.RECORDER_NODE, context=context)
+        recorder.create_service(Trigger, "~/status", status)
+        bringup = rclpy.create_node("bringup", context=context)
+        executor = SingleThreadedExecutor(context=context)
+        for node in (recorder, bringup):
+            executor.add_node(node)
+        started = time.monotonic()
+        missing = recording.catch_up(bringup, executor, 10, timeout=1.5)
+        waited = time.monotonic() - started
+        executor.shutdown()
+    finally:
+        rclpy.try_shutdown(context=context)
+    if not short:
+        assert missing == {} and waited < 1.5
+        return
+    assert missing == {"/piano/observation": (7, 10), "/piano/viz/rays": (0, 10)} and waited >= 1.5
+    assert short_bag_line(missing) == (
+        "the bag misses messages the recorder did not take: /piano/observation 7 of 10, /piano/viz/rays 0 of "
+        "10 (it fell behind the graph; docs/recording.md)")
+
+
 def test_record_every_of_a_run(tmp_path):
     """--record-every 2: the step-rate topics hold episodes 0 and 2 whole (41 observations each, their
     answers, the viz node's drawings, the MarkerArray of rays by its markers' stamp); the episode

@@ -129,6 +129,7 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
     executor = None
     bringup = None
     bar = None
+    bag_short: dict[str, tuple[int, int]] = {}
     try:
         executor = SignalSafeExecutor(make_executor(context))
         if recording is not None:  # first, so that it records from the first message on
@@ -177,7 +178,9 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
             # A corner that died or came back missed some proposals: its count is not known.
             faulty = {*(supervisor.dead if supervisor else ()), *(supervisor.respawns if supervisor else ())}
             unsure = [names.proposal_topic(i) for i in range(4) if names.corner_node(i) in faulty]
-            recording.catch_up(bringup.node, executor, bringup.follower.records, unsure=unsure)
+            bag_short = recording.catch_up(bringup.node, executor, bringup.follower.records, unsure=unsure)
+            if bag_short and options.announce:
+                options.announce(f"warning: {short_bag_line(bag_short)}")
         if launch:
             launch.expected_exit = True
         gone = {options.external, *(supervisor.dead if supervisor else ())} - {None}
@@ -224,11 +227,19 @@ def run_graph(scenario, config: RunConfig, output: str | Path, *, init: str | Pa
                          "startup_s": round(startup_s, 3), "step_period": options.step_period,
                          "cpu_split": split.as_dict() if split else None},
                "bag": str(recording.folder) if recording is not None else None,
+               "bag_missing": {topic: expected - taken for topic, (taken, expected) in bag_short.items()},
                "faults": supervisor.events if supervisor else [], "external": options.external}
     write_outputs(out, scenario, config, q_tables, training, follower.results, summary, trace_rows,
                   intermediate)
     summary["results"] = follower.results
     return summary
+
+
+def short_bag_line(short: dict[str, tuple[int, int]]) -> str:
+    """One line: what the recorder had not taken when the run ended (its queues overflowed)."""
+    counts = ", ".join(f"{topic} {taken:,} of {expected:,}" for topic, (taken, expected) in short.items())
+    return (f"the bag misses messages the recorder did not take: {counts} (it fell behind the graph; "
+            "docs/recording.md)")
 
 
 def _both(first: Callable[[], None], second: Callable[[], None]) -> Callable[[], None]:

@@ -177,12 +177,14 @@ class Recording:
         return expected
 
     def catch_up(self, node, executor, records: int, *, timeout: float = 30.0, drawn: int | None = None,
-                 unsure=()) -> None:
+                 unsure=()) -> dict[str, tuple[int, int]]:
         """After the run: until the recorder has taken every message of the run (`records`
         observations; expected_counts), and the viz node's drawings of them (counts not known: until
         they stop growing, two polls in a row); neither is in lockstep, both may lag on a busy
         machine. At most `timeout` s. `unsure`: topics whose count is not known either (the proposals
-        of a corner that died or was respawned)."""
+        of a corner that died or was respawned). Returns what the recorder was still short of at the
+        end: topic -> (taken, expected), empty when it took everything (or no status came: a recorder
+        that failed says so itself)."""
         import json
 
         from std_srvs.srv import Trigger
@@ -200,6 +202,7 @@ class Recording:
 
         deadline = time.monotonic() + timeout
         client = node.create_client(Trigger, f"/{names.RECORDER_NODE}/status")
+        taken: dict | None = None
         try:
             while time.monotonic() < deadline:
                 future = client.call_async(Trigger.Request()) if client.service_is_ready() else None
@@ -208,13 +211,20 @@ class Recording:
                     executor.spin_once(timeout_sec=0.05)
                 if future is not None and future.done() and future.result() is not None:
                     result = future.result()
-                    if not result.success or complete(json.loads(result.message)):
-                        return
+                    if not result.success:
+                        return {}
+                    taken = json.loads(result.message)
+                    if complete(taken):
+                        return {}
                 else:
                     executor.spin_once(timeout_sec=0.05)
                 time.sleep(0.1)
         finally:
             node.destroy_client(client)
+        if taken is None:
+            return {}
+        return {t: (int(taken.get(t, 0)), n) for t, n in expected.items()
+                if n is not None and taken.get(t, 0) < n}
 
     def stop(self) -> None:
         """Last of all: the recorder takes what is in flight, then finishes the bag (SIGINT)."""

@@ -12,7 +12,8 @@ copies whose episode is a multiple of N (episode_filter.py, batch.py).
 
 The recorded topics' messages are taken in batches, every `take_period` s, and not one callback
 per message: the executor never waits on those subscriptions, their messages wait in the
-middleware's queue (depth SUBSCRIPTION_DEPTH) and a timer takes all of them. Waking for each
+middleware's queue (every one of a reliable topic: KEEP_ALL) and a timer takes them (at most
+SUBSCRIPTION_DEPTH per topic and take). Waking for each
 message cost twice the CPU per message (docs/BENCHMARKS.md, "Taking messages"), and the graph
 sends eleven per step. The log time is the middleware's receive time of each message.
 """
@@ -56,11 +57,14 @@ def message_class(type_name: str):
 
 
 def request_qos(publisher_profiles: list[QoSProfile]) -> QoSProfile:
-    """rosbag2's rule: reliable / transient_local only when every publisher offers it."""
+    """rosbag2's rule: reliable / transient_local only when every publisher offers it. A reliable
+    topic's queue keeps every sample (KEEP_ALL): the recorder is not in lockstep with the graph and
+    may fall behind it for a while (a busy machine), and a bounded queue would then drop the oldest
+    messages unseen; a best-effort topic keeps the last SUBSCRIPTION_DEPTH, as it may lose them anyway."""
     reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in publisher_profiles)
     latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publisher_profiles)
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
+        history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -89,8 +93,8 @@ class RecorderNode(Node):
             "split to a new .mcap after this many seconds of receive time (0 = never)",
             ParameterType.PARAMETER_DOUBLE, read_only=True))
         self.declare_parameter("take_period", 0.05, describe(
-            "seconds between takes of the recorded topics' queued messages (> 0; each take empties "
-            f"every queue, of at most {SUBSCRIPTION_DEPTH} messages per topic)",
+            "seconds between takes of the recorded topics' queued messages (> 0; each take takes at "
+            f"most {SUBSCRIPTION_DEPTH} messages per topic)",
             ParameterType.PARAMETER_DOUBLE, read_only=True))
         self.declare_parameter("flush_period", 1.0, describe(
             "seconds between forced chunk ends, bounding what a SIGKILL can lose (0 = chunk size only)",

@@ -65,6 +65,7 @@ BIG = 2**31 - 1
 GOAL_WIDTH = 2.0  # the goal square's line, world units for the paper's object (scaled as RAY_WIDTH)
 # Height above the map (z = 0, drawn opaque) of each thing drawn, world units: later ones on top.
 LAYERS = {"goal": 0.1, "path": 0.2, "footprint": 0.3, "rays": 0.4, "pose": 0.5, "direction": 0.5}
+TAKE_LIMIT = 1000  # messages taken per input and take (the rest wait for the next)
 RECENT = 64  # observations whose centre is kept for a direction still to come (and directions early)
 
 
@@ -119,9 +120,9 @@ class VizNode(Node):
         self.stats_pub = self.create_publisher(EpisodeStats, names.EPISODE_STATS_TOPIC, codec.STEP_QOS)
         self.goal_pub = self.create_publisher(Marker, names.GOAL_TOPIC, codec.MAP_QOS)
 
-        # Not in lockstep: the viz node may fall behind the graph for a while (a busy machine); deep
-        # reader queues (compatible with the step publishers) keep it from losing observations.
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+        # Not in lockstep: the viz node may fall behind the graph for a while (a busy machine); its
+        # reader queues keep every sample (KEEP_ALL) so that it loses no observation meanwhile.
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
         # The executor runs these callbacks only when take_period is 0 (or it is an EventsExecutor,
         # which ignores callback groups); else the take timer calls them.
@@ -157,8 +158,7 @@ class VizNode(Node):
     def take(self) -> None:
         """Every queued input message, through its subscription's callback, in the order received
         (as callbacks per message would have run: a direction comes after its observation)."""
-        depth = self._inputs[0].qos_profile.depth  # every input has this queue depth
-        for _received, callback, msg in take_in_order(((s.callback, s) for s in self._inputs), depth):
+        for _received, callback, msg in take_in_order(((s.callback, s) for s in self._inputs), TAKE_LIMIT):
             callback(msg)
 
     # -- observation -----------------------------------------------------------------------------
