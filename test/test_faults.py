@@ -1,6 +1,7 @@
 """Faults of the node graph (docs/faults.md): a corner killed mid-run (with and without --respawn),
 the simulator killed (clean stop, non-zero exit, saved tables, --resume), the training or intermediate
-agent killed; in one process: the intermediate agent's proposal_timeout rule and its /diagnostics,
+agent killed, the recorder stalled (waited for, the bag whole); in one process: the intermediate
+agent's proposal_timeout rule and its /diagnostics,
 a corner's command_timeout, interrupted.json and --resume of a batched run, user errors.
 
 Tests that start the real nodes use the colcon install: run `. scripts/setup.sh` first.
@@ -194,6 +195,32 @@ def test_a_respawned_corner_back_too_late_gives_its_checkpoint(tmp_path, respawn
     assert list(training) == ["v"]
     assert said == ["the respawned corner2 saved no table within 0.2 s after the run: its last checkpoint "
                     "is used"]
+
+
+@needs_graph
+def test_a_stalled_recorder_is_waited_for_and_the_bag_is_whole(tmp_path):
+    """The recorder's process stopped (SIGSTOP) for 5 s mid-run, far longer than the writers' 1,000
+    unacknowledged samples last at this speed: the simulator holds the next observation while it is
+    more than recorder_lead steps ahead of what the recorder took, so nothing is dropped, and the run
+    goes on when the recorder does (without the hold the bag missed messages)."""
+    process, out, err = _start(tmp_path, episodes=200)
+    recorder = next(p for p in _children_of(process.pid) if "recorder_with_viz" in _cmdline(p))
+    time.sleep(2.0)  # stepping
+    os.kill(recorder, signal.SIGSTOP)
+    try:
+        time.sleep(5.0)
+    finally:
+        os.kill(recorder, signal.SIGCONT)
+    code, _, text = _finish(process, err, timeout=240)
+    assert code == 0, text[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["bag_missing"] == {} and "the bag misses" not in text, text[-3000:]
+    messages = _bag_is_whole(out / "bag")
+    with open(out / "metrics.csv", newline="") as f:
+        assert len(_records(messages)) == sum(int(r["steps"]) + 1 for r in csv.DictReader(f))
+    log = (out / "logs" / "piano_sim.log").read_text()
+    held = [line for line in log.splitlines() if "held for the recorder" in line]
+    assert held, log[-2000:]
 
 
 @needs_graph

@@ -335,7 +335,7 @@ def test_recorder_parameters_of_a_run(tmp_path):
             recorder_copies(bad)
     recording = Recording(tmp_path / "bag", 1, 1.0, [3, 5])
     assert recording.parameters() == {"output": str(tmp_path / "bag"), "record_every": 1, "flush_period": 1.0,
-                                      "copies": [3, 5]}
+                                      "copies": [3, 5], "progress_topic": "/piano/recorder/taken"}
     assert recording.viz_copy == 3 and Recording(tmp_path, 1, 1.0, "all").viz_copy == 0
     one = Recording(tmp_path, 1, 1.0)
     counts = one.expected_counts(100)

@@ -33,6 +33,9 @@ from .graph_plan import VIZ
 from .launcher import Launcher, NodeSpec
 
 ALL_COPIES = [-1]  # the recorder's `copies` for every copy
+# The simulator's recorder_lead in a recorded run: half the writers' 1,000 samples kept for a reader that
+# has not acknowledged them, so that a recorder that falls behind is waited for before they drop any.
+RECORDER_LEAD = 500
 # The recorder and the viz node in one process (recording_process.py): node names piano_recorder, piano_viz.
 RECORDING_PACKAGE, RECORDING_EXECUTABLE = "piano_bringup", "recorder_with_viz"
 LAYOUT_FILE = "foxglove_layout.json"  # beside a recorded run: the shipped layout on the run's world
@@ -109,6 +112,9 @@ class Recording:
         recording = cls(folder, options.record_every, options.record_drain, copies)
         recording.envs = max([int(spec.parameters.get("envs", 1)) for spec in plan.nodes] or [1])
         recording.scenario = scenario
+        for spec in plan.nodes:  # flow control: the simulator waits for a recorder that falls behind
+            if spec.name == names.SIM_NODE:
+                spec.parameters["recorder_lead"] = RECORDER_LEAD
         # No sim time: its stamps are the observations', and it needs no /clock.
         recording.viz = NodeSpec(names.VIZ_NODE, VIZ.package, VIZ.executable,
                                  {"scenario": str(scenario.path), "use_sim_time": False,
@@ -117,7 +123,7 @@ class Recording:
 
     def parameters(self) -> dict:
         return {"output": str(self.folder), "record_every": int(self.record_every), "flush_period": 1.0,
-                "copies": list(self.copies)}
+                "copies": list(self.copies), "progress_topic": names.RECORDER_TAKEN_TOPIC}
 
     def start(self, *, out: Path, env, grace: float, cpus: frozenset[int] | None = None) -> None:
         """The recorder and the viz node (one process, recording_process.py), before any other node (so

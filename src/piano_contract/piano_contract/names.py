@@ -28,6 +28,9 @@ RAYS_TOPIC = "/piano/viz/rays"  # visualization_msgs/MarkerArray: the 20 sensor 
 GOAL_TOPIC = "/piano/viz/goal"  # visualization_msgs/Marker, transient local: the goal square
 PATH_TOPIC = "/piano/viz/path"  # nav_msgs/Path: the centre's path so far in this episode
 EPISODE_STATS_TOPIC = "/piano/episode_stats"  # piano_interfaces/EpisodeStats: one per finished episode
+# builtin_interfaces/Time: the stamp of the newest observation the recorder has taken (a recorded run's
+# flow control: the simulator holds the next observation while it is too far ahead)
+RECORDER_TAKEN_TOPIC = "/piano/recorder/taken"
 
 
 def proposal_topic(corner: int) -> str:

@@ -3,7 +3,8 @@
     python -m piano_recorder.recorder_node --ros-args -p output:=runs/bag1
     ros2 run piano_recorder recorder_node --ros-args -p output:=runs/bag1 -p topics:="['/clock']"
 
-It publishes nothing on the graph's topics. SIGINT and SIGTERM finish the bag (summary and
+It publishes nothing on the graph's topics (with `progress_topic` set, how far it has taken, for the
+simulator's flow control: docs/recording.md). SIGINT and SIGTERM finish the bag (summary and
 metadata.yaml); after SIGKILL, `bag repair DIR` rebuilds it. The bag logic is in bag.py.
 
 Batch topics (piano_interfaces' Observation, Proposal, Direction, Command) are cut down to the
@@ -108,6 +109,13 @@ class RecorderNode(Node):
             "copies of the world recorded on the batch topics (Observation, Proposal, Direction, Command): "
             "each message keeps only these copies' slices, and is not written when it holds none; "
             "[-1] = every copy", ParameterType.PARAMETER_INTEGER_ARRAY, read_only=True))
+        self.declare_parameter("progress_topic", "", describe(
+            "after each take, publish there (builtin_interfaces/Time) the stamp of the newest message of "
+            "progress_of taken so far, so that a publisher can wait for the recorder (empty: publish "
+            "nothing)", ParameterType.PARAMETER_STRING, read_only=True))
+        self.declare_parameter("progress_of", "/piano/observation", describe(
+            "the recorded topic whose stamps progress_topic reports", ParameterType.PARAMETER_STRING,
+            read_only=True))
         self.declare_parameter("keep_topics", KEEP_TOPICS, describe(
             "topics recorded whole even with record_every > 1", ParameterType.PARAMETER_STRING_ARRAY,
             read_only=True))
@@ -140,6 +148,15 @@ class RecorderNode(Node):
         self.episode_filter = episode_filter if episode_filter.active else None
         self._unreadable = 0  # batch messages written whole because they could not be cut (logged)
 
+        self.progress_of = get("progress_of").value
+        self.progress_pub = None
+        self.taken_stamp = -1  # the newest stamp of progress_of taken
+        if get("progress_topic").value:
+            from builtin_interfaces.msg import Time
+
+            self.progress_pub = self.create_publisher(Time, get("progress_topic").value, QoSProfile(
+                depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE))
+            self._progress = Time()
         self.bag = BagWriter(output, max_bag_size=max_bag_size,
                              max_bag_duration_ns=int(max_bag_duration * 1e9))
         self.failed: str | None = None
@@ -213,12 +230,17 @@ class RecorderNode(Node):
         received_now = self._sim_now() if self._sim_now is not None else None
         for received, topic, data in batch:
             self._on_message(topic, data, received if received_now is None else received_now)
+        if self.progress_pub is not None and self.taken_stamp >= 0:
+            self._progress.sec, self._progress.nanosec = divmod(self.taken_stamp, 1_000_000_000)
+            self.progress_pub.publish(self._progress)
 
     def _on_message(self, topic: str, data: bytes, received: int) -> None:
         if self.failed:
             return
         published = cdr_leading_stamp_ns(data) if self._stamped[topic] else None
         self.received[topic] = self.received.get(topic, 0) + 1
+        if topic == self.progress_of and published is not None and published > self.taken_stamp:
+            self.taken_stamp = published
         if self.episode_filter is None:
             self._write(topic, data, received, published)
             return

@@ -6,11 +6,17 @@ then publishes observation 0 of every copy in one piano_interfaces/Observation a
 command stamped with the current observation arrives, steps the copies and publishes the next one.
 Episodes follow one another per copy (training on every copy, then evaluation on copy 0); the last
 observation of the run has done = true. /clock advances every clock_period of sim time.
+
+With `recorder_lead` N > 0 (a recorded `piano run` sets it) the next observation is held while it is
+more than N steps ahead of the newest one the recorder reports taken (/piano/recorder/taken), at most
+`recorder_wait` s: the writers keep only the last 1,000 samples a reader has not acknowledged, so a
+recorder starved for CPU would otherwise lose what they drop (docs/recording.md).
 """
 
 from __future__ import annotations
 
 import sys
+import time
 
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
@@ -53,6 +59,13 @@ class SimNode(Node):
         clock_period = d(self, "clock_period", 1.0, "Sim time between two /clock messages, s (0 = one per "
                          "observation): /clock is for logs and timers, nodes match messages by stamp.",
                          float_range=(0.0, 3600.0))
+        self.recorder_lead = d(self, "recorder_lead", 0, f"Flow control for a recorder: hold the next "
+                               f"observation while it is more than this many steps ahead of the newest one "
+                               f"the recorder has taken ({names.RECORDER_TAKEN_TOPIC}); 0 = never hold.",
+                               int_range=(0, BIG))
+        self.recorder_wait = d(self, "recorder_wait", 10.0, "Longest wall time (s) an observation is held "
+                               "for the recorder; then it goes out and the run goes on.",
+                               float_range=(0.01, 3600.0))
         if not scenario:
             raise runtime.ParameterError("parameter scenario refused: empty (give a scenario YAML or a "
                                          "shipped world name)")
@@ -64,7 +77,8 @@ class SimNode(Node):
         except WorldError as exc:
             raise runtime.ParameterError(f"parameter scenario = {scenario!r} refused: {exc}") from None
         runtime.refuse_changes(self, ["scenario", "episodes", "eval_episodes", "max_steps", "seed",
-                                      "step_period", "step_length", "sensor_range", "envs", "clock_period"])
+                                      "step_period", "step_length", "sensor_range", "envs", "clock_period",
+                                      "recorder_lead", "recorder_wait"])
         params = scenario_sim_params(self.scenario, max_steps, step_length=step_length,
                                      sensor_range=sensor_range)
         self.vec = VecPianoEnv(self.scenario, params, self.envs, self.episodes, self.eval_episodes, self.seed)
@@ -87,6 +101,15 @@ class SimNode(Node):
         self.last = None  # the last observation (piano_sim.vec_env.Batch)
         self.started = False
         self.finished = False  # the command answering the run's last observation came
+        self.recorder_taken = -1  # stamp of the newest observation the recorder took (-1: none reported)
+        self.held = None  # (batch, since: monotonic s) an observation held for the recorder
+        self.holds = 0  # observations held, and the longest hold (s): logged at the end
+        self.longest_hold = 0.0
+        if self.recorder_lead:
+            from builtin_interfaces.msg import Time
+
+            self.create_subscription(Time, names.RECORDER_TAKEN_TOPIC, self._on_recorder_taken, qos)
+            self.create_timer(0.05, self._check_held, clock=health.steady_clock())
         self.map_pub.publish(codec.map_message(self.scenario.map))
         copies = "1 copy" if self.envs == 1 else f"{self.envs} copies"
         self.get_logger().info(f"scenario {self.scenario.name}: {copies}"
@@ -129,14 +152,52 @@ class SimNode(Node):
             return
         if self.last.done:
             self.finished = True
-            self.get_logger().info(f"run done: {self.k + 1} observations")
+            held = f"; {self.holds} held for the recorder, the longest {self.longest_hold:.1f} s" \
+                if self.holds else ""
+            self.get_logger().info(f"run done: {self.k + 1} observations{held}")
             return
         self._publish(self.vec.step(codec.joint_actions(command.push)))
 
+    # -- flow control for a recorder (recorder_lead) ---------------------------------------------------
+    def _ahead(self) -> bool:
+        """The current observation is more than recorder_lead steps past what the recorder took."""
+        return (self.recorder_lead > 0 and self.recorder_taken >= 0
+                and self.current_stamp - self.recorder_taken > self.recorder_lead * self.period)
+
+    def _on_recorder_taken(self, msg) -> None:
+        self.recorder_taken = max(self.recorder_taken, msg.sec * 1_000_000_000 + msg.nanosec)
+        if self.held is not None and not self._ahead():
+            self._release()
+
+    def _check_held(self) -> None:
+        if self.held is None:
+            return
+        waited = time.monotonic() - self.held[1]
+        if waited >= self.recorder_wait:
+            self.get_logger().warning(
+                f"the recorder is {(self.current_stamp - self.recorder_taken) // self.period} steps behind "
+                f"after {waited:.1f} s: sending the observation at {self.current_stamp * 1e-9:.9f} s anyway "
+                "(the bag may miss messages)", throttle_duration_sec=5.0)
+            self._release()
+
+    def _release(self) -> None:
+        batch, since = self.held
+        self.held = None
+        self.longest_hold = max(self.longest_hold, time.monotonic() - since)
+        self._send(batch)
+
     def _publish(self, batch) -> None:
+        """The next observation: sent now, or held while the recorder is too far behind."""
         self.k += 1
-        ns = self.k * self.period
         self.last = batch
+        if self._ahead():
+            self.held = (batch, time.monotonic())
+            self.holds += 1
+            return
+        self._send(batch)
+
+    def _send(self, batch) -> None:
+        ns = self.k * self.period
         if self.last_clock < 0 or ns - self.last_clock >= self.clock_every or batch.done:
             self.last_clock = ns
             codec.set_stamp(self._clock_msg.clock, ns)
