@@ -89,8 +89,8 @@ class Recording:
 
     @classmethod
     def prepare(cls, options, plan, scenario):
-        """Check the bag folder and choose the recorder's and the viz node's parameters (before anything
-        starts)."""
+        """Check the bag folder and choose the recorder's and the viz node's parameters, and the
+        simulator's flow control for the recorder (recorder_lead, in `plan`), before anything starts."""
         from .graph_plan import GraphError
 
         if options.record is None:
@@ -200,8 +200,12 @@ class Recording:
         unknown = [t for t, n in expected.items() if n is None]
         last: list[dict] = []  # the counts of the topics not known, at the polls since the rest was complete
 
+        def short(taken: dict) -> dict[str, tuple[int, int]]:
+            return {t: (int(taken.get(t, 0)), n) for t, n in expected.items()
+                    if n is not None and taken.get(t, 0) < n}
+
         def complete(taken: dict) -> bool:
-            if not all(taken.get(t, 0) >= n for t, n in expected.items() if n is not None):
+            if short(taken):
                 return False
             last.append({t: taken.get(t, 0) for t in unknown})
             return not unknown or (len(last) >= 3 and last[-1] == last[-2] == last[-3])
@@ -227,10 +231,7 @@ class Recording:
                 time.sleep(0.1)
         finally:
             node.destroy_client(client)
-        if taken is None:
-            return {}
-        return {t: (int(taken.get(t, 0)), n) for t, n in expected.items()
-                if n is not None and taken.get(t, 0) < n}
+        return {} if taken is None else short(taken)
 
     def stop(self) -> None:
         """Last of all: the recorder takes what is in flight, then finishes the bag (SIGINT)."""
