@@ -1,7 +1,7 @@
-# Issue 8: the paper's agents and the planner (with the heading intermediate agent) side by side on every shipped world.
+# Short routes: the paper's agents and the planner (with the heading intermediate agent) side by side on every shipped world.
 name: short_routes
 description: >
-  Short routes (issue 8): training agent `paper` (+ intermediate `paper`) against `planner`
+  Short routes: training agent `paper` (+ intermediate `paper`) against `planner`
   (+ intermediate `heading`), 5 seeds, every shipped world, the paper's budget of 1,000 episodes x
   5,000 steps, a frozen greedy evaluation every 10 episodes.
 defaults:

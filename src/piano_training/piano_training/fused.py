@@ -215,52 +215,22 @@ def can_fuse(learners, training, intermediate) -> bool:
             and all(learner.q.dtype == np.float64 and learner.q.flags.c_contiguous for learner in learners))
 
 
-class FusedLoop:
-    """The state of `copies` copies of the world and of the agents' per-copy memory, in arrays, and the
-    fused kernel over them. The tables are the agents' own arrays (shared, learned in place); each copy's
-    tie-breaking generators are its agents' own (their state advances here).
+class CopyArrays:
+    """What both fused loops keep of each copy in arrays: the world's state and last ranges, the corners'
+    last states and actions, the episode's poses and joint pushes; `reset` starts one copy's episode."""
 
-    training: one TDTrainingAgent per copy sharing its tables (TrainingBatch.agents); intermediate: one
-    IntermediateAgent per copy; learners: the four CornerLearners."""
-
-    def __init__(self, vec_world: tuple, vec_motion: tuple, learners, trainings, intermediates, copies: int,
-                 max_steps: int):
-        p = learners[0].params
-        first, agent = trainings[0], intermediates[0]
-        tp, ip = first.params, agent.params
-        self.copies = copies
-        self._static = (vec_world, vec_motion, tuple(learner.q for learner in learners),
-                        np.ascontiguousarray(agent.corner_actions, dtype=np.int64), int(p.sensor_levels),
-                        (p.sensor_levels - 1) / p.sensor_range, p.alpha,
-                        p.gamma, p.penalty,
-                        (first._padded, first.v, first._dr, first._dc, *first._frame, tp.alpha, tp.gamma,  # noqa: SLF001
-                         tp.goal_reward, tp.blocked_penalty, tp.blocked_target_update,
-                         tp.blocked_target_reward),
-                        ANGLES, STEP_ROWS, STEP_COLS,
-                        (_ROWS, agent._actions, agent._ux, agent._uy, agent.translates, agent.moves),  # noqa: SLF001
-                        (math.cos(ip.sector) - 1e-9, math.cos(ip.wide_sector) - 1e-9, int(ip.widen_after),
-                         int(ip.any_after), bool(ip.deadlock_rule)))
-        n = copies
+    def __init__(self, copies: int, rays: int, corners: int, max_steps: int):
+        n = self.copies = copies
         self.state = np.zeros((n, 3))
         self.stats = np.zeros((n, 3))
         self.flags = np.zeros((n, 5), dtype=np.bool_)
-        self.ranges = np.zeros((n, 4, vec_world[9].shape[1]))
+        self.ranges = np.zeros((n, 4, rays))
         self.learning = np.zeros(n, dtype=np.bool_)
-        self.prev_state = tuple(np.zeros(n, dtype=np.int64) for _ in learners)
-        self.prev_action = tuple(np.zeros(n, dtype=np.int64) for _ in learners)
-        self.armed = tuple(np.zeros(n, dtype=np.bool_) for _ in learners)
+        self.prev_state = tuple(np.zeros(n, dtype=np.int64) for _ in range(corners))
+        self.prev_action = tuple(np.zeros(n, dtype=np.int64) for _ in range(corners))
+        self.armed = tuple(np.zeros(n, dtype=np.bool_) for _ in range(corners))
         self.prev_x, self.prev_y = np.zeros(n), np.zeros(n)
-        self.t_learning = np.zeros(n, dtype=np.bool_)
-        self.has_target = np.zeros(n, dtype=np.bool_)
-        self.target = np.zeros((n, 2), dtype=np.int64)
-        self.still = np.zeros(n, dtype=np.int64)
-        self.tried = np.zeros((n, len(agent.moves)), dtype=np.bool_)
         self.last_joint = np.zeros(n, dtype=np.int64)
-        self.levels = np.zeros(n, dtype=np.int64)
-        if len(trainings) != len(intermediates):
-            raise ValueError(f"{len(trainings)} training agents for {len(intermediates)} intermediate agents")
-        self.t_rngs = typed_list(training.rng for training in trainings)
-        self.i_rngs = typed_list(intermediate.rng for intermediate in intermediates)
         self.poses = np.zeros((n, max_steps + 1, 3))
         self.actions = np.zeros((n, max_steps + 1), dtype=np.int64)
         self.ended = np.zeros(n, dtype=np.bool_)
@@ -274,6 +244,44 @@ class FusedLoop:
         self.learning[c] = learning
         self.poses[c, 0] = start
         self.ended[c] = False
+
+
+class FusedLoop(CopyArrays):
+    """The state of `copies` copies of the world and of the agents' per-copy memory, in arrays, and the
+    fused kernel over them. The tables are the agents' own arrays (shared, learned in place); each copy's
+    tie-breaking generators are its agents' own (their state advances here).
+
+    training: one TDTrainingAgent per copy sharing its tables (TrainingBatch.agents); intermediate: one
+    IntermediateAgent per copy; learners: the four CornerLearners."""
+
+    def __init__(self, vec_world: tuple, vec_motion: tuple, learners, trainings, intermediates, copies: int,
+                 max_steps: int):
+        super().__init__(copies, vec_world[9].shape[1], len(learners), max_steps)
+        p = learners[0].params
+        first, agent = trainings[0], intermediates[0]
+        tp, ip = first.params, agent.params
+        self._static = (vec_world, vec_motion, tuple(learner.q for learner in learners),
+                        np.ascontiguousarray(agent.corner_actions, dtype=np.int64), int(p.sensor_levels),
+                        (p.sensor_levels - 1) / p.sensor_range, p.alpha,
+                        p.gamma, p.penalty,
+                        (first._padded, first.v, first._dr, first._dc, *first._frame, tp.alpha, tp.gamma,  # noqa: SLF001
+                         tp.goal_reward, tp.blocked_penalty, tp.blocked_target_update,
+                         tp.blocked_target_reward),
+                        ANGLES, STEP_ROWS, STEP_COLS,
+                        (_ROWS, agent._actions, agent._ux, agent._uy, agent.translates, agent.moves),  # noqa: SLF001
+                        (math.cos(ip.sector) - 1e-9, math.cos(ip.wide_sector) - 1e-9, int(ip.widen_after),
+                         int(ip.any_after), bool(ip.deadlock_rule)))
+        n = copies
+        self.t_learning = np.zeros(n, dtype=np.bool_)
+        self.has_target = np.zeros(n, dtype=np.bool_)
+        self.target = np.zeros((n, 2), dtype=np.int64)
+        self.still = np.zeros(n, dtype=np.int64)
+        self.tried = np.zeros((n, len(agent.moves)), dtype=np.bool_)
+        self.levels = np.zeros(n, dtype=np.int64)
+        if len(trainings) != len(intermediates):
+            raise ValueError(f"{len(trainings)} training agents for {len(intermediates)} intermediate agents")
+        self.t_rngs = typed_list(training.rng for training in trainings)
+        self.i_rngs = typed_list(intermediate.rng for intermediate in intermediates)
 
     def advance(self, active: np.ndarray, limit: int = 1 << 62) -> np.ndarray:
         """Steps of the copies in `active` (sorted) until some episode ends; the copies whose episode

@@ -42,7 +42,7 @@ from piano_sim.vec_env import kernel_args
 from training_agent import shortest as sp
 from training_agent.planner import PlannerTrainingAgent
 
-from .fused import _learn, _mark_ended, _propose, _step
+from .fused import CopyArrays, _learn, _mark_ended, _propose, _step
 from .results import EpisodeResult
 
 
@@ -317,7 +317,7 @@ def can_fuse(learners, training, intermediate) -> bool:
             and all(learner.q.dtype == np.float64 and learner.q.flags.c_contiguous for learner in learners))
 
 
-class FusedPlannerLoop:
+class FusedPlannerLoop(CopyArrays):
     """piano_training.fused.FusedLoop for the planner and the heading agent: the copies' state in arrays,
     the agents' own (shared tables, per-copy buffers, generators) in typed lists.
 
@@ -328,10 +328,11 @@ class FusedPlannerLoop:
     def __init__(self, vec_world: tuple, vec_motion: tuple, learners, trainings, intermediates, copies: int,
                  max_steps: int, *, notice: bool = True,
                  extent: tuple[float, float, float, float] | None = None):
+        super().__init__(copies, vec_world[9].shape[1], len(learners), max_steps)
         p = learners[0].params
         self.trainings, self.intermediates = list(trainings), list(intermediates)
         first, agent = self.trainings[0], self.intermediates[0]
-        self.copies = n = copies
+        n = copies
         self._world, self._motion = vec_world, vec_motion
         self._corners = (tuple(learner.q for learner in learners),
                          np.ascontiguousarray(agent.corner_actions, dtype=np.int64), int(p.sensor_levels),
@@ -361,29 +362,10 @@ class FusedPlannerLoop:
         self._i_masks = typed_list(a._masks for a in self.intermediates)  # noqa: SLF001
         self._i_slots = typed_list(a._slots for a in self.intermediates)  # noqa: SLF001
         self._i_rngs = typed_list(a.rng for a in self.intermediates)
-        self.state = np.zeros((n, 3))
-        self.stats = np.zeros((n, 3))
-        self.flags = np.zeros((n, 5), dtype=np.bool_)
-        self.ranges = np.zeros((n, 4, vec_world[9].shape[1]))
-        self.learning = np.zeros(n, dtype=np.bool_)
-        self.prev_state = tuple(np.zeros(n, dtype=np.int64) for _ in learners)
-        self.prev_action = tuple(np.zeros(n, dtype=np.int64) for _ in learners)
-        self.armed = tuple(np.zeros(n, dtype=np.bool_) for _ in learners)
-        self.prev_x, self.prev_y = np.zeros(n), np.zeros(n)
-        self.last_joint = np.zeros(n, dtype=np.int64)
-        self.poses = np.zeros((n, max_steps + 1, 3))
-        self.actions = np.zeros((n, max_steps + 1), dtype=np.int64)
-        self.ended = np.zeros(n, dtype=np.bool_)
 
     def reset(self, c: int, start: tuple[float, float, float], ranges: np.ndarray, learning: bool) -> None:
         """Copy c at step 0 of an episode: the start pose and its ranges; its agents begin the episode."""
-        self.state[c] = start
-        self.stats[c] = 0.0
-        self.flags[c] = False
-        self.ranges[c] = ranges
-        self.learning[c] = learning
-        self.poses[c, 0] = start
-        self.ended[c] = False
+        super().reset(c, start, ranges, learning)
         training, intermediate = self.trainings[c], self.intermediates[c]
         training.learning = intermediate.learning = learning
         training.begin_episode()
