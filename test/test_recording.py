@@ -338,6 +338,15 @@ def test_recorder_parameters_of_a_run(tmp_path):
                                       "copies": [3, 5], "progress_topic": "/piano/recorder/taken"}
     assert recording.viz_copy == 3 and Recording(tmp_path, 1, 1.0, "all").viz_copy == 0
     one = Recording(tmp_path, 1, 1.0)
+    # copies that hold every copy of the run are "all" to the recorder: it reads no message's copies
+    assert one.parameters()["copies"] == [-1] and one.viz_copy == 0
+    recording.envs = 6
+    assert recording.parameters()["copies"] == [3, 5]
+    both = Recording(tmp_path, 1, 1.0, [0, 1])
+    both.envs = 2
+    assert both.parameters()["copies"] == [-1]
+    both.envs = 3
+    assert both.parameters()["copies"] == [0, 1]
     counts = one.expected_counts(100)
     assert counts["/piano/observation"] == counts["/piano/command"] == 100
     assert counts["/piano/corner3/proposal"] == counts["/piano/direction"] == 100

@@ -122,8 +122,13 @@ class Recording:
         return recording
 
     def parameters(self) -> dict:
+        copies = list(self.copies)
+        if copies != ALL_COPIES and set(range(self.envs)) <= set(copies):
+            # Every copy of the run is kept (one copy: the default [0]): the recorder need not read each
+            # message's copies to cut nothing, about 7 us a message (docs/BENCHMARKS.md, "Recording").
+            copies = list(ALL_COPIES)
         return {"output": str(self.folder), "record_every": int(self.record_every), "flush_period": 1.0,
-                "copies": list(self.copies), "progress_topic": names.RECORDER_TAKEN_TOPIC}
+                "copies": copies, "progress_topic": names.RECORDER_TAKEN_TOPIC}
 
     def start(self, *, out: Path, env, grace: float, cpus: frozenset[int] | None = None) -> None:
         """The recorder and the viz node (one process, recording_process.py), before any other node (so
