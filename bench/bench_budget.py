@@ -79,7 +79,7 @@ def measure(scenario, agents: str, copies: int, steps: int, max_steps: int, comp
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--world", default="mouse")
     parser.add_argument("--steps", type=int, default=300_000, help="env steps per timed run (at least)")
     parser.add_argument("--reference-steps", type=int, default=60_000,

@@ -104,7 +104,7 @@ def table(result: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", default="1,64", help="batch sizes, comma-separated")
     parser.add_argument("--steps", type=int, default=8000, help="steps of the simulator per run")
     parser.add_argument("--write", action="store_true")

@@ -96,7 +96,7 @@ def section(results: list[dict], args: argparse.Namespace, where: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_run_arguments(parser, ["composed", "separate"])
     parser.add_argument("--repeats", type=int, default=3, help="runs of each of the four kinds, per mode")
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")

@@ -220,7 +220,7 @@ def add_run_arguments(parser: argparse.ArgumentParser, modes: list[str]) -> None
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_run_arguments(parser, ["separate", "composed"])
     parser.add_argument("--repeats", type=int, default=5, help="runs with and without recording, each")
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 64],

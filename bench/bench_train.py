@@ -141,7 +141,7 @@ def time_baseline(tree: Path, args: argparse.Namespace) -> tuple[float, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--world", default="mouse")
     parser.add_argument("--episodes", type=int, default=20, help="timed training episodes")
     parser.add_argument("--max-steps", type=int, default=5000)

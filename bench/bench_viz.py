@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     if "--viz" in sys.argv:
         sys.argv.remove("--viz")
         return _events_viz()
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=3000, help="observations per run (default 3000)")
     parser.add_argument("--copies", type=int, default=1, help="copies of the world in each observation "
                         "(default 1)")

@@ -46,7 +46,7 @@ def run_case(world: str, episodes: int, max_steps: int, seed: int, agent: str) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--save", type=Path)
     parser.add_argument("--check", type=Path)
     args = parser.parse_args(argv)

@@ -119,3 +119,24 @@ def test_machine_description() -> None:
     description = benchlib.machine()
     assert isinstance(description, str) and description.startswith(model)
     assert f"{os.cpu_count()} cores" in description and "load avg" in description
+
+
+def _first_paragraph(script: Path) -> str:
+    import ast
+
+    return " ".join(ast.get_docstring(ast.parse(script.read_text())).split("\n\n")[0].split())
+
+
+HELP_SCRIPTS = sorted(p for p in BENCH.glob("*.py") if '__doc__.split("\\n\\n")[0]' in p.read_text())
+HELP_SCRIPTS.append(BENCH.parent / "src/piano_gym/piano_gym/baseline_grid.py")
+
+
+@pytest.mark.parametrize("script", HELP_SCRIPTS, ids=lambda p: p.name)
+def test_help_describes_the_script_in_whole_sentences(script: Path) -> None:
+    """--help shows the docstring's whole first paragraph, not its first line cut mid-sentence."""
+    command = ([sys.executable, "-m", "piano_gym.baseline_grid"] if script.name == "baseline_grid.py"
+               else [sys.executable, str(script)])
+    shown = subprocess.run(command + ["--help"], capture_output=True, text=True, check=True).stdout
+    paragraph = _first_paragraph(script)
+    assert paragraph.endswith("."), script
+    assert paragraph in " ".join(shown.split())

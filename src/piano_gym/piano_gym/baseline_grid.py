@@ -201,7 +201,7 @@ def equal_budget(experiment: Path, worlds: list[str], steps: int, ompl: dict[str
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(prog="python -m piano_gym.baseline_grid", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="python -m piano_gym.baseline_grid", description=__doc__.split("\n\n")[0])
     parser.add_argument("--worlds", nargs="+", default=["open", "room", "mouse"])
     parser.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
     parser.add_argument("--seeds", nargs="+", type=_whole(0), default=[0, 1, 2])
