@@ -276,3 +276,36 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path, capsys, monkey
     assert [int(r["episode"]) for r in train] == list(range(len(train))) and len(train) > len(kept)
     assert summary["resumed_at_env_steps"] == [1024] and summary["env_steps"] == 2048
     assert not (out / "checkpoint").exists() and (out / "model.zip").exists()
+
+
+def test_kept_grid_redraws_the_same_table_and_figure(tmp_path, capsys):
+    """--keep copies summary.json and a gzipped metrics.csv per run; the grid's table and figure come
+    again from the kept folder alone, and keeping twice writes the same bytes."""
+    root, kept = tmp_path / "runs", tmp_path / "kept"
+    for world, algo, seed, reached in [("open", "dqn", 2, "1"), ("room", "ppo", 0, "0")]:
+        folder = baseline_grid.run_folder(root, world, algo, seed)
+        folder.mkdir(parents=True)
+        (folder / "summary.json").write_text(json.dumps({
+            "seed": seed, "reward": "dense", "env_steps": 3000, "steps_budget": 3000, "train_episodes": 2,
+            "train_successes": int(reached), "first_success_episode": 1 if reached == "1" else None,
+            "best_final_distance": 30.0, "start_distance": 120.0, "wall_time_s": 5.0, "steps_per_s": 600.0,
+            "evaluation": {"reached": False, "path_over_ompl": None, "final_distance": 60.0}}))
+        with (folder / "metrics.csv").open("w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(["phase", "episode", "env_steps", "final_distance", "reached"])
+            writer.writerows([["train", 0, 1000, 90.0, "0"], ["train", 1, 2000, 30.0, reached],
+                              ["eval", 0, 3000, 60.0, "0"]])
+    argv = ["--worlds", "open", "room", "--seeds", "0", "2", "--table-only"]
+    assert baseline_grid.main(argv + ["--root", str(root), "--keep", str(kept)]) == 0
+    assert sorted(p.name for p in kept.iterdir()) == ["open-dqn-s2", "room-ppo-s0"]
+    assert not (kept / "open-dqn-s2" / "metrics.csv").exists()
+    packed = (kept / "open-dqn-s2" / "metrics.csv.gz").read_bytes()
+    assert baseline_grid.main(argv + ["--root", str(root), "--keep", str(kept)]) == 0
+    assert (kept / "open-dqn-s2" / "metrics.csv.gz").read_bytes() == packed
+    assert baseline_grid.main(argv + ["--root", str(kept)]) == 0
+    assert (kept / "results.md").read_text() == (root / "results.md").read_text()
+    assert "| open | dqn | dense | 1 | 3,000 | 1/2 (50%) | 1 (1-1) |" in (kept / "results.md").read_text()
+    assert (kept / "curves.png").stat().st_size > 0
+    rows = baseline_grid.training_rows(kept / "open-dqn-s2")
+    assert [r["reached"] for r in rows] == ["0", "1"]  # the training rows, not the evaluation's
+    capsys.readouterr()

@@ -3,19 +3,24 @@ time, then one results table and one combined learning-curve figure.
 
   python -m piano_gym.baseline_grid [--worlds open room mouse] [--algos ppo dqn] [--seeds 0 1 2]
                                     [--steps N] [--reward dense] [--envs N] [--root runs/baseline_rl]
-                                    [--table-only]
+                                    [--table-only] [--keep DIR]
 
 Each run is `python -m piano_gym.baseline_rl WORLD --algo A --seed S --steps N --reward R [--envs N] -o
 ROOT/<world>-<algo>-s<seed>` in a child process (the same command a reader reruns one with; without
 --envs, baseline_rl's default copies per algo). A run whose summary.json already holds the same budget,
 reward and copies is kept, so the grid resumes. Writes
-ROOT/results.md (the table) and ROOT/curves.png (every run's moving averages).
+ROOT/results.md (the table) and ROOT/curves.png (every run's moving averages). `--keep DIR` copies each
+run's summary.json and metrics.csv (gzipped) to DIR/<world>-<algo>-s<seed>/, a few hundred kB a grid
+that can be committed: `--root DIR --table-only` draws the table and the figure again from them.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import gzip
 import json
+import shutil
 import statistics
 import subprocess
 import sys
@@ -110,11 +115,33 @@ def table(found: dict[tuple, list[dict]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def training_rows(folder: Path) -> list[dict[str, str]]:
+    """The training episodes of a run's metrics.csv, or of the metrics.csv.gz that --keep writes."""
+    plain = folder / "metrics.csv"
+    with (plain.open() if plain.exists() else gzip.open(folder / "metrics.csv.gz", "rt")) as handle:
+        return [row for row in csv.DictReader(handle) if row["phase"] == "train"]
+
+
+def keep(root: Path, found: dict[tuple, list[dict]], dest: Path) -> list[Path]:
+    """Copy every found run's summary.json and metrics.csv (gzipped) to dest/<run>/; the folders."""
+    kept = []
+    for (world, algo), runs in found.items():
+        for summary in runs:
+            source = run_folder(root, world, algo, summary["seed"])
+            target = run_folder(dest, world, algo, summary["seed"])
+            target.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(source / "summary.json", target / "summary.json")
+            # mtime 0: the same metrics give the same bytes, so a kept grid rewritten changes nothing
+            with (source / "metrics.csv").open("rb") as raw, \
+                    gzip.GzipFile(target / "metrics.csv.gz", "wb", mtime=0) as packed:
+                shutil.copyfileobj(raw, packed)
+            kept.append(target)
+    return kept
+
+
 def figure(root: Path, found: dict[tuple, list[dict]], path: Path) -> None:
     """One panel per world: every run's moving average of the distance left at episode ends (lines) and
     its successes (markers at the top), against env steps."""
-    import csv
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -128,9 +155,7 @@ def figure(root: Path, found: dict[tuple, list[dict]], path: Path) -> None:
             if w != world:
                 continue
             for k, summary in enumerate(runs):
-                folder = run_folder(root, world, algo, summary["seed"])
-                with (folder / "metrics.csv").open() as handle:
-                    rows = [r for r in csv.DictReader(handle) if r["phase"] == "train"]
+                rows = training_rows(run_folder(root, world, algo, summary["seed"]))
                 x = [float(r["env_steps"]) for r in rows]
                 left = [float(r["final_distance"]) / summary["start_distance"] for r in rows]
                 ax.plot(x, moving_average(left, 5), color=colours.get(algo, "k"), lw=1, alpha=0.8,
@@ -157,8 +182,6 @@ def equal_budget(experiment: Path, worlds: list[str], steps: int, ompl: dict[str
     folder: the training episodes (copy 0) that ended within `steps` env steps, and the last frozen
     greedy evaluation (greedy.csv) made within them. Training is online, so the first `steps` steps
     of a longer run are what a run of that budget would have done."""
-    import csv
-
     lines = ["| " + " | ".join(COMPARE_COLUMNS) + " |", "|" + "---|" * len(COMPARE_COLUMNS)]
     for world in worlds:
         for run, name in AGENTS.items():
@@ -214,6 +237,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--compare", type=Path, default=None,
                         help="a `piano experiment short_routes` folder: also tabulate its agents cut at "
                              "the same env-step budget (ROOT/equal_budget.md)")
+    parser.add_argument("--keep", type=Path, default=None,
+                        help="copy each run's summary.json and metrics.csv (gzipped) to KEEP/<run>/, "
+                             "from which --root KEEP --table-only redraws the table and the figure")
     args = parser.parse_args(argv)
     status = 0 if args.table_only else run_grid(args)
     found = summaries(args.root, args.worlds, args.algos, args.seeds)
@@ -223,6 +249,9 @@ def main(argv: list[str] | None = None) -> int:
         figure(args.root, found, args.root / "curves.png")
         print(text, end="")
         print(f"wrote {args.root}/results.md and {args.root}/curves.png")
+        if args.keep is not None and args.keep.resolve() != args.root.resolve():
+            kept = keep(args.root, found, args.keep)
+            print(f"kept {len(kept)} runs' summary.json and metrics.csv.gz in {args.keep}")
     if args.compare is not None:
         from .baseline_rl import OMPL_LENGTHS
 
