@@ -66,7 +66,7 @@ def contract_endpoints() -> list[tuple[str, int, int]]:
 @dataclass
 class GraphOptions:
     composed: bool = False
-    startup_timeout: float = 60.0  # s to wait for every node and every match
+    startup_timeout: float = 180.0  # s to wait for every node and every match (a first run compiles)
     step_timeout: float = 30.0  # s without a step record before the run is declared stuck
     tables_timeout: float = 10.0  # s after done for the nodes' tables to be saved
     step_period: float = DEFAULT_STEP_PERIOD

@@ -65,8 +65,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                      help="auto (default): a recorded --composed run keeps one CPU for the graph and runs "
                      "the recorder and the viz node on the others (docs/recording.md); off: the "
                      "scheduler's choice")
-    run.add_argument("--startup-timeout", type=_positive_float, default=60.0,
-                     help="seconds to wait for every node and every topic match (default 60)")
+    run.add_argument("--startup-timeout", type=_positive_float, default=180.0,
+                     help="seconds to wait for every node and every topic match (default 180: a node "
+                     "compiles its kernels before it joins, about a minute of CPU for the planner with "
+                     "numba's cache cold)")
     run.add_argument("--step-timeout", type=_positive_float, default=30.0,
                      help="seconds without a step record before the run is declared stuck (default 30)")
     run.add_argument("--step-period", type=_positive_float, default=None,

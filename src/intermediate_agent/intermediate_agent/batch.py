@@ -138,7 +138,7 @@ def proposal_rows(n: int, proposals) -> tuple[np.ndarray, np.ndarray]:
 class IntermediateBatch:
     def __init__(self, mode: str, table, params: IntermediateParams = IntermediateParams(), seed: int = 0,
                  copies: int = 1, *, warm_up: bool = True):
-        """table: piano_sim's JointActionTable. warm_up: compile the paper agent's kernel now (_warm_up)."""
+        """table: piano_sim's JointActionTable. warm_up: compile the agent's kernels now (_warm_up)."""
         if copies < 1:
             raise ValueError(f"copies must be at least 1, got {copies}")
         self.agents = [make_intermediate_agent(mode, table, params, seed) for _ in range(copies)]
@@ -165,8 +165,8 @@ class IntermediateBatch:
             # each copy's own generator (the agents'), drawn from in the kernel
             self._rngs = typed_list(agent.rng for agent in self.agents)
             self._best = np.empty(len(self.corner_actions), dtype=np.int64)
-            if warm_up:
-                _warm_up(table, params)
+        if warm_up and mode in WARMED:
+            _warm_up(mode, table, params)
 
     @property
     def agent(self):
@@ -251,11 +251,19 @@ class IntermediateBatch:
                 agent.crossings, agent.hard = self.agent.crossings, self.agent.hard
 
 
-def _warm_up(table, params: IntermediateParams) -> None:
-    """Compile (or load from numba's cache) the paper agent's decision kernel now: a node's first command
-    must not wait for it (seconds on a busy machine with a cold cache). A throwaway batch of one copy, with
-    its own generator, makes the call a node makes; the batch being built is left untouched."""
-    batch = IntermediateBatch("paper", table, params, 0, 1, warm_up=False)
-    one, no, zero = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_), np.zeros(1)
+WARMED = ("paper", "heading")  # the modes whose kernels compile (tabu is plain Python)
+
+
+def _warm_up(mode: str, table, params: IntermediateParams) -> None:
+    """Compile (or load from numba's cache) the agent's kernels now: a node's first command must not wait
+    for them (the heading agent's take about a minute with a cold cache; in a composed graph, one
+    callback that long holds every node). A throwaway batch of one copy, with its own generator, makes
+    the calls a node makes over a short episode (a move, a blocked step, its end); the batch being built
+    is left untouched."""
+    batch = IntermediateBatch(mode, table, params, 0, 1, warm_up=False)
+    one, no, yes = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_), np.ones(1, dtype=np.bool_)
     proposal = (no, np.zeros((1, 4)), np.zeros((1, 4)))
-    batch.decide(one, one, no, zero, zero, zero, no, no, [proposal] * 4, zero)
+    for step, (x, moved, final) in enumerate([(10.0, no, no), (14.0, yes, no), (14.0, no, no),
+                                              (18.0, yes, yes)]):
+        batch.decide(one, np.full(1, step), moved, np.full(1, x), np.full(1, 10.0), np.zeros(1), final, yes,
+                     [proposal] * 4, np.full(1, 0.5))

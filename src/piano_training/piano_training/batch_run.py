@@ -53,7 +53,7 @@ class BatchRun:
         self.corners = [CornerBatch(learner, n) for learner in self.learners]
         self.training = TrainingBatch(config.training_agent, grid, config.training, config.seed, n)
         self.intermediate = IntermediateBatch(config.intermediate_agent, self.vec.table, config.intermediate,
-                                              config.seed, n)
+                                              config.seed, n, warm_up=False)  # no answer waits in-process
 
     def load(self, path: str | Path, *, parts: str = "all") -> dict[str, Any]:
         """Start from a saved tables file; parts = 'all' or 'corners' (as Agents.load)."""

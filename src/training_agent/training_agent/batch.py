@@ -176,3 +176,18 @@ class TrainingBatch:
             if agent.name == "planner":
                 agent.block_visited[...] = self.agent.block_visited
                 agent._stale = True  # noqa: SLF001
+
+
+def warm_up(mode: str, params: TrainingParams = TrainingParams(), copies: int = 1) -> None:
+    """Compile (or load from numba's cache) the agent's kernels now: a node's first direction must not
+    wait for them (the planner's take about a minute of CPU with a cold cache; in a composed graph one
+    callback that long holds every node, the simulator's start service too). A throwaway batch on a
+    6 x 6 grid, with its own generators, makes the calls a node makes over a short episode (moves, a
+    blocked step, the goal, its end); two copies when the node has several (their shared plan)."""
+    n = 1 if copies == 1 else 2
+    batch = TrainingBatch(mode, Grid(0.0, 0.0, 60.0, 60.0, 10.0), params, 0, n)
+    copy, no, yes = np.arange(n), np.zeros(n, dtype=np.bool_), np.ones(n, dtype=np.bool_)
+    path = [(5.0, no, yes, no), (15.0, no, yes, no), (15.0, yes, no, no), (25.0, no, yes, no),
+            (35.0, no, yes, yes)]
+    for step, (x, collided, moved, end) in enumerate(path):
+        batch.step(copy, np.full(n, step), np.full(n, x), np.full(n, 5.0), end, collided, moved, end, yes)

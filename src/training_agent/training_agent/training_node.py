@@ -19,7 +19,7 @@ from rclpy.node import Node
 from piano_contract import codec, health, names, runtime
 from piano_interfaces.msg import Direction, Observation
 
-from .batch import TrainingBatch
+from .batch import TrainingBatch, warm_up
 from .params import TrainingParams
 from .registry import TRAINING_AGENTS
 from .td import Grid
@@ -55,6 +55,7 @@ class TrainingNode(Node):
         runtime.refuse_changes(self, ["mode", "seed", "max_steps", "cell_size", "literal", "envs",
                                       "tables_in",
                                       "tables_out"])
+        warm_up(self.mode, self.params, self.envs)  # before it spins: no first callback compiles
         self.agent = None  # made when the map (the grid's extent) arrives
         self.rejects = codec.Rejects(self.get_logger())
         self.health = health.Health(self, self.rejects)  # drop counts on /diagnostics (docs/faults.md)
