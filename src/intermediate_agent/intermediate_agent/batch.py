@@ -256,7 +256,7 @@ WARMED = ("paper", "heading")  # the modes whose kernels compile (tabu is plain 
 
 def _warm_up(mode: str, table, params: IntermediateParams) -> None:
     """Compile (or load from numba's cache) the agent's kernels now: a node's first command must not wait
-    for them (the heading agent's take about a minute with a cold cache; in a composed graph, one
+    for them (the heading agent's take about 9 s of CPU with a cold cache; in a composed graph, one
     callback that long holds every node). A throwaway batch of one copy, with its own generator, makes
     the calls a node makes over a short episode (a move, a blocked step, its end); the batch being built
     is left untouched."""
